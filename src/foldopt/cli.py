@@ -1,0 +1,86 @@
+"""The ``foldopt`` command: a thin layer over the Python API.
+
+Every :class:`~foldopt.errors.FoldoptError` becomes one line on stderr and exit status 1;
+warnings are printed as one line each. Outputs are staged and moved into place only when a
+command succeeds, so a failure leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from . import __version__
+from .errors import FoldoptError
+
+
+def _cmd_simulate(args) -> None:
+    from . import api
+
+    result = api.simulate_to_folder(
+        args.problem, args.trajectory, Path(args.out), fold=not args.no_fold
+    )
+    print(f"wrote {args.out}/cloth.npz and side_view.png ({len(result.t)} samples)")
+
+
+def _cmd_schema(args) -> None:
+    from .problem import schema_text
+
+    print(schema_text())
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="foldopt",
+        description="Trajectory optimisation for dynamic"
+        " cloth folding with two high-speed hands on two sliders.",
+    )
+    p.add_argument("--version", action="version", version=f"foldopt {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    s = sub.add_parser("simulate", help="the model's cloth for a given joint trajectory")
+    s.add_argument("problem", help="problem file (TOML)")
+    s.add_argument("--trajectory", required=True, help="trajectory CSV")
+    s.add_argument("-o", "--out", required=True, help="output folder")
+    s.add_argument("--no-fold", action="store_true", help="stop at the end of the motion")
+    s.set_defaults(func=_cmd_simulate)
+    s = sub.add_parser("schema", help="print the problem-file schema")
+    s.set_defaults(func=_cmd_schema)
+    for register in _EXTRA_COMMANDS:
+        register(sub)
+    return p
+
+
+#: Subcommand registrars added by the later pipeline stages (planning, fitting, physics).
+_EXTRA_COMMANDS: list = []
+
+
+def _warn_line(message, category, filename, lineno, file=None, line=None):
+    print(f"foldopt: warning: {message}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    warnings.showwarning = _warn_line
+    try:
+        args.func(args)
+    except FoldoptError as exc:
+        print(f"foldopt: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"foldopt: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("foldopt: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,39 @@
+"""Exceptions raised by foldopt.
+
+Every error foldopt raises on purpose derives from :class:`FoldoptError`, so a caller (and the
+CLI, which turns it into a one-line message and a non-zero exit) can catch them all at once.
+"""
+
+from __future__ import annotations
+
+
+class FoldoptError(Exception):
+    """Base class of every error foldopt raises on purpose."""
+
+
+class ProblemError(FoldoptError):
+    """A problem file is malformed: unknown key, wrong type, value out of range."""
+
+
+class TrajectoryError(FoldoptError):
+    """A trajectory is malformed (NaN, missing column, non-increasing time) or breaks a limit."""
+
+
+class ReachError(FoldoptError):
+    """A grasp point or target profile lies outside the robot's reachable set."""
+
+
+class SolverError(FoldoptError):
+    """An optimiser or time-parameterisation failed; the result is not usable."""
+
+
+class DataError(FoldoptError):
+    """Recorded data cannot be read or cannot identify what is asked of it."""
+
+
+class PhysicsError(FoldoptError):
+    """The physics simulation could not be built or diverged."""
+
+
+class FoldoptWarning(UserWarning):
+    """Something works but not as asked (a profile cut or extended, a target reached in part)."""

@@ -1,0 +1,442 @@
+"""Problem files: the one schema, its validation, and the :class:`Problem` they become.
+
+A problem file is TOML. Every section and key foldopt knows is declared once, in
+:data:`SCHEMA`, with its type, default, range and meaning; ``foldopt schema`` prints it, and the
+README's table is made from it. An unknown section or key, a wrong type, or a value out of range
+is a :class:`~foldopt.errors.ProblemError` whose one-line message names the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .cloth import ClothModel
+from .errors import ProblemError
+from .robot import DEFAULT_LIMITS, Limits, Robot, load_robot
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of the schema: accepted kinds, default, range check and meaning (with units)."""
+
+    kind: str  # "int", "float", "str", "bool", "pair", "points", "float|free"
+    default: Any
+    doc: str
+    check: Any = None  # callable(value) -> message or None
+    choices: tuple | None = None
+
+
+def _positive(v):
+    return None if v > 0 else "must be positive"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _at_least_two(v):
+    return None if v >= 2 else "must be at least 2"
+
+
+def _unit_interval(v):
+    return None if 0 <= v <= 1 else "must be within [0, 1]"
+
+
+def _ordered_pair(v):
+    return None if v[0] < v[1] else "must be [lower, upper] with lower < upper"
+
+
+_SLIDER, _WRIST = DEFAULT_LIMITS["slider"], DEFAULT_LIMITS["wrist"]
+
+#: The problem schema: section -> key -> :class:`Key`. The one source of truth.
+SCHEMA: dict[str, dict[str, Key]] = {
+    "cloth": {
+        "rows": Key("int", REQUIRED, "m, joints away from the grasped edge", _at_least_two),
+        "cols": Key("int", REQUIRED, "n, joints along the grasped edge", _at_least_two),
+        "link": Key("float", REQUIRED, "l, link length (m)", _positive),
+        "lam": Key(
+            "float",
+            None,
+            "lambda, normalised time delay (s/m); default T / ((rows-1) l) (Eq. 7)",
+            _positive,
+        ),
+        "blend": Key(
+            "float",
+            0.5,
+            "weight of the longitudinal correction where a joint has "
+            "both predecessors (lateral: 1 - blend)",
+            _unit_interval,
+        ),
+        "sag": Key(
+            "float",
+            0.0,
+            "kappa, gravity gain of the raw positions (0 = the paper's "
+            "model); the paper planner compensates it",
+            _non_negative,
+        ),
+        "hand_spacing": Key(
+            "float", None, "L, hand 2's offset along +y (m); default (cols-1) link", _positive
+        ),
+    },
+    "robot": {
+        "model": Key(
+            "str",
+            "dual_hand_slider",
+            "built-in model name or URDF path (relative to the problem file)",
+        ),
+        "slider_position": Key(
+            "pair", list(_SLIDER["position"]), "slider range [lo, hi] (m)", _ordered_pair
+        ),
+        "slider_velocity": Key("float", _SLIDER["velocity"], "slider speed limit (m/s)", _positive),
+        "slider_acceleration": Key(
+            "float", _SLIDER["acceleration"], "slider acceleration limit (m/s^2)", _positive
+        ),
+        "wrist_position": Key(
+            "pair", list(_WRIST["position"]), "wrist range [lo, hi] (rad)", _ordered_pair
+        ),
+        "wrist_velocity": Key("float", _WRIST["velocity"], "wrist speed limit (rad/s)", _positive),
+        "wrist_acceleration": Key(
+            "float", _WRIST["acceleration"], "wrist acceleration limit (rad/s^2)", _positive
+        ),
+    },
+    "motion": {
+        "duration": Key(
+            "float|free",
+            REQUIRED,
+            'T, motion time (s), or "free": the optimiser chooses it within [min, max]',
+            _positive,
+        ),
+        "min": Key("float", None, 'shortest T when duration = "free" (s)', _positive),
+        "max": Key("float", None, 'longest T when duration = "free" (s)', _positive),
+        "sample_rate": Key(
+            "float", 1000.0, "control rate of the output trajectory (Hz)", _positive
+        ),
+    },
+    "target": {
+        "points": Key(
+            "points",
+            None,
+            "side-view profile [[x, z], ...] (m) of hand 1's column at "
+            "the stop, from the grasp (c_1) to the free end (c_N)",
+        ),
+        "shape": Key("str", None, "a named profile instead of points", choices=("arc", "line")),
+        "center": Key("pair", None, "arc: centre [x, z] (m)"),
+        "radius": Key("float", None, "arc: radius (m)", _positive),
+        "start_deg": Key("float", None, "arc: angle of c_1 from +x towards +z (deg)"),
+        "end_deg": Key("float", None, "arc: angle of c_N (deg)"),
+        "start": Key("pair", None, "line: c_1 [x, z] (m)"),
+        "end": Key("pair", None, "line: c_N [x, z] (m)"),
+    },
+    "start": {
+        "grasp": Key(
+            "pair",
+            None,
+            "grasp point [x, z] (m) at t = 0; default the target's free "
+            "end (Eq. 7); the cloth hangs straight down from it",
+        ),
+    },
+    "solver": {
+        "method": Key("str", "optimize", "planner", choices=("optimize", "paper")),
+        "hands": Key(
+            "str", "alike", "optimise both hands alike or separately", choices=("alike", "separate")
+        ),
+        "knots": Key("int", 81, "knots of the optimised joint trajectory", _at_least_two),
+        "smoothness": Key(
+            "float", 1e-3, "weight of the jerk term against the profile error (mm^2)", _non_negative
+        ),
+        "max_iter": Key("int", 500, "IPOPT iteration limit", _positive),
+        "tol": Key("float", 1e-8, "IPOPT tolerance", _positive),
+        "eps": Key(
+            "float", 1e-4, "guard of the model's normalisation in the optimiser (m)", _positive
+        ),
+        "retime_rounds": Key("int", 4, "most re-solve rounds to reconcile with toppra", _positive),
+        "verbose": Key("bool", False, "print the solver's log"),
+    },
+    "fold": {
+        "horizon": Key("float", 0.5, "time simulated after the stop (s)", _non_negative),
+        "capture_radius": Key(
+            "float",
+            0.03,
+            "the free edge is captured within this distance of the grasp points (m)",
+            _positive,
+        ),
+    },
+    "physics": {
+        "mass": Key("float", 0.03, "cloth mass (kg)", _positive),
+        "membrane_stiffness": Key("float", 2000.0, "membrane stiffness (N/m)", _positive),
+        "bending_stiffness": Key("float", 1e-5, "bending stiffness (N m)", _non_negative),
+        "damping": Key("float", None, "damping (engine default when omitted)", _non_negative),
+        "timestep": Key("float", 0.0005, "time step (s)", _positive),
+        "settle": Key("float", 0.5, "settling time before the motion (s)", _non_negative),
+    },
+}
+
+
+def _kind_ok(kind: str, v: Any) -> tuple[bool, Any]:
+    """Whether ``v`` is of ``kind``; returns the normalised value."""
+    is_num = isinstance(v, (int, float)) and not isinstance(v, bool)
+    if kind == "int":
+        return isinstance(v, int) and not isinstance(v, bool), v
+    if kind == "float":
+        return is_num and math.isfinite(v), float(v) if is_num else v
+    if kind == "float|free":
+        if v == "free":
+            return True, v
+        return is_num and math.isfinite(v), float(v) if is_num else v
+    if kind == "str":
+        return isinstance(v, str), v
+    if kind == "bool":
+        return isinstance(v, bool), v
+    if kind == "pair":
+        ok = (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in v
+            )
+        )
+        return ok, [float(x) for x in v] if ok else v
+    if kind == "points":
+        ok = isinstance(v, list) and len(v) >= 2 and all(_kind_ok("pair", p)[0] for p in v)
+        return ok, np.array(v, dtype=float) if ok else v
+    raise AssertionError(kind)
+
+
+_KIND_TEXT = {
+    "int": "an integer",
+    "float": "a finite number",
+    "str": "a string",
+    "bool": "true or false",
+    "pair": "a pair of numbers [a, b]",
+    "points": "a list of at least 2 pairs [[x, z], ...]",
+    "float|free": 'a positive number or "free"',
+}
+
+
+def validate(data: dict, where: str) -> dict[str, dict[str, Any]]:
+    """Check ``data`` (a parsed TOML document) against :data:`SCHEMA`; fill in defaults.
+
+    Raises:
+        ProblemError: naming ``where`` and the offending ``[section] key``.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for section, body in data.items():
+        if section not in SCHEMA:
+            raise ProblemError(f"{where}: unknown section [{section}] (known: {', '.join(SCHEMA)})")
+        if not isinstance(body, dict):
+            raise ProblemError(f"{where}: [{section}] must be a table")
+    for section, keys in SCHEMA.items():
+        body = data.get(section, {})
+        values: dict[str, Any] = {}
+        for key in body:
+            if key not in keys:
+                raise ProblemError(
+                    f"{where}: [{section}] {key}: unknown key (known: {', '.join(keys)})"
+                )
+        for key, spec in keys.items():
+            if key not in body:
+                if spec.default is REQUIRED:
+                    raise ProblemError(f"{where}: [{section}] {key}: missing ({spec.doc})")
+                values[key] = None if spec.default is REQUIRED else spec.default
+                continue
+            ok, v = _kind_ok(spec.kind, body[key])
+            if not ok:
+                raise ProblemError(
+                    f"{where}: [{section}] {key}: must be {_KIND_TEXT[spec.kind]},"
+                    f" got {body[key]!r}"
+                )
+            if spec.choices is not None and v not in spec.choices:
+                raise ProblemError(
+                    f"{where}: [{section}] {key}: must be one of "
+                    f"{', '.join(map(repr, spec.choices))}, got {v!r}"
+                )
+            if spec.check is not None and v != "free":
+                msg = spec.check(v)
+                if msg:
+                    raise ProblemError(f"{where}: [{section}] {key}: {msg}, got {body[key]!r}")
+            values[key] = v
+        out[section] = values
+    return out
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Motion timing: fixed ``duration_s``, or free within ``[min_s, max_s]``."""
+
+    duration_s: float | None
+    min_s: float | None
+    max_s: float | None
+    sample_rate_hz: float
+
+    @property
+    def free(self) -> bool:
+        """Whether the optimiser chooses the duration."""
+        return self.duration_s is None
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A loaded problem: the robot and the cloth it holds, and what is asked of them.
+
+    Attributes:
+        cloth: The cloth model (its lambda is the problem's lambda).
+        robot: The robot with the problem's limits.
+        motion: Timing.
+        target: The link-length-corrected target profile, (N, 2) (m), or None.
+        start_grasp: Grasp point (x, z) at t = 0 (m), or None for the default.
+        solver: ``[solver]`` values.
+        fold: ``[fold]`` values.
+        physics: ``[physics]`` values.
+        source: The file it came from ("<string>" when built in memory).
+        lam_given: Whether the file set lambda (otherwise it follows Eq. 7).
+    """
+
+    cloth: ClothModel
+    robot: Robot
+    motion: Motion
+    target: np.ndarray | None
+    start_grasp: tuple[float, float] | None
+    solver: dict
+    fold: dict
+    physics: dict
+    source: str
+    lam_given: bool
+    values: dict = field(repr=False, default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """The problem's name: its file stem."""
+        return Path(self.source).stem
+
+    def with_lam(self, lam: float) -> Problem:
+        """The same problem with another lambda (s/m)."""
+        from dataclasses import replace
+
+        return replace(
+            self, cloth=replace(self.cloth, lam_s_per_m=float(lam), _cache={}), lam_given=True
+        )
+
+
+def _build(values: dict, where: str, base_dir: Path) -> Problem:
+    from .profiles import target_from_values
+
+    c, r, mo = values["cloth"], values["robot"], values["motion"]
+    if mo["duration"] == "free":
+        if mo["min"] is None or mo["max"] is None:
+            raise ProblemError(f'{where}: [motion] duration = "free" needs min and max')
+        if mo["min"] >= mo["max"]:
+            raise ProblemError(f"{where}: [motion] min must be below max")
+        motion = Motion(None, mo["min"], mo["max"], mo["sample_rate"])
+    else:
+        if mo["min"] is not None or mo["max"] is not None:
+            raise ProblemError(f'{where}: [motion] min and max go with duration = "free"')
+        motion = Motion(mo["duration"], None, None, mo["sample_rate"])
+    if motion.sample_rate_hz * (motion.duration_s or motion.max_s) < 2:
+        raise ProblemError(f"{where}: [motion] sample_rate gives fewer than 2 samples")
+    link = c["link"]
+    lam = c["lam"]
+    if lam is None:
+        T = motion.duration_s if motion.duration_s is not None else None
+        if T is None:
+            raise ProblemError(f'{where}: [cloth] lam: required when duration = "free"')
+        lam = T / ((c["rows"] - 1) * link)
+    spacing = c["hand_spacing"] if c["hand_spacing"] is not None else (c["cols"] - 1) * link
+    cloth = ClothModel(
+        rows=c["rows"], cols=c["cols"], link_m=link, lam_s_per_m=lam, blend=c["blend"], sag=c["sag"]
+    )
+    limits = Limits.from_kinds(
+        {
+            "position": r["slider_position"],
+            "velocity": r["slider_velocity"],
+            "acceleration": r["slider_acceleration"],
+        },
+        {
+            "position": r["wrist_position"],
+            "velocity": r["wrist_velocity"],
+            "acceleration": r["wrist_acceleration"],
+        },
+    )
+    model = r["model"]
+    if not model.endswith(".urdf") and "/" not in model:
+        robot = load_robot(model, spacing, limits)
+    else:
+        path = Path(model)
+        if not path.is_absolute():
+            path = base_dir / path
+        robot = load_robot(str(path), spacing, limits)
+    target = target_from_values(values["target"], cloth, where)
+    grasp = values["start"]["grasp"]
+    return Problem(
+        cloth=cloth,
+        robot=robot,
+        motion=motion,
+        target=target,
+        start_grasp=tuple(grasp) if grasp is not None else None,
+        solver=values["solver"],
+        fold=values["fold"],
+        physics=values["physics"],
+        source=where,
+        lam_given=c["lam"] is not None,
+        values=values,
+    )
+
+
+def load_problem(path: str | Path) -> Problem:
+    """Read, validate and build a problem file.
+
+    Raises:
+        ProblemError: The file is missing, not TOML, or breaks the schema.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ProblemError(f"{path}: cannot read problem file ({exc.strerror})") from None
+    return problem_from_string(text, where=str(path), base_dir=path.parent)
+
+
+def problem_from_string(
+    text: str, where: str = "<string>", base_dir: Path | None = None
+) -> Problem:
+    """Build a problem from TOML text (for notebooks and tests)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"{where}: not valid TOML ({exc})") from None
+    return _build(validate(data, where), where, base_dir or Path.cwd())
+
+
+def schema_text() -> str:
+    """The schema as Markdown tables, one per section (``foldopt schema``)."""
+    lines = []
+    for section, keys in SCHEMA.items():
+        lines += [
+            f"### [{section}]",
+            "",
+            "| key | type | default | meaning |",
+            "| --- | --- | --- | --- |",
+        ]
+        for key, spec in keys.items():
+            default = (
+                "required"
+                if spec.default is REQUIRED
+                else ("-" if spec.default is None else repr(spec.default))
+            )
+            doc = spec.doc + (f" (one of {', '.join(spec.choices)})" if spec.choices else "")
+            lines.append(f"| {key} | {spec.kind} | {default} | {doc} |")
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,199 @@
+"""Joint trajectories: the CSV format, reading, writing, and limit checks.
+
+Format (one row per sample, ``t`` strictly increasing from 0)::
+
+    t,slider_1,wrist_1,slider_2,wrist_2[,r1_x,r1_y,r1_z,r2_x,r2_y,r2_z]
+
+in s, m, rad, m, rad and, for the optional grasp points, m.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import TrajectoryError
+from .robot import JOINT_NAMES, Limits, Robot
+from .util import atomic_write_text
+
+JOINT_COLUMNS: tuple[str, ...] = ("t",) + JOINT_NAMES
+GRASP_COLUMNS: tuple[str, ...] = ("r1_x", "r1_y", "r1_z", "r2_x", "r2_y", "r2_z")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A sampled joint trajectory.
+
+    Attributes:
+        t: Sample times (s), shape (K,), strictly increasing, ``t[0] = 0``.
+        q: Joint values (m, rad) in :data:`~foldopt.robot.JOINT_NAMES` order, shape (K, 4).
+        grasp: Grasp points (m), shape (K, 2, 3), or None when not known.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    grasp: np.ndarray | None = None
+
+    def __post_init__(self):
+        t, q = np.asarray(self.t, float), np.asarray(self.q, float)
+        if t.ndim != 1 or len(t) < 2:
+            raise TrajectoryError("trajectory: needs at least two samples")
+        if q.shape != (len(t), 4):
+            raise TrajectoryError(f"trajectory: q must be ({len(t)}, 4), got {q.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+            raise TrajectoryError("trajectory: NaN or infinite value")
+        if np.any(np.diff(t) <= 0):
+            k = int(np.nonzero(np.diff(t) <= 0)[0][0]) + 1
+            raise TrajectoryError(f"trajectory: t is not strictly increasing at sample {k}")
+        if abs(t[0]) > 1e-9:
+            raise TrajectoryError(
+                f"trajectory: t must start at 0 (the start of the motion), got {t[0]}"
+            )
+
+    @property
+    def duration_s(self) -> float:
+        """T (s)."""
+        return float(self.t[-1])
+
+    def velocities(self) -> np.ndarray:
+        """Joint speeds (m/s, rad/s), shape (K, 4), by central differences (one-sided at ends)."""
+        return np.gradient(self.q, self.t, axis=0)
+
+    def accelerations(self) -> np.ndarray:
+        """Joint accelerations (m/s^2, rad/s^2), shape (K, 4), by differences of velocities."""
+        return np.gradient(self.velocities(), self.t, axis=0)
+
+    def with_grasp(self, robot: Robot) -> Trajectory:
+        """The same trajectory with grasp points from the robot's kinematics."""
+        return Trajectory(self.t, self.q, robot.grasp_points_batch(self.q))
+
+
+@dataclass(frozen=True)
+class LimitReport:
+    """How a trajectory sits against the limits (ratios are largest |value| / limit)."""
+
+    position_ok: bool
+    max_speed_ratio: float
+    max_accel_ratio: float
+    worst_speed_joint: str
+    worst_accel_joint: str
+
+    @property
+    def ok(self) -> bool:
+        """Every limit met (ratios <= 1 with a 1e-6 allowance for rounding)."""
+        return (
+            self.position_ok
+            and self.max_speed_ratio <= 1 + 1e-6
+            and self.max_accel_ratio <= 1 + 1e-6
+        )
+
+
+def check_limits(traj: Trajectory, limits: Limits) -> LimitReport:
+    """Compare a trajectory's samples with ``limits``.
+
+    Speeds and accelerations come from finite differences of the samples (the robot's
+    controller sees these), so they are what a 1 kHz trajectory really asks of the joints.
+    """
+    q = traj.q
+    pos_ok = bool(np.all(q >= limits.lower - 1e-9) and np.all(q <= limits.upper + 1e-9))
+    v = np.abs(np.diff(q, axis=0) / np.diff(traj.t)[:, None])
+    tm = 0.5 * (traj.t[1:] + traj.t[:-1])
+    if len(tm) >= 2:
+        a = np.abs(
+            np.diff(np.diff(q, axis=0) / np.diff(traj.t)[:, None], axis=0) / np.diff(tm)[:, None]
+        )
+    else:
+        a = np.zeros((1, 4))
+    sv = v.max(axis=0) / limits.velocity
+    sa = a.max(axis=0) / limits.acceleration
+    return LimitReport(
+        pos_ok,
+        float(sv.max()),
+        float(sa.max()),
+        JOINT_NAMES[int(sv.argmax())],
+        JOINT_NAMES[int(sa.argmax())],
+    )
+
+
+def check_positions(traj: Trajectory, limits: Limits, where: str = "trajectory") -> None:
+    """Raise :class:`TrajectoryError` naming the first joint and sample beyond its range."""
+    for k, name in enumerate(JOINT_NAMES):
+        bad = np.nonzero(
+            (traj.q[:, k] < limits.lower[k] - 1e-9) | (traj.q[:, k] > limits.upper[k] + 1e-9)
+        )[0]
+        if bad.size:
+            s = int(bad[0])
+            raise TrajectoryError(
+                f"{where}: {name} = {traj.q[s, k]:.6g} at t = {traj.t[s]:.4f} s is beyond its "
+                f"limits [{limits.lower[k]:.4g}, {limits.upper[k]:.4g}]"
+            )
+
+
+def read_trajectory(path: str | Path) -> Trajectory:
+    """Read a trajectory CSV (see the module docstring).
+
+    Raises:
+        TrajectoryError: Missing file or column, unparsable or NaN value, non-increasing t.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise TrajectoryError(f"{path}: cannot read trajectory ({exc.strerror})") from None
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise TrajectoryError(f"{path}: empty trajectory file")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in JOINT_COLUMNS if c not in header]
+    if missing:
+        raise TrajectoryError(f"{path}: missing column(s) {', '.join(missing)}")
+    has_grasp = all(c in header for c in GRASP_COLUMNS)
+    partial = [c for c in GRASP_COLUMNS if c in header]
+    if partial and not has_grasp:
+        raise TrajectoryError(f"{path}: grasp columns must be all of {', '.join(GRASP_COLUMNS)}")
+    cols = list(JOINT_COLUMNS) + (list(GRASP_COLUMNS) if has_grasp else [])
+    idx = [header.index(c) for c in cols]
+    data = np.empty((len(rows) - 1, len(cols)))
+    for r, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise TrajectoryError(
+                f"{path}: line {r} has {len(row)} fields, header has {len(header)}"
+            )
+        for c, i in enumerate(idx):
+            try:
+                data[r - 2, c] = float(row[i])
+            except ValueError:
+                raise TrajectoryError(
+                    f"{path}: line {r}, column {cols[c]}: not a number ({row[i]!r})"
+                ) from None
+            if not math.isfinite(data[r - 2, c]):
+                raise TrajectoryError(f"{path}: line {r}, column {cols[c]}: NaN or infinite")
+    try:
+        return Trajectory(
+            data[:, 0], data[:, 1:5], data[:, 5:11].reshape(-1, 2, 3) if has_grasp else None
+        )
+    except TrajectoryError as exc:
+        raise TrajectoryError(f"{path}: {str(exc).removeprefix('trajectory: ')}") from None
+
+
+def trajectory_csv(traj: Trajectory) -> str:
+    """The CSV text of a trajectory (grasp columns included when known)."""
+    header = list(JOINT_COLUMNS) + (list(GRASP_COLUMNS) if traj.grasp is not None else [])
+    cols = [traj.t[:, None], traj.q]
+    if traj.grasp is not None:
+        cols.append(traj.grasp.reshape(-1, 6))
+    data = np.hstack(cols)
+    buf = io.StringIO()
+    buf.write(",".join(header) + "\n")
+    np.savetxt(buf, data, delimiter=",", fmt="%.10g")
+    return buf.getvalue()
+
+
+def write_trajectory(traj: Trajectory, path: str | Path) -> None:
+    """Write a trajectory CSV atomically."""
+    atomic_write_text(Path(path), trajectory_csv(traj))

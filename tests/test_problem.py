@@ -1,0 +1,115 @@
+"""Problem files: every key validated with a one-line error naming the key and the file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from foldopt import ProblemError, load_problem, problem_from_string
+from foldopt.problem import SCHEMA, schema_text
+
+BASE = """
+[cloth]
+rows = 20
+cols = 20
+link = 0.02
+[motion]
+duration = 0.4
+"""
+
+
+def test_defaults_follow_the_paper():
+    p = problem_from_string(BASE)
+    # Eq. 7: lambda = T / ((N - 1) l)
+    assert p.cloth.lam_s_per_m == pytest.approx(0.4 / (19 * 0.02))
+    assert p.robot.hand_spacing_m == pytest.approx(19 * 0.02)
+    assert p.motion.sample_rate_hz == 1000
+    assert p.robot.limits.velocity[0] == 2.0
+    assert p.robot.limits.velocity[1] == pytest.approx(np.pi / 0.1)
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        ("[cloth]\nrows = 1\n", None),  # duplicate table is a TOML error
+        ("[clothes]\nx = 1\n", r"unknown section \[clothes\]"),
+        ("[robot]\nmodel = 3\n", r"\[robot\] model: must be a string"),
+        ("[robot]\nslider_velocity = -1.0\n", r"\[robot\] slider_velocity: must be positive"),
+        ("[robot]\nwrist_position = [1.0, -1.0]\n", r"wrist_position: must be \[lower"),
+        ("[robot]\nspeed = 2\n", r"\[robot\] speed: unknown key"),
+        ('[solver]\nmethod = "magic"\n', r"\[solver\] method: must be one of"),
+        ('[fold]\nhorizon = "long"\n', r"\[fold\] horizon: must be a finite number"),
+    ],
+)
+def test_bad_values_name_the_key(extra, match):
+    with pytest.raises(ProblemError, match=match or "not valid TOML"):
+        problem_from_string(BASE + extra, where="p.toml")
+
+
+@pytest.mark.parametrize(
+    "body, match",
+    [
+        (
+            "[cloth]\nrows = 1\ncols = 20\nlink = 0.02\n[motion]\nduration = 0.4\n",
+            r"\[cloth\] rows: must be at least 2",
+        ),
+        (
+            "[cloth]\nrows = 20\ncols = 20\nlink = 0.0\n[motion]\nduration = 0.4\n",
+            r"\[cloth\] link: must be positive",
+        ),
+        (
+            "[cloth]\nrows = 20.5\ncols = 20\nlink = 0.02\n[motion]\nduration = 0.4\n",
+            r"\[cloth\] rows: must be an integer",
+        ),
+        ("[cloth]\ncols = 20\nlink = 0.02\n[motion]\nduration = 0.4\n", r"\[cloth\] rows: missing"),
+        (
+            '[cloth]\nrows = 3\ncols = 3\nlink = 0.02\n[motion]\nduration = "free"\n',
+            r"needs min and max",
+        ),
+        (
+            "[cloth]\nrows = 3\ncols = 3\nlink = 0.02\n[motion]\nduration = -1.0\n",
+            r"\[motion\] duration: must be positive",
+        ),
+        (
+            "[cloth]\nrows = 3\ncols = 3\nlink = 0.02\nlam = nan\n[motion]\nduration = 1.0\n",
+            r"\[cloth\] lam: must be a finite number",
+        ),
+    ],
+)
+def test_bad_sizes_and_missing_keys(body, match):
+    with pytest.raises(ProblemError, match=match):
+        problem_from_string(body, where="p.toml")
+
+
+def test_error_names_the_file(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text(BASE + "[robot]\nmodel = 1\n")
+    with pytest.raises(ProblemError, match="broken.toml"):
+        load_problem(path)
+    with pytest.raises(ProblemError, match="cannot read"):
+        load_problem(tmp_path / "missing.toml")
+
+
+def test_limit_overrides_reach_the_robot():
+    p = problem_from_string(
+        BASE + "[robot]\nslider_acceleration = 20.0\nwrist_position = [-1.0, 1.2]\n"
+    )
+    assert p.robot.limits.acceleration[[0, 2]].tolist() == [20.0, 20.0]
+    assert p.robot.limits.upper[[1, 3]].tolist() == [1.2, 1.2]
+
+
+def test_every_schema_key_is_documented():
+    text = schema_text()
+    for section, keys in SCHEMA.items():
+        assert f"[{section}]" in text
+        for key, spec in keys.items():
+            assert spec.doc and f"| {key} |" in text
+
+
+def test_shipped_problems_load():
+    from pathlib import Path
+
+    files = sorted(Path(__file__).parent.parent.joinpath("problems").glob("*.toml"))
+    assert files
+    for f in files:
+        load_problem(f)
