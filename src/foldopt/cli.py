@@ -25,6 +25,25 @@ def _cmd_simulate(args) -> None:
     print(f"wrote {args.out}/cloth.npz and side_view.png ({len(result.t)} samples)")
 
 
+def _cmd_solve(args) -> None:
+    from . import api
+
+    plan = api.solve_to_folder(args.problem, Path(args.out), method=args.method)
+    lim = (
+        "limits met"
+        if plan.limits.ok
+        else (
+            f"LIMITS BROKEN (speed x{plan.limits.max_speed_ratio:.2f}, "
+            f"acceleration x{plan.limits.max_accel_ratio:.2f})"
+        )
+    )
+    print(
+        f"{plan.method}: {plan.status}; profile error at the stop {plan.error.rms_m * 1e3:.3f} "
+        f"mm RMS, {plan.error.max_m * 1e3:.3f} mm max; T = {plan.duration_s:.3f} s; {lim}; "
+        f"wrote {args.out}/"
+    )
+
+
 def _cmd_schema(args) -> None:
     from .problem import schema_text
 
@@ -45,6 +64,11 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--out", required=True, help="output folder")
     s.add_argument("--no-fold", action="store_true", help="stop at the end of the motion")
     s.set_defaults(func=_cmd_simulate)
+    s = sub.add_parser("solve", help="plan a trajectory that shapes the cloth into the target")
+    s.add_argument("problem", help="problem file (TOML)")
+    s.add_argument("-o", "--out", required=True, help="output folder")
+    s.add_argument("--method", choices=["optimize", "paper"], help="override [solver] method")
+    s.set_defaults(func=_cmd_solve)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)
     for register in _EXTRA_COMMANDS:

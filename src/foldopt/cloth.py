@@ -228,6 +228,24 @@ class ClothModel:
             self._cache[key] = ca.Function("cloth_correction", [raw], [c], ["raw"], ["c"])
         return self._cache[key]
 
+    def column_correction_function(self) -> ca.Function:
+        """The correction of one hand column alone: ``raw`` (3, m) -> ``c`` (3, m).
+
+        A hand column depends on nothing but its own raw points (it has no lateral
+        predecessor), so this is :meth:`correction_function`'s hand column, built from the
+        same link rule; the optimiser uses it for the side-view profile.
+        """
+        key = ("column",)
+        if key not in self._cache:
+            raw = ca.SX.sym("raw", 3, self.rows)
+            cols = [raw[:, 0]]
+            for i in range(1, self.rows):
+                cols.append(self._link(cols[-1], raw[:, i]))
+            self._cache[key] = ca.Function(
+                "column_correction", [raw], [ca.horzcat(*cols)], ["raw"], ["c"]
+            )
+        return self._cache[key]
+
     def correct(self, raw: np.ndarray, backend: str = "numpy") -> np.ndarray:
         """Corrected joint positions (m) from raw ones, shape (K, m, n, 3) -> (K, m, n, 3).
 

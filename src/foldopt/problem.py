@@ -316,6 +316,7 @@ class Problem:
     source: str
     lam_given: bool
     values: dict = field(repr=False, default_factory=dict)
+    cache: dict = field(repr=False, default_factory=dict, compare=False)
 
     @property
     def name(self) -> str:

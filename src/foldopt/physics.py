@@ -1,0 +1,445 @@
+"""Independent cloth physics in MuJoCo, used to check the algebraic cloth model.
+
+The cloth is a MuJoCo 2-D ``flexcomp`` grid, one point-mass body with three world-aligned slide
+joints per grid joint, with continuum elasticity (a Saint Venant-Kirchhoff membrane plus a
+discrete-hinge bending model) integrated by MuJoCo's ``discrete`` integrator, which is implicit in
+position and therefore stable for the stiff membrane at a 0.5 ms step. Requires MuJoCo >= 4.
+
+Grid convention (0-based arrays, 1-based names): joint (i, j) is ``cloth[k, i-1, j-1]``; row i
+counts away from the grasped edge (i = 1 is the grasped edge) and column j runs along it. Hand 1
+holds joint (1, 1), hand 2 holds joint (1, cols). World z is up, gravity is -z. The rest (and
+initial) position of joint (i, j) is ``hand1_start + [0, (j-1) link, -(i-1) link]``: the grasped
+edge runs along +y and the cloth hangs straight down.
+
+Driving the corners: the two grasped joints are prescribed kinematically. Their slide dofs get a
+huge armature (``_CORNER_ARMATURE``), so inside a step the cloth cannot accelerate them (drift
+~1e-13 m per step). Before each step their qpos is set to the commanded position and their qvel to
+the secant velocity of the commanded path over that step (so the implicit solve and the elastic
+damping see the true corner motion); after the step their qpos is overwritten with the commanded
+position. The corners thus follow the commanded path exactly (to rounding) at every step, and
+between hand samples the path is the linear interpolation of ``hand_pos``. (A flexcomp ``pin`` can
+only attach to the flexcomp's single parent body, and MuJoCo does not support mocap attachments of
+elastic flexes, hence this design.)
+
+Parameter mapping, for a 2-D flex of Young's modulus E, Poisson ratio nu and shell thickness h (see
+MuJoCo's ``flex/elasticity`` reference): membrane stiffness ``Y = E h`` (N/m; the tension of a
+uniaxially stretched strip is ``Y * strain`` for nu = 0), bending rigidity
+``D = E h^3 / (12 (1 - nu^2))`` (N m). Given Y and D, ``h = sqrt(12 (1 - nu^2) D / Y)`` and
+``E = Y / h``. The cloth mass is lumped equally on the ``rows * cols`` joints. Material damping is
+MuJoCo's Rayleigh stiffness-proportional coefficient (s). There is no air drag during the motion.
+Each grid square is split into two triangles along the same diagonal (MuJoCo's triangulation), so
+the membrane's shear response is slightly anisotropic.
+
+Physics note: a sheet hung from two corners is in compression just below its top edge and, having
+almost no bending stiffness, buckles out of plane (a few mm for a 0.2 m cloth) once round-off has
+grown; the perfectly planar hanging state is an unstable equilibrium.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import PhysicsError
+
+__all__ = ["PhysicsRun", "PhysicsSettings", "simulate_cloth"]
+
+#: Armature (kg) of each slide dof of the two held corners: effectively infinite mass in a step.
+_CORNER_ARMATURE = 1.0e6
+#: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
+_DIVERGE_M = 10.0
+
+
+@dataclass(frozen=True)
+class PhysicsSettings:
+    """Material and numerical settings of the MuJoCo cloth.
+
+    Attributes:
+        mass_kg: Mass of the whole cloth (kg), lumped equally on the grid joints.
+        membrane_stiffness: In-plane stiffness ``E * thickness`` (N/m).
+        bending_stiffness: Plate bending rigidity ``E t^3 / (12 (1 - nu^2))`` (N m); 0 turns
+            bending off (MuJoCo ``elastic2d="stretch"``).
+        poisson: Poisson ratio (dimensionless, in [0, 0.5)).
+        damping: Rayleigh stiffness-proportional damping coefficient (s); a mode of angular
+            frequency w gets damping ratio ``damping * w / 2`` (1e-4 s: ~2 % for the lowest
+            stretch mode of a 0.4 m cloth, ~1e-4 for its swinging). The discrete integrator adds
+            a little numerical dissipation of its own.
+        timestep_s: Maximum integration step (s).
+        settle_s: Time (s) the cloth settles under gravity, corners held at the hands' start
+            positions, before the motion starts; not part of the output.
+        settle_drag: Drag rate (1/s) on every free joint during the settle only (joint damping
+            ``settle_drag * joint mass``), to damp the settle oscillations; 0 disables it.
+        gravity: Gravitational acceleration (m/s^2), acting along -z.
+        self_collision: Enable flex self-collision (off by default, for speed).
+        collision_radius_m: Flex element radius (m), only relevant with self-collision; keep it
+            below half the link length then.
+    """
+
+    mass_kg: float = 0.03
+    membrane_stiffness: float = 2000.0
+    bending_stiffness: float = 1e-5
+    poisson: float = 0.0
+    damping: float = 1e-4
+    timestep_s: float = 0.0005
+    settle_s: float = 0.5
+    settle_drag: float = 10.0
+    gravity: float = 9.81
+    self_collision: bool = False
+    collision_radius_m: float = 0.001
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok, rule: str) -> None:
+            value = getattr(self, name)
+            number = isinstance(value, (int, float, np.integer, np.floating))
+            if isinstance(value, bool) or not number or not math.isfinite(value) or not ok(value):
+                rule = f" {rule}" if rule else ""
+                raise PhysicsError(
+                    f"PhysicsSettings.{name} must be a finite number{rule}, got {value!r}"
+                )
+
+        for name in ("mass_kg", "membrane_stiffness", "timestep_s", "collision_radius_m"):
+            check(name, lambda v: v > 0, "> 0")
+        for name in ("bending_stiffness", "damping", "settle_s", "settle_drag"):
+            check(name, lambda v: v >= 0, ">= 0")
+        check("gravity", lambda v: True, "")
+        check("poisson", lambda v: 0 <= v < 0.5, "in [0, 0.5)")
+
+    @property
+    def thickness_m(self) -> float:
+        """Shell thickness (m) given to MuJoCo: ``sqrt(12 (1 - nu^2) D / Y)``.
+
+        With zero bending stiffness (bending then off) a nominal 1 mm; only ``E t`` matters.
+        """
+        if self.bending_stiffness == 0:
+            return 1e-3
+        return math.sqrt(
+            12.0 * (1.0 - self.poisson**2) * self.bending_stiffness / self.membrane_stiffness
+        )
+
+    @property
+    def young_pa(self) -> float:
+        """Young's modulus (Pa) given to MuJoCo: membrane stiffness / thickness."""
+        return self.membrane_stiffness / self.thickness_m
+
+
+@dataclass(frozen=True)
+class PhysicsRun:
+    """Result of :func:`simulate_cloth`.
+
+    Attributes:
+        t: (K,) sample times (s); t = 0 is the start of the motion (the settle is excluded).
+        cloth: (K, rows, cols, 3) positions (m) of all grid joints, ``cloth[k, i-1, j-1]``.
+        hands: (K, 2, 3) commanded positions (m) of the two grasped corners.
+        wall_time_s: Wall-clock time (s) of building the model and simulating.
+        engine: ``"mujoco"``.
+        version: ``mujoco.__version__``.
+        settings: The settings used.
+    """
+
+    t: np.ndarray
+    cloth: np.ndarray
+    hands: np.ndarray
+    wall_time_s: float
+    engine: str
+    version: str
+    settings: PhysicsSettings
+
+
+def _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s):
+    """Validate the inputs of :func:`simulate_cloth`; return float arrays (hand_t, hand_pos)."""
+    for name, n in (("rows", rows), ("cols", cols)):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise PhysicsError(f"{name} must be an integer >= 2, got {n!r}")
+    for name, value, positive in (
+        ("link_m", link_m, True),
+        ("sample_dt_s", sample_dt_s, True),
+        ("horizon_s", horizon_s, False),
+    ):
+        number = isinstance(value, (int, float, np.integer, np.floating))
+        if (
+            not number
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+            or value < 0
+            or (positive and value == 0)
+        ):
+            bound = "> 0" if positive else ">= 0"
+            raise PhysicsError(f"{name} must be a finite number {bound}, got {value!r}")
+    hand_t = np.asarray(hand_t, dtype=float)
+    hand_pos = np.asarray(hand_pos, dtype=float)
+    if hand_t.ndim != 1 or hand_t.size < 1:
+        raise PhysicsError(f"hand_t must have shape (K,) with K >= 1, got {hand_t.shape}")
+    if hand_pos.shape != (hand_t.size, 2, 3):
+        raise PhysicsError(f"hand_pos must have shape ({hand_t.size}, 2, 3), got {hand_pos.shape}")
+    if not np.all(np.isfinite(hand_t)):
+        raise PhysicsError("hand_t contains NaN or inf")
+    if not np.all(np.isfinite(hand_pos)):
+        raise PhysicsError("hand_pos contains NaN or inf")
+    if hand_t[0] != 0.0:
+        raise PhysicsError(f"hand_t[0] must be 0, got {hand_t[0]!r}")
+    if np.any(np.diff(hand_t) <= 0):
+        raise PhysicsError("hand_t must be strictly increasing")
+    return hand_t, hand_pos
+
+
+def _rest_grid(rows: int, cols: int, link_m: float, origin: np.ndarray) -> np.ndarray:
+    """(rows, cols, 3) rest positions (m): origin + [0, j link, -i link] for 0-based (i, j)."""
+    i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    return origin + np.stack([np.zeros_like(i), j, -i], axis=-1) * link_m
+
+
+def _num(*values: float) -> str:
+    """Space-separated, round-trip exact decimal text of numbers, for MJCF attributes."""
+    return " ".join(repr(float(v)) for v in values)
+
+
+def _model_xml(rows: int, cols: int, link_m: float, rest: np.ndarray, s: PhysicsSettings) -> str:
+    """MJCF text of the cloth: one 2-D grid flexcomp in the y-z plane, centred on the rest grid."""
+    centre = 0.5 * (rest[0, 0] + rest[-1, -1])
+    if s.self_collision:
+        contact, flag = '<contact contype="1" conaffinity="1" selfcollide="auto"/>', ""
+    else:
+        contact = '<contact contype="0" conaffinity="0" selfcollide="none"/>'
+        flag = '<flag contact="disable"/>'
+    elastic = "both" if s.bending_stiffness > 0 else "stretch"
+    # xyaxes: the grid's local x (cols points) is world +y, its local y (rows points) world +z.
+    return f"""
+<mujoco model="foldopt_cloth">
+  <option timestep="{_num(s.timestep_s)}" gravity="{_num(0, 0, -s.gravity)}"
+          integrator="discrete" solver="Newton">{flag}</option>
+  <worldbody>
+    <flexcomp name="cloth" type="grid" dim="2" dof="full" count="{cols} {rows} 1"
+              spacing="{_num(link_m, link_m, link_m)}" mass="{_num(s.mass_kg)}"
+              radius="{_num(s.collision_radius_m)}" pos="{_num(*centre)}" xyaxes="0 1 0 0 0 1">
+      {contact}
+      <edge equality="false"/>
+      <elasticity young="{_num(s.young_pa)}" poisson="{_num(s.poisson)}" elastic2d="{elastic}"
+                  thickness="{_num(s.thickness_m)}" damping="{_num(s.damping)}"/>
+    </flexcomp>
+  </worldbody>
+</mujoco>
+"""
+
+
+class _Cloth:
+    """Compiled MuJoCo cloth, its (i, j) -> qpos mapping and its two held corners."""
+
+    def __init__(
+        self, rows: int, cols: int, link_m: float, origin: np.ndarray, settings: PhysicsSettings
+    ) -> None:
+        import mujoco
+
+        self.mujoco = mujoco
+        self.rest = _rest_grid(rows, cols, link_m, origin)
+        xml = _model_xml(rows, cols, link_m, self.rest, settings)
+        try:
+            spec = mujoco.MjSpec.from_string(xml)
+            held = 0
+            for body in spec.worldbody.bodies:  # the flexcomp's vertex bodies
+                if any(
+                    np.allclose(body.pos, c, rtol=0, atol=1e-6 * link_m)
+                    for c in (self.rest[0, 0], self.rest[0, -1])
+                ):
+                    for joint in body.joints:
+                        joint.armature = _CORNER_ARMATURE
+                    held += 1
+            self.model = spec.compile()
+        except (ValueError, mujoco.FatalError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise PhysicsError(f"cannot build the MuJoCo cloth model: {first}") from exc
+        if held != 2:
+            raise PhysicsError(f"found {held} grasped-corner bodies in the flexcomp, not 2")
+        self.data = mujoco.MjData(self.model)
+        self._map_vertices(rows, cols, link_m)
+
+    def _map_vertices(self, rows: int, cols: int, link_m: float) -> None:
+        """Find each grid joint's vertex from its compiled position, and its slide qpos."""
+        m = self.model
+        base = m.body_pos[m.flex_vertbodyid]  # (nvert, 3), parent is the world
+        rel = base - self.rest[0, 0]
+        i = np.rint(-rel[:, 2] / link_m).astype(int)
+        j = np.rint(rel[:, 1] / link_m).astype(int)
+        index = np.full((rows, cols), -1)
+        if m.nflexvert == rows * cols and np.all((i >= 0) & (i < rows) & (j >= 0) & (j < cols)):
+            index[i, j] = np.arange(m.nflexvert)
+        if np.any(index < 0) or not np.allclose(
+            base[index], self.rest, rtol=0, atol=1e-9 + 1e-6 * link_m
+        ):
+            raise PhysicsError("flexcomp vertices do not match the expected rest grid")
+        qadr = np.empty((rows, cols, 3), dtype=int)
+        for (r, c), v in np.ndenumerate(index):
+            b = m.flex_vertbodyid[v]
+            jnt = m.body_jntadr[b] + np.arange(3)
+            if (
+                m.body_parentid[b] != 0
+                or m.body_jntnum[b] != 3
+                or not np.allclose(m.body_quat[b], [1, 0, 0, 0])
+                or np.any(m.jnt_type[jnt] != self.mujoco.mjtJoint.mjJNT_SLIDE)
+                or not np.allclose(m.jnt_axis[jnt], np.eye(3))
+            ):
+                raise PhysicsError("unexpected flexcomp body layout (need x, y, z slide joints)")
+            qadr[r, c] = m.jnt_qposadr[jnt]
+        if m.nq != m.nv or np.any(m.qpos0[qadr] != 0) or np.any(m.jnt_dofadr != m.jnt_qposadr):
+            raise PhysicsError("unexpected flexcomp qpos layout")
+        self.index = index  # (rows, cols) flex vertex ids
+        self.base = base[index]  # (rows, cols, 3) m
+        self.qadr = qadr  # (rows, cols, 3) qpos = dof adr
+        self.corner_adr = np.stack([qadr[0, 0], qadr[0, -1]])  # (2, 3)
+        self.corner_base = np.stack([self.base[0, 0], self.base[0, -1]])
+        free = np.ones((rows, cols), dtype=bool)
+        free[0, 0] = free[0, -1] = False
+        self.free_adr = qadr[free].ravel()
+        self.joint_mass = m.body_mass[m.flex_vertbodyid[index[free]]].repeat(3)
+
+    def positions(self) -> np.ndarray:
+        """(rows, cols, 3) joint positions (m) from qpos (valid right after a step)."""
+        return self.base + self.data.qpos[self.qadr]
+
+    def set_drag(self, rate: float) -> None:
+        """Set a drag of ``rate`` (1/s) times the joint mass on every free slide dof."""
+        self.model.dof_damping[self.free_adr] = rate * self.joint_mass
+
+    def unstable(self) -> bool:
+        """True if MuJoCo flagged a bad step (it then silently resets the state)."""
+        return self.data.warning[self.mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+
+    def advance(self, corner: np.ndarray, h: np.ndarray) -> None:
+        """Take steps ``h`` ((n,), s) with the corners on the path ``corner`` ((n+1, 2, 3), m)."""
+        mj, m, d = self.mujoco, self.model, self.data
+        q = corner - self.corner_base
+        v = np.diff(q, axis=0) / h[:, None, None]  # secant velocity of each step
+        adr = self.corner_adr
+        for s in range(h.size):
+            if m.opt.timestep != h[s]:
+                m.opt.timestep = h[s]
+            d.qpos[adr] = q[s]
+            d.qvel[adr] = v[s]
+            mj.mj_step(m, d)
+            d.qpos[adr] = q[s + 1]
+
+
+def _steps(t0: float, t1: float, h_max: float) -> np.ndarray:
+    """Equal steps (s) covering [t0, t1], none longer than h_max (up to 1e-9 relative slack)."""
+    n = max(1, math.ceil((t1 - t0) / h_max - 1e-9))
+    return np.full(n, (t1 - t0) / n)
+
+
+def simulate_cloth(
+    rows: int,
+    cols: int,
+    link_m: float,
+    hand_t: np.ndarray,
+    hand_pos: np.ndarray,
+    settings: PhysicsSettings = PhysicsSettings(),
+    horizon_s: float = 0.0,
+    sample_dt_s: float = 0.001,
+    progress: bool = False,
+) -> PhysicsRun:
+    """Simulate a hanging cloth whose two grasped corners follow a hand trajectory.
+
+    The cloth starts hanging straight down from hand 1's start position (grid convention in the
+    module docstring), settles for ``settings.settle_s`` with both corners held at the hands'
+    start positions, then its corners follow the linear interpolation of ``hand_pos`` exactly;
+    after ``hand_t[-1]`` they stay at the last position for ``horizon_s`` more seconds.
+
+    Args:
+        rows: Number of grid rows (>= 2); row 1 is the grasped edge.
+        cols: Number of grid columns (>= 2) along the grasped edge.
+        link_m: Grid spacing (m) of the unstretched cloth.
+        hand_t: (K,) strictly increasing sample times (s) of the hand trajectory, hand_t[0] = 0.
+        hand_pos: (K, 2, 3) positions (m) of the corners held by hand 1 (joint (1, 1)) and
+            hand 2 (joint (1, cols)). Hand 2 normally starts (cols - 1) link along +y from
+            hand 1; otherwise the cloth starts with its grasped edge stretched or compressed.
+        settings: Material and numerical settings.
+        horizon_s: Simulated time (s) after the end of the motion, hands at rest.
+        sample_dt_s: Output sample spacing (s). Samples are at 0, dt, 2 dt, ... and at the final
+            time ``hand_t[-1] + horizon_s``; each sample interval is split into equal steps no
+            longer than ``settings.timestep_s``.
+        progress: Show a tqdm progress bar over simulated time, if tqdm is importable.
+
+    Returns:
+        The sampled cloth and hand positions, with timing and provenance.
+
+    Raises:
+        PhysicsError: On invalid input, a model MuJoCo cannot build, or divergence (NaN, a step
+            MuJoCo flags as unstable, or a joint more than 10 m plus the cloth's size from the
+            midpoint of the hands).
+    """
+    start = time.perf_counter()
+    if not isinstance(settings, PhysicsSettings):
+        raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
+    hand_t, hand_pos = _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
+    import mujoco
+
+    link_m, sample_dt_s = float(link_m), float(sample_dt_s)
+    t_end = float(hand_t[-1]) + float(horizon_s)
+    t = np.arange(math.floor(t_end / sample_dt_s + 1e-9) + 1) * sample_dt_s
+    if t_end - t[-1] > 1e-9 * max(1.0, t_end):
+        t = np.append(t, t_end)
+
+    def hands_at(times: np.ndarray) -> np.ndarray:
+        out = np.empty((times.size, 2, 3))
+        for h in range(2):
+            for c in range(3):
+                out[:, h, c] = np.interp(times, hand_t, hand_pos[:, h, c])
+        return out
+
+    hands = hands_at(t)
+    cloth = _Cloth(rows, cols, link_m, hand_pos[0, 0], settings)
+    reach = _DIVERGE_M + (rows + cols) * link_m
+    out = np.empty((t.size, rows, cols, 3))
+
+    def sample(k: int, when: str) -> None:
+        x = cloth.positions()
+        far = np.linalg.norm(x - 0.5 * (hands[k, 0] + hands[k, 1]), axis=-1).max()
+        if cloth.unstable() or not np.isfinite(far) or far > reach:
+            raise PhysicsError(
+                f"MuJoCo cloth simulation diverged {when} t = {t[k]:.4f} s "
+                f"(try a smaller timestep_s)"
+            )
+        out[k] = x
+
+    bar = None
+
+    def advance_bar(seconds: float) -> None:
+        if bar is not None:
+            bar.update(max(0.0, min(seconds, bar.total - bar.n)))
+
+    if progress:
+        try:
+            from tqdm import tqdm
+        except ImportError:
+            pass
+        else:
+            bar = tqdm(total=round(settings.settle_s + t_end, 9), unit="sim s", desc="MuJoCo cloth")
+    try:
+        if settings.settle_s > 0:
+            h = _steps(0.0, settings.settle_s, settings.timestep_s)
+            cloth.set_drag(settings.settle_drag)
+            cloth.advance(np.repeat(hand_pos[:1], h.size + 1, axis=0), h)
+            cloth.set_drag(0.0)
+            advance_bar(settings.settle_s)
+        else:
+            cloth.data.qpos[cloth.corner_adr] = hand_pos[0] - cloth.corner_base
+        sample(0, "while settling, at")
+        for k in range(1, t.size):
+            h = _steps(t[k - 1], t[k], settings.timestep_s)
+            times = np.append(t[k - 1] + np.cumsum(np.append(0.0, h[:-1])), t[k])
+            cloth.advance(hands_at(times), h)
+            sample(k, "at")
+            advance_bar(t[k] - t[k - 1])
+    finally:
+        if bar is not None:
+            bar.close()
+    return PhysicsRun(
+        t=t,
+        cloth=out,
+        hands=hands,
+        wall_time_s=time.perf_counter() - start,
+        engine="mujoco",
+        version=mujoco.__version__,
+        settings=settings,
+    )

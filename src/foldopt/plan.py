@@ -1,0 +1,150 @@
+"""A :class:`Plan`: what a planner returns, and how it is judged against the target."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import FoldoptWarning
+from .problem import Problem
+from .simulate import Simulation, simulate
+from .trajectory import LimitReport, Trajectory, check_limits
+
+
+@dataclass(frozen=True)
+class ProfileError:
+    """The model's side-view profile at the stop against the target.
+
+    Attributes:
+        achieved: Hand 1's column at the stop, (N, 2) (m), x and z.
+        per_joint_m: Distance of each joint to its target point (m), (N,).
+        rms_m: Root mean square of ``per_joint_m`` (m).
+        max_m: Largest of ``per_joint_m`` (m).
+    """
+
+    achieved: np.ndarray
+    per_joint_m: np.ndarray
+    rms_m: float
+    max_m: float
+
+
+def profile_error(sim: Simulation, target: np.ndarray, column: int = 0) -> ProfileError:
+    """Compare hand ``column``'s (0 or -1) side view at the stop with ``target`` (N, 2)."""
+    achieved = sim.cloth[sim.stop_index, :, column][:, [0, 2]]
+    d = np.linalg.norm(achieved - target, axis=1)
+    return ProfileError(achieved, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned motion, judged on its final, retimed samples.
+
+    Attributes:
+        method: ``"paper"`` or ``"optimize"``.
+        status: The solver's status text (``"Solve_Succeeded"``, ``"algebraic"``...).
+        trajectory: The final joint trajectory at the sample rate, grasp points filled in.
+        simulation: The model's cloth over the final trajectory.
+        error: Hand 1's profile at the stop against the target.
+        error_hand2: Hand 2's column against the target (shifted by L).
+        limits: The final samples against the robot's limits.
+        lam: lambda used (s/m).
+        solve_time_s: Wall time of the planner proper (s).
+        retime_time_s: Wall time of the time-parameterisation (s).
+        iterations: Solver iterations (summed over rounds).
+        target: The target profile, (N, 2) (m).
+        info: Planner-specific details (rounds, chosen duration, gravity compensation ...),
+            JSON-ready.
+        solution: The optimiser's solution vector, to warm-start a re-solve (or None).
+    """
+
+    method: str
+    status: str
+    trajectory: Trajectory
+    simulation: Simulation
+    error: ProfileError
+    error_hand2: ProfileError
+    limits: LimitReport
+    lam: float
+    solve_time_s: float
+    retime_time_s: float
+    iterations: int
+    target: np.ndarray
+    info: dict = field(default_factory=dict)
+    solution: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def duration_s(self) -> float:
+        """T (s) of the final trajectory."""
+        return self.trajectory.duration_s
+
+    def summary(self) -> dict:
+        """The JSON-ready content of ``plan.json``."""
+        return {
+            "method": self.method,
+            "status": self.status,
+            "profile_rms_m": self.error.rms_m,
+            "profile_max_m": self.error.max_m,
+            "profile_rms_hand2_m": self.error_hand2.rms_m,
+            "duration_s": self.duration_s,
+            "lam": self.lam,
+            "limits_ok": self.limits.ok,
+            "max_speed_ratio": self.limits.max_speed_ratio,
+            "max_accel_ratio": self.limits.max_accel_ratio,
+            "worst_speed_joint": self.limits.worst_speed_joint,
+            "worst_accel_joint": self.limits.worst_accel_joint,
+            "solve_time_s": self.solve_time_s,
+            "retime_time_s": self.retime_time_s,
+            "iterations": self.iterations,
+            "samples": len(self.trajectory.t),
+            "sample_rate_hz": float(round(1.0 / np.median(np.diff(self.trajectory.t)), 6)),
+            "per_joint_error_m": self.error.per_joint_m,
+            **self.info,
+        }
+
+
+def finish_plan(
+    problem: Problem,
+    method: str,
+    status: str,
+    traj: Trajectory,
+    target,
+    solve_time_s: float,
+    retime_time_s: float,
+    iterations: int,
+    info: dict | None = None,
+    solution: np.ndarray | None = None,
+) -> Plan:
+    """Simulate the final trajectory, measure it, warn where the target is missed."""
+    traj = traj.with_grasp(problem.robot)
+    with warnings.catch_warnings():
+        # the limits are measured and reported in the plan; no need to warn twice
+        warnings.simplefilter("ignore", FoldoptWarning)
+        sim = simulate(problem, traj, where=f"{method} plan")
+    err = profile_error(sim, target, 0)
+    err2 = profile_error(sim, target, -1)  # hand 2's column: the same x-z target
+    worst = np.argsort(err.per_joint_m)[::-1][:3]
+    if err.max_m > 5e-3:
+        names = ", ".join(f"c_{i + 1} ({err.per_joint_m[i] * 1000:.1f} mm)" for i in worst)
+        warnings.warn(
+            f"{problem.name}: {method} reaches the target only in part; worst joints {names}",
+            FoldoptWarning,
+            stacklevel=2,
+        )
+    return Plan(
+        method=method,
+        status=status,
+        trajectory=traj,
+        simulation=sim,
+        error=err,
+        error_hand2=err2,
+        limits=check_limits(traj, problem.robot.limits),
+        lam=problem.cloth.lam_s_per_m,
+        solve_time_s=solve_time_s,
+        retime_time_s=retime_time_s,
+        iterations=iterations,
+        target=target,
+        info=info or {},
+        solution=solution,
+    )

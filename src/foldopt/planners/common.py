@@ -1,0 +1,118 @@
+"""Pieces both planners use: the reachable target, the start, the paper's grasp path."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..errors import FoldoptWarning, ProblemError, ReachError
+from ..problem import Problem
+
+#: Keep targets this far inside the wrist's reach: at wrist = +-pi/2 the side-view Jacobian
+#: loses rank (dz/dwrist = 0), the "singular points" the paper's conversion step avoids.
+REACH_MARGIN = 0.995
+
+
+def reachable_box(problem: Problem, hand: int = 1) -> tuple[float, float, float, float]:
+    """Side-view reach of a hand: (z_lo, z_hi) of the wrist and the slider range (lo, hi)."""
+    robot = problem.robot
+    origins, _, _ = robot._side_geometry
+    a = origins[hand - 1]
+    rho = robot.hand_length_m(hand)
+    return a[2] - REACH_MARGIN * rho, a[2] + REACH_MARGIN * rho, a[0], rho
+
+
+def to_reachable(problem: Problem, profile: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """The paper's conversion step (Section IV-E): move each point into the robot's reach.
+
+    A point out of reach is moved to the nearest reachable point of the side view (z clipped
+    into the wrist's reach, then x into the slider's range for that wrist angle). Returns the
+    converted profile and the 0-based indices of the points moved.
+
+    Raises:
+        ReachError: The grasp point at the stop (c_1) is out of reach: the hands must hold it.
+    """
+    robot = problem.robot
+    z_lo, z_hi, ax, rho = reachable_box(problem)
+    out = profile.copy()
+    moved = []
+    for i, (x, z) in enumerate(profile):
+        zc = float(np.clip(z, z_lo, z_hi))
+        phi = np.arcsin((zc - 0.5 * (z_lo + z_hi)) / rho)
+        reach = rho * np.cos(phi)
+        lo, hi = robot.limits.lower[0], robot.limits.upper[0]
+        xc = float(np.clip(x, lo + ax + reach, hi + ax + reach))
+        if abs(xc - x) > 1e-12 or abs(zc - z) > 1e-12:
+            if i == 0:
+                raise ReachError(
+                    f"{problem.name}: the target's grasp point c_1 = ({x:.3f}, "
+                    f"{z:.3f}) m is out of the robot's reach"
+                )
+            moved.append(i)
+        out[i] = (xc, zc)
+    if len(moved) == len(profile) - 1:
+        raise ReachError(f"{problem.name}: no point of the target but c_1 is within reach")
+    if moved:
+        warnings.warn(
+            f"{problem.name}: target joints {', '.join(f'c_{i + 1}' for i in moved)} "
+            "are out of reach; moved to the nearest reachable points",
+            FoldoptWarning,
+            stacklevel=2,
+        )
+    return out, moved
+
+
+def target_of(problem: Problem) -> np.ndarray:
+    """The problem's link-corrected target, or a :class:`ProblemError` if it has none."""
+    if problem.target is None:
+        raise ProblemError(f"{problem.name}: no [target]: planning needs a target profile")
+    if problem.robot.hand_spacing_m <= 0:
+        raise ProblemError(f"{problem.name}: hand spacing must be positive")
+    return problem.target
+
+
+def start_grasp(problem: Problem, profile: np.ndarray) -> np.ndarray:
+    """Grasp point (x, z) at t = 0: ``[start] grasp``, or the target's free end (Eq. 7)."""
+    if problem.start_grasp is not None:
+        return np.array(problem.start_grasp, float)
+    return profile[-1].copy()
+
+
+def joints_alike(problem: Problem, x: float, z: float) -> np.ndarray:
+    """The 4 joint values that put both grasp points at (x, z) in side view."""
+    s1, w1 = problem.robot.inverse_side_view(x, z, 1)
+    s2, w2 = problem.robot.inverse_side_view(x, z, 2)
+    return np.array([s1, w1, s2, w2])
+
+
+def arc_length_points(profile: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points at arc lengths ``s`` (m) along the polyline ``profile`` (from its first point)."""
+    seg = np.linalg.norm(np.diff(profile, axis=0), axis=1)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    s = np.clip(s, 0.0, cum[-1])
+    return np.column_stack([np.interp(s, cum, profile[:, k]) for k in range(2)])
+
+
+def paper_grasp_path(problem: Problem, profile: np.ndarray, T: float, t: np.ndarray) -> np.ndarray:
+    """The paper's grasp path (Section IV-E, Eq. 7) at times ``t``: (len(t), 2) (m).
+
+    From c_N at t = 0 to c_1 at t = T at constant speed along the profile, raised by the
+    gravity compensation ``kappa g (T - t)^2 / 2`` (the drop the model's ``sag`` term gives a
+    raw point the hand left ``T - t`` before the stop), so that in the model the raw point of
+    joint i lands on its target exactly when ``lambda = T / ((N - 1) l)``.
+    """
+    cloth = problem.cloth
+    length = float(np.sum(np.linalg.norm(np.diff(profile, axis=0), axis=1)))
+    s = length * (1.0 - np.clip(t, 0.0, T) / T)
+    pts = arc_length_points(profile, s)
+    pts[:, 1] += cloth.sag * 0.5 * cloth.gravity * (T - np.clip(t, 0.0, T)) ** 2
+    return pts
+
+
+def check_start(problem: Problem, start: np.ndarray) -> np.ndarray:
+    """Joint values at the start grasp point, or a :class:`ReachError` naming it."""
+    try:
+        return joints_alike(problem, *start)
+    except ReachError as exc:
+        raise ReachError(f"{problem.name}: start grasp point: {exc}") from None

@@ -1,0 +1,462 @@
+"""The optimiser: a CasADi NLP over the joint trajectories, solved by IPOPT, retimed by toppra.
+
+Decision variables, on ``K`` knots ``t_k = k h`` (``h = T / (K - 1)``), per joint ``j``
+(2 joints with both hands alike, 4 with ``hands = "separate"``): positions ``Q_jk``, speeds
+``V_jk`` and a piecewise-constant acceleration ``A_jk``, tied by exact double-integrator steps
+
+.. math:: Q_{k+1} = Q_k + h V_k + \\tfrac{h^2}{2} A_k, \\qquad V_{k+1} = V_k + h A_k,
+
+so the trajectory between knots is exactly quadratic: ``|V| <= v_max`` at the knots bounds the
+speed everywhere and ``|A| <= a_max`` the acceleration. Start: ``Q_0`` at the start grasp point
+(inverse kinematics), ``V_0 = V_{K-1} = 0`` (rest at both ends).
+
+Objective (profile error in mm^2, the scaling that makes IPOPT converge, per the model notes):
+
+.. math:: \\sum_{i=1}^{N} 10^6 \\| P c_{i}(T) - p_i \\|^2
+    + w \\sum_{k,j} \\left(\\frac{A_{j,k+1} - A_{jk}}{a_{\\max,j}}\\right)^2,
+
+where ``c_i(T)`` is the model's hand-column joint at the stop (Eq. 3-6 with the exact
+piecewise-quadratic hand trajectory evaluated at ``T - d_i``, through the robot's symbolic
+kinematics and the model's own column correction), ``P`` the side-view projection and ``p`` the
+target. Gradients and the exact Hessian come from CasADi.
+
+A free duration is chosen by a bounded golden-section search over T (each T a warm-started
+NLP), since the knot grid moves with T.
+
+Reconciliation with toppra (:mod:`foldopt.retime`): the planned trajectory is retimed under the
+limits with its own clock as a speed cap; if toppra has to slow it anywhere (retimed duration
+longer than planned by more than a tenth of a sample), the limits the NLP sees are scaled by
+``T / T_retimed`` and it is re-solved, up to ``retime_rounds`` rounds. Each round only tightens
+the limits, so the loop ends; the rounds and the mismatch are reported in ``plan.json``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from ..errors import SolverError
+from ..plan import Plan, finish_plan
+from ..problem import Problem
+from ..retime import PiecewiseQuadraticPath, retime
+from ..trajectory import Trajectory
+from .common import (
+    check_start,
+    joints_alike,
+    paper_grasp_path,
+    start_grasp,
+    target_of,
+    to_reachable,
+)
+
+#: Limits the NLP sees are this fraction of the robot's: room for IPOPT's tolerance.
+LIMIT_MARGIN = 0.999
+#: Stage 1 keeps each raw point at least this many links ahead of its predecessor's target.
+AHEAD = 0.25
+#: Stage 2 (the profile error itself) runs when stage 1 leaves more than this RMS (mm).
+POLISH_ABOVE_MM = 0.05
+
+
+@dataclass
+class _NLP:
+    """A built NLP for one (problem, T): solver, sizes and index layout."""
+
+    lines: ca.Function  # stage 1: teacher-forced line residuals, raw points ahead
+    polish: ca.Function  # stage 2: the model's profile error itself
+    profile_error: ca.Function  # (x, target) -> per-coordinate profile error (mm)
+    n_dyn: int
+    n_ahead: int
+    K: int
+    J: int
+    T: float
+    joints: list  # robot joint index of each NLP joint (both hands alike: 0, 1)
+    vnom: np.ndarray  # speed scaling of the V variables, (J,)
+    anom: np.ndarray  # acceleration scaling of the A variables, (J,)
+
+    def unpack(self, x: np.ndarray):
+        """Solution vector -> Q (K, J), V (K, J), A (K - 1, J) in joint units."""
+        K, J = self.K, self.J
+        x = np.asarray(x).ravel()
+        Q = x[: J * K].reshape(K, J)
+        V = x[J * K : 2 * J * K].reshape(K, J) * self.vnom
+        A = x[2 * J * K :].reshape(K - 1, J) * self.anom
+        return Q, V, A
+
+    def pack(self, Q, V, A) -> np.ndarray:
+        """Q, V, A in joint units -> solution vector."""
+        return np.r_[Q.ravel(), (V / self.vnom).ravel(), (A / self.anom).ravel()]
+
+
+def _hand_joints(problem: Problem) -> tuple[int, list[int]]:
+    separate = problem.solver["hands"] == "separate"
+    return (4, [0, 1, 2, 3]) if separate else (2, [0, 1])
+
+
+def _build(problem: Problem, T: float) -> _NLP:
+    """Build (or fetch from the problem's cache) the NLP for duration ``T``."""
+    sv = problem.solver
+    K = int(sv["knots"])
+    J, joints = _hand_joints(problem)
+    key = (
+        "nlp",
+        round(T, 12),
+        K,
+        J,
+        sv["smoothness"],
+        sv["eps"],
+        sv["tol"],
+        sv["max_iter"],
+        sv["verbose"],
+    )
+    if key in problem.cache:
+        return problem.cache[key]
+    cloth = replace(problem.cloth, eps_m=float(sv["eps"]), _cache={})
+    N, lam, link = cloth.rows, cloth.lam_s_per_m, cloth.link_m
+    h = T / (K - 1)
+    # variables scaled by the nominal limits: speeds and accelerations of order 1
+    vnom = ca.DM(problem.robot.limits.velocity[joints])
+    anom = ca.DM(problem.robot.limits.acceleration[joints])
+    Q = ca.SX.sym("Q", J, K)
+    Vs = ca.SX.sym("V", J, K)
+    As = ca.SX.sym("A", J, K - 1)
+    V = Vs * ca.repmat(vnom, 1, K)
+    A = As * ca.repmat(anom, 1, K - 1)
+    target = ca.SX.sym("target", 2, N)
+    fk = problem.robot.fk_function
+    column = cloth.column_correction_function()
+
+    def joints_at(t: float):
+        if t <= 0:
+            return Q[:, 0]
+        k = min(int(t / h), K - 2)
+        tau = t - k * h
+        return Q[:, k] + V[:, k] * tau + 0.5 * A[:, k] * tau**2
+
+    def grasp(q):
+        full = ca.vertcat(q, q) if J == 2 else q
+        return fk(full)
+
+    hands = (0,) if J == 2 else (0, 1)
+    r0 = grasp(Q[:, 0])
+    raw = {k: [] for k in hands}
+    for i in range(N):
+        d = lam * link * i
+        t = T - d
+        r = grasp(joints_at(max(t, 0.0)))
+        for k in hands:
+            p = r[:, k]
+            if t < 0:  # history: the joint still climbs its hanging column (Eq. 3, notes)
+                p = r0[:, k] - ca.DM([0, 0, (-t) / lam])
+            if cloth.sag:
+                p = p - ca.DM([0, 0, cloth.sag * 0.5 * cloth.gravity * min(T, d) ** 2])
+            raw[k].append(p)
+    smooth = math.sqrt(sv["smoothness"]) * ca.vec(As[:, 1:] - As[:, :-1])
+    profile_res, line_res, ahead = [], [], []
+    for k in hands:
+        R = ca.horzcat(*raw[k])
+        c = column(R)
+        profile_res.append(1e3 * ca.vec(ca.vertcat(c[0, :], c[2, :]) - target))  # mm
+        # teacher-forced residuals: raw point i on the target's link line i (module docstring)
+        line_res.append(1e3 * (R[[0, 2], 0] - target[:, 0]))
+        for i in range(1, N):
+            u = target[:, i] - target[:, i - 1]
+            u = u / ca.norm_2(u)
+            w = R[[0, 2], i] - target[:, i - 1]
+            line_res.append(1e3 * (w[0] * u[1] - w[1] * u[0]))
+            ahead.append(ca.dot(w, u) / link)
+    dynamics = ca.vertcat(
+        ca.vec(Q[:, 1:] - Q[:, :-1] - h * V[:, :-1] - 0.5 * h * h * A),
+        ca.vec(V[:, 1:] - V[:, :-1] - h * A),
+    )
+    x = ca.vertcat(ca.vec(Q), ca.vec(Vs), ca.vec(As))  # knot-major, as unpack reads it
+    p = ca.vec(target)
+    opts = {
+        "ipopt.print_level": 5 if sv["verbose"] else 0,
+        "print_time": bool(sv["verbose"]),
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": int(sv["max_iter"]),
+        "ipopt.tol": float(sv["tol"]),
+        "ipopt.acceptable_tol": 1e-6,
+    }
+
+    def least_squares(name: str, res: ca.SX, g: ca.SX) -> ca.Function:
+        # Gauss-Newton Hessian 2 J^T J of the least-squares objective (the constraints are
+        # linear or, for `ahead`, left out of the Hessian), plus a Levenberg term 1e-6 I since
+        # J^T J alone is singular (tens of residuals, hundreds of knot values). The exact
+        # Hessian is indefinite where the link correction bends sharply and IPOPT crawls.
+        lam_f = ca.SX.sym("lam_f")
+        lam_g = ca.SX.sym("lam_g", g.shape[0])
+        Jr = ca.jacobian(res, x)
+        hess = ca.triu(lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0])))
+        o = dict(opts)
+        o["hess_lag"] = ca.Function(
+            f"{name}_hess_l",
+            [x, p, lam_f, lam_g],
+            [hess],
+            ["x", "p", "lam_f", "lam_g"],
+            ["triu_hess_gamma_x_x"],
+        )
+        return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
+
+    lines = least_squares(
+        "foldopt_lines", ca.vertcat(*line_res, smooth), ca.vertcat(dynamics, *ahead)
+    )
+    polish = least_squares("foldopt_profile", ca.vertcat(*profile_res, smooth), dynamics)
+    profile_error = ca.Function("profile_error", [x, p], [ca.vertcat(*profile_res)])
+    nlp = _NLP(
+        lines=lines,
+        polish=polish,
+        profile_error=profile_error,
+        n_dyn=dynamics.shape[0],
+        n_ahead=len(ahead),
+        K=K,
+        J=J,
+        T=T,
+        joints=joints,
+        vnom=np.asarray(vnom).ravel(),
+        anom=np.asarray(anom).ravel(),
+    )
+    problem.cache[key] = nlp
+    return nlp
+
+
+def _initial_guess(problem: Problem, nlp: _NLP, profile: np.ndarray, q0: np.ndarray):
+    """The paper method's trajectory at the knots (the notes: never start from a constant)."""
+    t = np.linspace(0.0, nlp.T, nlp.K)
+    path = paper_grasp_path(problem, profile, nlp.T, t)
+    path[0] = problem.robot.grasp_points(q0)[0][[0, 2]]
+    q = np.array([joints_alike(problem, x, z) for x, z in path])[:, nlp.joints]
+    V = np.gradient(q, t, axis=0)
+    V[0] = V[-1] = 0
+    A = np.diff(V, axis=0) / np.diff(t)[:, None]
+    return nlp.pack(q, V, A)
+
+
+@dataclass
+class _Solved:
+    x: np.ndarray
+    f: float
+    status: str
+    success: bool
+    iterations: int
+    time_s: float
+    stages: list
+
+
+def _solve_nlp(
+    problem: Problem, nlp: _NLP, target: np.ndarray, q0: np.ndarray, x0: np.ndarray, scale: float
+) -> _Solved:
+    lim = problem.robot.limits
+    js = nlp.joints
+    K = nlp.K
+    vmax = lim.velocity[js] * scale * LIMIT_MARGIN
+    amax = lim.acceleration[js] * scale * LIMIT_MARGIN
+    lbQ = np.tile(lim.lower[js], (K, 1))
+    ubQ = np.tile(lim.upper[js], (K, 1))
+    lbQ[0] = ubQ[0] = q0[js]
+    lbV, ubV = np.tile(-vmax, (K, 1)), np.tile(vmax, (K, 1))
+    lbV[0] = ubV[0] = lbV[-1] = ubV[-1] = 0.0
+    lbA, ubA = np.tile(-amax, (K - 1, 1)), np.tile(amax, (K - 1, 1))
+    lbx, ubx = nlp.pack(lbQ, lbV, lbA), nlp.pack(ubQ, ubV, ubA)
+    t0 = time.perf_counter()
+    p = target.ravel()  # column-major (x_1, z_1, x_2, ...), as the NLP's target parameter
+    zeros = np.zeros(nlp.n_dyn)
+    sol = nlp.lines(
+        x0=np.clip(x0, lbx, ubx),
+        p=p,
+        lbx=lbx,
+        ubx=ubx,
+        lbg=np.r_[zeros, np.full(nlp.n_ahead, AHEAD)],
+        ubg=np.r_[zeros, np.full(nlp.n_ahead, np.inf)],
+    )
+    stats = nlp.lines.stats()
+    x = np.asarray(sol["x"]).ravel()
+    status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
+    err = np.asarray(nlp.profile_error(x, p)).ravel()
+    stages = [("lines", status, int(iterations), float(np.sqrt(np.mean(err**2))))]
+    if success and np.sqrt(np.mean(err**2)) > POLISH_ABOVE_MM:
+        sol2 = nlp.polish(x0=x, p=p, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
+        stats2 = nlp.polish.stats()
+        x2 = np.asarray(sol2["x"]).ravel()
+        err2 = np.asarray(nlp.profile_error(x2, p)).ravel()
+        iterations += stats2["iter_count"]
+        stages.append(
+            (
+                "profile",
+                stats2["return_status"],
+                int(stats2["iter_count"]),
+                float(np.sqrt(np.mean(err2**2))),
+            )
+        )
+        if stats2["success"] and err2 @ err2 < err @ err:
+            x, err, status = x2, err2, stats2["return_status"]
+    return _Solved(
+        x=x,
+        f=float(err @ err),
+        status=str(status),
+        success=bool(success),
+        iterations=int(iterations),
+        time_s=time.perf_counter() - t0,
+        stages=stages,
+    )
+
+
+def _full_joints(nlp: _NLP, q: np.ndarray) -> np.ndarray:
+    """NLP joints (K, J) -> robot joints (K, 4) (both hands alike: copied)."""
+    return np.hstack([q, q]) if nlp.J == 2 else q
+
+
+def _choose_duration(problem: Problem, solved_cb) -> float:
+    """T for a free duration: a grid over [min, max], then golden-section refinement.
+
+    Each T is scored by the model's profile error (sum of squares, mm^2) of its NLP optimum,
+    on the sample grid. Where several T reach the target equally well (within 1e-3 mm^2, or
+    1 % of the best), the shortest wins: the model notes measure a faster motion closer to
+    physics (gravity matters less).
+    """
+    m = problem.motion
+    rate = m.sample_rate_hz
+    lo, hi = m.min_s, m.max_s
+    scores: dict[float, float] = {}
+
+    def f(T: float) -> float:
+        T = round(T * rate) / rate
+        if T not in scores:
+            scores[T] = solved_cb(T).f
+        return scores[T]
+
+    grid = np.linspace(lo, hi, 6)
+    values = [f(T) for T in grid]
+    k = int(np.argmin(values))
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    phi = (math.sqrt(5) - 1) / 2
+    c, d = b - phi * (b - a), a + phi * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > 2.0 / rate:
+        if fc <= fd:
+            b, d, fd = d, c, fc
+            c = b - phi * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + phi * (b - a)
+            fd = f(d)
+    best = min(scores.values())
+    good = [T for T, v in scores.items() if v <= best + max(1e-3, 0.01 * best)]
+    return min(good)
+
+
+def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Plan:
+    """Plan with the optimiser (module docstring).
+
+    Args:
+        problem: The problem; its ``[solver]`` section sets knots, weights and tolerances.
+        warm_start: A previous plan's ``solution`` for the same structure (a re-solve after a
+            small change of the target starts from it).
+
+    Raises:
+        SolverError: IPOPT fails, or toppra cannot retime the result.
+        ReachError: The start or the target's grasp point is out of reach.
+    """
+    t_start = time.perf_counter()
+    target = target_of(problem)
+    profile, moved = to_reachable(problem, target)
+    start = start_grasp(problem, profile)
+    q0 = check_start(problem, start)
+    solve_time = 0.0
+    iterations = 0
+    guesses: dict[float, np.ndarray] = {}
+
+    def solve_at(T: float, scale: float = 1.0) -> _Solved:
+        nonlocal solve_time, iterations
+        nlp = _build(problem, T)
+        if warm_start is not None and len(warm_start) == 3 * nlp.J * nlp.K - nlp.J:
+            x0 = warm_start
+        else:
+            x0 = guesses.get(T)
+            if x0 is None:
+                x0 = _initial_guess(problem, nlp, profile, q0)
+        s = _solve_nlp(problem, nlp, profile, q0, x0, scale)
+        solve_time += s.time_s
+        iterations += s.iterations
+        if not s.success:
+            raise SolverError(
+                f"{problem.name}: IPOPT failed at T = {T:.3f} s: {s.status} "
+                f"after {s.iterations} iterations (limits too tight for the "
+                "target, or try more [solver] max_iter)"
+            )
+        guesses[T] = s.x
+        return s
+
+    if problem.motion.free:
+        T = _choose_duration(problem, solve_at)
+    else:
+        T = (
+            round(problem.motion.duration_s * problem.motion.sample_rate_hz)
+            / problem.motion.sample_rate_hz
+        )
+    lim = problem.robot.limits
+    rate = problem.motion.sample_rate_hz
+    scale = 1.0
+    rounds = []
+    retime_time = 0.0
+    for _round in range(int(problem.solver["retime_rounds"])):
+        sol = solve_at(T, scale)
+        nlp = _build(problem, T)
+        Q, V, A = nlp.unpack(sol.x)
+        knots = np.linspace(0.0, T, nlp.K)
+        path = PiecewiseQuadraticPath(
+            knots, _full_joints(nlp, Q), _full_joints(nlp, V), _full_joints(nlp, A)
+        )
+        rt = retime(path, lim.velocity, lim.acceleration, rate)
+        retime_time += rt.time_s
+        mismatch = rt.duration_s - T
+        rounds.append(
+            {
+                "limit_scale": scale,
+                "planned_s": T,
+                "retimed_s": rt.duration_s,
+                "min_path_speed": rt.min_path_speed,
+                "ipopt_status": sol.status,
+                "iterations": sol.iterations,
+                "stages": [
+                    {"objective": n, "status": st, "iterations": it, "model_rms_mm": e}
+                    for n, st, it, e in sol.stages
+                ],
+            }
+        )
+        if mismatch <= 0.1 / rate:
+            break
+        scale *= T / rt.duration_s
+    else:
+        raise SolverError(
+            f"{problem.name}: retiming did not reconcile with the plan in "
+            f"{len(rounds)} rounds (retimed {rt.duration_s:.4f} s vs {T:.4f} s)"
+        )
+    traj = Trajectory(rt.t, rt.q)
+    total = time.perf_counter() - t_start
+    info = {
+        "rounds": rounds,
+        "moved_target_joints": [i + 1 for i in moved],
+        "hands": problem.solver["hands"],
+        "knots": int(problem.solver["knots"]),
+        "duration_free": problem.motion.free,
+        "nlp_objective": sol.f,
+        "wall_time_s": total,
+    }
+    return finish_plan(
+        problem,
+        "optimize",
+        sol.status,
+        traj,
+        target,
+        solve_time,
+        retime_time,
+        iterations,
+        info=info,
+        solution=sol.x,
+    )

@@ -1,0 +1,73 @@
+"""The paper's own inverse (Section IV-E): profile -> grasp path -> inverse kinematics.
+
+1. The target is corrected to the link length (Eq. 4-6; done when the problem is loaded).
+2. It is converted into the robot's reachable set (:func:`~.common.to_reachable`).
+3. The grasp point moves along it from c_N at t = 0 to c_1 at t = T at constant speed
+   ("linearly", Eq. 7), with foldopt's gravity compensation (:func:`~.common.paper_grasp_path`).
+4. Inverse kinematics gives slider and wrist at every sample; both hands alike.
+
+Limits are only checked, never enforced: constant speed from rest is a velocity step, which a
+1 kHz trajectory sees as a large acceleration at the start and at the stop.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import ProblemError
+from ..plan import Plan, finish_plan
+from ..problem import Problem
+from ..trajectory import Trajectory
+from .common import check_start, joints_alike, paper_grasp_path, target_of, to_reachable
+
+
+def paper_duration(problem: Problem) -> float:
+    """T (s): the fixed duration, or for a free one Eq. 7's ``lambda (N - 1) l`` clipped."""
+    m = problem.motion
+    if not m.free:
+        return float(m.duration_s)
+    T = problem.cloth.lam_s_per_m * (problem.cloth.rows - 1) * problem.cloth.link_m
+    return float(np.clip(T, m.min_s, m.max_s))
+
+
+def sample_times(T: float, rate_hz: float) -> np.ndarray:
+    """Uniform samples from 0 to T at ``rate_hz`` (T rounded to the sample grid)."""
+    count = int(round(T * rate_hz))
+    return np.arange(count + 1) / rate_hz
+
+
+def plan_paper(problem: Problem) -> Plan:
+    """Plan with the paper's method (module docstring). Both hands alike."""
+    t0 = time.perf_counter()
+    target = target_of(problem)
+    profile, moved = to_reachable(problem, target)
+    if (
+        problem.start_grasp is not None
+        and np.linalg.norm(np.subtract(problem.start_grasp, profile[-1])) > 1e-9
+    ):
+        raise ProblemError(
+            f"{problem.name}: the paper method starts at the target's free end "
+            '(Eq. 7); drop [start] grasp or use method = "optimize"'
+        )
+    check_start(problem, profile[-1])
+    T = paper_duration(problem)
+    t = sample_times(T, problem.motion.sample_rate_hz)
+    path = paper_grasp_path(problem, profile, t[-1], t)
+    q = np.array([joints_alike(problem, x, z) for x, z in path])
+    solve = time.perf_counter() - t0
+    return finish_plan(
+        problem,
+        "paper",
+        "algebraic",
+        Trajectory(t, q),
+        target,
+        solve,
+        0.0,
+        0,
+        info={
+            "moved_target_joints": [i + 1 for i in moved],
+            "gravity_compensation": problem.cloth.sag,
+        },
+    )
