@@ -15,8 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: install
-	$(VENV)/bin/foldopt simulate problems/forward_example.toml \
-		--trajectory problems/forward_example_trajectory.csv -o out/forward_example
+	$(VENV)/bin/foldopt solve problems/paper_fold.toml -o out/paper_fold
 
 test: install
 	$(VENV)/bin/ruff check src tests

@@ -66,7 +66,12 @@ def test_limit_ratios_are_measured_on_the_samples():
     t = np.linspace(0, 1, 1001)
     q = np.zeros((1001, 4))
     q[:, 0] = 0.3 * t  # 0.3 m/s on a 2 m/s slider
-    rep = check_limits(Trajectory(t, q), p.robot.limits)
+    rep = check_limits(Trajectory(t, q), p.robot.limits, at_rest=False)
     assert rep.max_speed_ratio == pytest.approx(0.15)
     assert rep.max_accel_ratio == pytest.approx(0.0, abs=1e-6)
     assert rep.ok
+    # held at rest before and after: the speed jumps by 0.3 m/s within one 1 ms sample, 300
+    # m/s^2 on a 50 m/s^2 slider
+    rep = check_limits(Trajectory(t, q), p.robot.limits)
+    assert rep.max_accel_ratio == pytest.approx(0.3 / 0.001 / 50, rel=1e-6)
+    assert not rep.ok and rep.worst_accel_joint == "slider_1"

@@ -66,10 +66,53 @@ def _forward(results: dict) -> None:
     results["forward_casadi_over_numpy"] = results["forward_casadi_s"] / results["forward_s"]
 
 
+def _paper_fold_text(shift_m: float = 0.0) -> str:
+    path = Path(__file__).resolve().parents[2] / "problems" / "paper_fold.toml"
+    text = path.read_text()
+    return text.replace("center = [0.0, -0.12]", f"center = [0.0, {-0.12 + shift_m}]")
+
+
+@bench("solve")
+def _solve(results: dict) -> None:
+    import warnings
+
+    from . import planners
+    from .errors import FoldoptWarning
+    from .planners import optimize
+    from .problem import problem_from_string
+
+    warnings.simplefilter("ignore", FoldoptWarning)
+    t0 = time.perf_counter()
+    plan = planners.solve(problem_from_string(_paper_fold_text()))
+    results["solve_first_call_s"] = time.perf_counter() - t0
+
+    def cold():
+        optimize._NLP_CACHE.clear()
+        return planners.solve(problem_from_string(_paper_fold_text()))
+
+    results["solve_cold_s"] = median_time(cold, repeat=5, warmup=0)
+    moved = problem_from_string(_paper_fold_text(shift_m=0.002))
+    plan = planners.solve(problem_from_string(_paper_fold_text()))
+    results["solve_warm_s"] = median_time(
+        lambda: optimize.plan_optimize(moved, warm_start=plan.solution), repeat=5, warmup=0
+    )
+    warm = optimize.plan_optimize(moved, warm_start=plan.solution)
+    results["solve_cold_profile_rms_m"] = plan.error.rms_m
+    results["solve_warm_profile_rms_m"] = warm.error.rms_m
+    results["solve_warm_over_cold"] = results["solve_warm_s"] / results["solve_cold_s"]
+
+
 DESCRIPTIONS = {
     "forward_s": "model, 20 x 20 cloth at all 401 samples of a 0.4 s motion (numpy fast path)",
     "forward_casadi_s": "the same through the symbolic CasADi Function, mapped",
     "forward_casadi_over_numpy": "ratio of the two, same run",
+    "solve_first_call_s": "paper_fold planned in a fresh process: imports (toppra, matplotlib) "
+    "+ NLP build + solve + retime",
+    "solve_cold_s": "paper_fold planned from a new problem, NLP built anew (imports warm)",
+    "solve_warm_s": "re-solve after a 2 mm change of the target, NLP reused, warm start",
+    "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
+    "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",
+    "solve_warm_over_cold": "ratio, same run",
 }
 
 
@@ -90,8 +133,8 @@ def main(argv=None) -> int:
     for name in args.only or BENCHES:
         BENCHES[name](results)
     for key, value in results.items():
-        unit = "" if "_over_" in key else " s"
-        print(f"{key:28s} {value:10.4f}{unit}   {DESCRIPTIONS.get(key, '')}")
+        unit = "" if "_over_" in key else (" m" if key.endswith("_m") else " s")
+        print(f"{key:28s} {value:10.4g}{unit}   {DESCRIPTIONS.get(key, '')}")
     write_json(out, results)
     print(f"wrote {out}")
     return 0

@@ -124,6 +124,13 @@ def finish_plan(
         sim = simulate(problem, traj, where=f"{method} plan")
     err = profile_error(sim, target, 0)
     err2 = profile_error(sim, target, -1)  # hand 2's column: the same x-z target
+    if status not in ("Solve_Succeeded", "algebraic"):
+        warnings.warn(
+            f"{problem.name}: {method} did not converge ({status}); the plan is the "
+            "last feasible iterate, measured as it is",
+            FoldoptWarning,
+            stacklevel=2,
+        )
     worst = np.argsort(err.per_joint_m)[::-1][:3]
     if err.max_m > 5e-3:
         names = ", ".join(f"c_{i + 1} ({err.per_joint_m[i] * 1000:.1f} mm)" for i in worst)

@@ -36,8 +36,9 @@ def resample_to_links(
 
     Walks the polyline from its first point; each next joint is where the polyline first
     crosses the circle of radius ``l`` about the previous joint (so it lies on the curve and the
-    chord is the link, Eq. 4-6). A polyline too short for the cloth is extended straight along
-    its last segment, with a :class:`FoldoptWarning`; a longer one is cut, with one too.
+    chord is the link, Eq. 4-6). A polyline more than 0.5 % too short for the cloth is extended
+    straight along its last segment, with a :class:`FoldoptWarning`; one more than 0.5 % too
+    long is cut, with one too (within 0.5 % the cut or extension is silent).
 
     Raises:
         ProblemError: Fewer than two distinct points, or non-finite ones.
@@ -51,7 +52,7 @@ def resample_to_links(
         raise ProblemError(f"{where}: profile needs at least two distinct points")
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
     need = (count - 1) * link_m
-    if length < need * (1 - 1e-6):
+    if length < need * (1 - 5e-3):
         warnings.warn(
             f"{where}: profile is {length:.4f} m long, shorter than the cloth's "
             f"{need:.4f} m; extended straight beyond its end",
@@ -60,7 +61,7 @@ def resample_to_links(
         )
         d = pts[-1] - pts[-2]
         pts = np.vstack([pts, pts[-1] + d / np.linalg.norm(d) * (need - length + 2 * link_m)])
-    elif length > need * (1 + 1e-3) + 1e-9:
+    elif length > need * (1 + 5e-3):
         warnings.warn(
             f"{where}: profile is {length:.4f} m long, longer than the cloth's "
             f"{need:.4f} m; the cloth covers its first {need:.4f} m",

@@ -104,6 +104,17 @@ class Retimed:
     time_s: float
 
 
+def _toppra():
+    """toppra, imported on first use (it imports pyplot at module level: Agg first)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import toppra
+
+    toppra.setup_logging("CRITICAL")
+    return toppra
+
+
 def retime(
     path: PiecewiseQuadraticPath, velocity: np.ndarray, acceleration: np.ndarray, rate_hz: float
 ) -> Retimed:
@@ -118,19 +129,47 @@ def retime(
     Raises:
         SolverError: toppra finds no feasible parameterisation.
     """
-    import matplotlib
+    t0 = time.perf_counter()
+    vpath = PiecewiseQuadraticPath(path.knots, path.Q, path.V, path.A, virtual=True)
+    sd_start = 1.0 if np.allclose(path.V[0], 0) else 0.0
+    sd_end = 1.0 if np.allclose(path.V[-1], 0) else 0.0
+    grid = np.unique(np.r_[path.knots, 0.5 * (path.knots[1:] + path.knots[:-1])])
+    return _run(vpath, grid, velocity, acceleration, rate_hz, sd_start, sd_end, t0)
 
-    matplotlib.use("Agg")  # toppra imports pyplot at module level
-    import toppra
+
+def retime_samples(
+    t: np.ndarray,
+    q: np.ndarray,
+    velocity: np.ndarray,
+    acceleration: np.ndarray,
+    rate_hz: float,
+    grid_points: int = 201,
+) -> Retimed:
+    """toppra on a sampled path (a cubic spline through ``q`` over ``t``), clock-capped.
+
+    For trajectories that were not planned within the limits (the paper method's constant
+    speed from rest): the result is as close to the original timing as the limits allow,
+    starting and ending at rest.
+    """
+    t0 = time.perf_counter()
+    toppra = _toppra()
+    path = toppra.SplineInterpolator(t, np.column_stack([q, t]))
+    grid = np.linspace(t[0], t[-1], grid_points)
+    # the spline's speed and curvature vary between grid points, where toppra does not look:
+    # keep 1 % of the speed and 2 % of the acceleration limit in hand
+    v = 0.99 * np.asarray(velocity, float)
+    a = 0.98 * np.asarray(acceleration, float)
+    return _run(path, grid, v, a, rate_hz, 0.0, 0.0, t0)
+
+
+def _run(vpath, grid, velocity, acceleration, rate_hz, sd_start, sd_end, t0) -> Retimed:
+    """toppra with the joint limits plus ``ds/dt <= 1`` on the path's last (virtual) coordinate."""
+    _toppra()
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
-    toppra.setup_logging("CRITICAL")
-    t0 = time.perf_counter()
-    vpath = PiecewiseQuadraticPath(path.knots, path.Q, path.V, path.A, virtual=True)
     v = np.r_[np.asarray(velocity, float), 1.0]
     a = np.r_[np.asarray(acceleration, float), 1e9]
-    grid = np.unique(np.r_[path.knots, 0.5 * (path.knots[1:] + path.knots[:-1])])
     instance = algo.TOPPRA(
         [
             constraint.JointVelocityConstraint(np.column_stack([-v, v])),
@@ -140,8 +179,6 @@ def retime(
         gridpoints=grid,
         parametrizer="ParametrizeConstAccel",
     )
-    sd_start = 1.0 if np.allclose(path.V[0], 0) else 0.0
-    sd_end = 1.0 if np.allclose(path.V[-1], 0) else 0.0
     traj = instance.compute_trajectory(sd_start, sd_end)
     if traj is None:
         traj = instance.compute_trajectory(0.0, 0.0)

@@ -93,24 +93,26 @@ class LimitReport:
         )
 
 
-def check_limits(traj: Trajectory, limits: Limits) -> LimitReport:
+def check_limits(traj: Trajectory, limits: Limits, at_rest: bool = True) -> LimitReport:
     """Compare a trajectory's samples with ``limits``.
 
     Speeds and accelerations come from finite differences of the samples (the robot's
     controller sees these), so they are what a 1 kHz trajectory really asks of the joints.
+    With ``at_rest`` the robot holds still one sample before the start and one after the end
+    (hands start and end at rest), so a trajectory that starts or stops with a jump in speed
+    shows that jump as the acceleration it is.
     """
-    q = traj.q
+    q, t = traj.q, traj.t
     pos_ok = bool(np.all(q >= limits.lower - 1e-9) and np.all(q <= limits.upper + 1e-9))
-    v = np.abs(np.diff(q, axis=0) / np.diff(traj.t)[:, None])
-    tm = 0.5 * (traj.t[1:] + traj.t[:-1])
-    if len(tm) >= 2:
-        a = np.abs(
-            np.diff(np.diff(q, axis=0) / np.diff(traj.t)[:, None], axis=0) / np.diff(tm)[:, None]
-        )
-    else:
-        a = np.zeros((1, 4))
-    sv = v.max(axis=0) / limits.velocity
-    sa = a.max(axis=0) / limits.acceleration
+    if at_rest:
+        dt0, dt1 = t[1] - t[0], t[-1] - t[-2]
+        q = np.vstack([q[:1], q, q[-1:]])
+        t = np.r_[t[0] - dt0, t, t[-1] + dt1]
+    v = np.diff(q, axis=0) / np.diff(t)[:, None]
+    tm = 0.5 * (t[1:] + t[:-1])
+    a = np.diff(v, axis=0) / np.diff(tm)[:, None] if len(tm) >= 2 else np.zeros((1, 4))
+    sv = np.abs(v).max(axis=0) / limits.velocity
+    sa = np.abs(a).max(axis=0) / limits.acceleration
     return LimitReport(
         pos_ok,
         float(sv.max()),

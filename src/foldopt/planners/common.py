@@ -86,27 +86,42 @@ def joints_alike(problem: Problem, x: float, z: float) -> np.ndarray:
     return np.array([s1, w1, s2, w2])
 
 
-def arc_length_points(profile: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths ``s`` (m) along the polyline ``profile`` (from its first point)."""
-    seg = np.linalg.norm(np.diff(profile, axis=0), axis=1)
-    cum = np.r_[0.0, np.cumsum(seg)]
-    s = np.clip(s, 0.0, cum[-1])
-    return np.column_stack([np.interp(s, cum, profile[:, k]) for k in range(2)])
+def profile_curve(profile: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """A smooth curve through the profile's joints at joint index ``u`` (0 = c_1), (len(u), 2).
+
+    Centripetal-free, uniform Catmull-Rom: cubic between consecutive joints, through each joint
+    at integer ``u``, with a continuous tangent, so a hand moving along it has a finite
+    acceleration everywhere (a polyline would turn its velocity in an instant at each joint).
+    The end tangents are one-sided.
+    """
+    P = np.asarray(profile, float)
+    n = len(P)
+    u = np.clip(np.asarray(u, float), 0.0, n - 1.0)
+    k = np.minimum(np.floor(u).astype(int), n - 2)
+    s = (u - k)[:, None]
+    tangent = np.empty_like(P)
+    tangent[1:-1] = 0.5 * (P[2:] - P[:-2])
+    tangent[0] = P[1] - P[0]
+    tangent[-1] = P[-1] - P[-2]
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    return h00 * P[k] + h10 * tangent[k] + h01 * P[k + 1] + h11 * tangent[k + 1]
 
 
 def paper_grasp_path(problem: Problem, profile: np.ndarray, T: float, t: np.ndarray) -> np.ndarray:
     """The paper's grasp path (Section IV-E, Eq. 7) at times ``t``: (len(t), 2) (m).
 
-    From c_N at t = 0 to c_1 at t = T at constant speed along the profile, raised by the
-    gravity compensation ``kappa g (T - t)^2 / 2`` (the drop the model's ``sag`` term gives a
-    raw point the hand left ``T - t`` before the stop), so that in the model the raw point of
-    joint i lands on its target exactly when ``lambda = T / ((N - 1) l)``.
+    From c_N at t = 0 to c_1 at t = T, "linearly" in time: the joint index along the profile
+    falls at a constant rate, ``u(t) = (N - 1)(1 - t / T)``, on the smooth curve
+    :func:`profile_curve` (so the grasp passes joint i's target when the model's delay puts
+    joint i's raw point there, exactly when ``lambda = T / ((N - 1) l)``). Raised by foldopt's
+    gravity compensation ``kappa g (T - t)^2 / 2``, the drop the model's ``sag`` term gives a
+    raw point the hand left ``T - t`` before the stop.
     """
     cloth = problem.cloth
-    length = float(np.sum(np.linalg.norm(np.diff(profile, axis=0), axis=1)))
-    s = length * (1.0 - np.clip(t, 0.0, T) / T)
-    pts = arc_length_points(profile, s)
-    pts[:, 1] += cloth.sag * 0.5 * cloth.gravity * (T - np.clip(t, 0.0, T)) ** 2
+    tc = np.clip(t, 0.0, T)
+    pts = profile_curve(profile, (len(profile) - 1) * (1.0 - tc / T))
+    pts[:, 1] += cloth.sag * 0.5 * cloth.gravity * (T - tc) ** 2
     return pts
 
 

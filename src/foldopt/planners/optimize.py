@@ -1,27 +1,45 @@
-"""The optimiser: a CasADi NLP over the joint trajectories, solved by IPOPT, retimed by toppra.
+r"""The optimiser: a CasADi NLP over the joint trajectories, solved by IPOPT, retimed by toppra.
 
 Decision variables, on ``K`` knots ``t_k = k h`` (``h = T / (K - 1)``), per joint ``j``
 (2 joints with both hands alike, 4 with ``hands = "separate"``): positions ``Q_jk``, speeds
 ``V_jk`` and a piecewise-constant acceleration ``A_jk``, tied by exact double-integrator steps
 
-.. math:: Q_{k+1} = Q_k + h V_k + \\tfrac{h^2}{2} A_k, \\qquad V_{k+1} = V_k + h A_k,
+.. math:: Q_{k+1} = Q_k + h V_k + \tfrac{h^2}{2} A_k, \qquad V_{k+1} = V_k + h A_k,
 
 so the trajectory between knots is exactly quadratic: ``|V| <= v_max`` at the knots bounds the
 speed everywhere and ``|A| <= a_max`` the acceleration. Start: ``Q_0`` at the start grasp point
 (inverse kinematics), ``V_0 = V_{K-1} = 0`` (rest at both ends).
 
-Objective (profile error in mm^2, the scaling that makes IPOPT converge, per the model notes):
+Objective, in two stages (both least squares in millimetres, the scaling that makes IPOPT
+converge, per the model notes; ``w`` is ``[solver] smoothness``, ``A~`` the accelerations
+divided by their limits):
 
-.. math:: \\sum_{i=1}^{N} 10^6 \\| P c_{i}(T) - p_i \\|^2
-    + w \\sum_{k,j} \\left(\\frac{A_{j,k+1} - A_{jk}}{a_{\\max,j}}\\right)^2,
+1. *Lines* (teacher forcing). If the model's joint ``i - 1`` sits on its target ``p_{i-1}``,
+   the correction (Eq. 5-6) puts joint ``i`` on ``p_i`` exactly when the raw point
+   ``c^_i = r(T - d_i)`` lies on the ray from ``p_{i-1}`` through ``p_i``. So stage 1
+   minimises the raw points' distances from those lines (side view, 2-D cross product),
 
-where ``c_i(T)`` is the model's hand-column joint at the stop (Eq. 3-6 with the exact
-piecewise-quadratic hand trajectory evaluated at ``T - d_i``, through the robot's symbolic
-kinematics and the model's own column correction), ``P`` the side-view projection and ``p`` the
-target. Gradients and the exact Hessian come from CasADi.
+   .. math:: \| 10^3 (r(T) - p_1) \|^2 + \sum_{i=2}^{N} \left(10^3\,
+       (\hat c_i - p_{i-1}) \times u_i\right)^2 + w \sum \|\Delta \tilde A\|^2,
+       \qquad u_i = \frac{p_i - p_{i-1}}{\|p_i - p_{i-1}\|},
 
-A free duration is chosen by a bounded golden-section search over T (each T a warm-started
-NLP), since the knot grid moves with T.
+   subject to ``(c^_i - p_{i-1}) . u_i >= 0.25 l`` (on the ray, ahead of the predecessor).
+   Zero residuals mean the model's profile *is* the target, by induction over i; and the
+   residuals are nearly linear in the raw points, so this stage is well conditioned where the
+   profile error itself (below) compounds through the chain and IPOPT crawls.
+2. *Profile*. If stage 1 leaves the model's profile more than 0.05 mm RMS from the target
+   (limits bind, the target is reachable only in part), the profile error itself,
+
+   .. math:: \sum_{i=1}^{N} \| 10^3 (P c_i(T) - p_i) \|^2 + w \sum \|\Delta \tilde A\|^2,
+
+   is minimised from stage 1's solution, with a Gauss-Newton Hessian; the better of the two is
+   kept. ``c_i(T)`` is the model's hand-column joint at the stop (Eq. 3-6, through the robot's
+   symbolic kinematics and the model's own column correction), ``P`` the side-view projection.
+
+Gradients and Hessians come from CasADi.
+
+A free duration is chosen by an outer search over T (a grid, then bisection for the shortest T
+that does as well as the best; each T a warm-started NLP), since the knot grid moves with T.
 
 Reconciliation with toppra (:mod:`foldopt.retime`): the planned trajectory is retimed under the
 limits with its own clock as a speed cap; if toppra has to slow it anywhere (retimed duration
@@ -55,10 +73,20 @@ from .common import (
 
 #: Limits the NLP sees are this fraction of the robot's: room for IPOPT's tolerance.
 LIMIT_MARGIN = 0.999
+#: Built NLPs by structure (a few hundred ms to build each), oldest dropped first.
+_NLP_CACHE: dict[tuple, _NLP] = {}
 #: Stage 1 keeps each raw point at least this many links ahead of its predecessor's target.
 AHEAD = 0.25
 #: Stage 2 (the profile error itself) runs when stage 1 leaves more than this RMS (mm).
 POLISH_ABOVE_MM = 0.05
+GN_LINES = False
+#: IPOPT statuses whose iterate is kept if it is feasible (dynamics and bounds hold): the plan
+#: is then measured like any other, and its status says it did not converge.
+UNCONVERGED_BUT_USABLE = (
+    "Maximum_Iterations_Exceeded",
+    "Search_Direction_Becomes_Too_Small",
+    "Solved_To_Acceptable_Level",
+)
 
 
 @dataclass
@@ -68,6 +96,7 @@ class _NLP:
     lines: ca.Function  # stage 1: teacher-forced line residuals, raw points ahead
     polish: ca.Function  # stage 2: the model's profile error itself
     profile_error: ca.Function  # (x, target) -> per-coordinate profile error (mm)
+    dynamics_error: ca.Function  # x -> double-integrator residuals (m, m/s)
     n_dyn: int
     n_ahead: int
     K: int
@@ -101,8 +130,19 @@ def _build(problem: Problem, T: float) -> _NLP:
     sv = problem.solver
     K = int(sv["knots"])
     J, joints = _hand_joints(problem)
+    robot, cloth0 = problem.robot, problem.cloth
+    lim = robot.limits
+    # everything the built NLP depends on; the target and the bounds are run-time inputs, so
+    # a re-solve after a change of target (or of limits' values) reuses it
     key = (
-        "nlp",
+        robot.source,
+        robot.hand_spacing_m,
+        tuple(lim.velocity),
+        tuple(lim.acceleration),
+        cloth0.rows,
+        cloth0.link_m,
+        cloth0.lam_s_per_m,
+        cloth0.sag,
         round(T, 12),
         K,
         J,
@@ -112,8 +152,8 @@ def _build(problem: Problem, T: float) -> _NLP:
         sv["max_iter"],
         sv["verbose"],
     )
-    if key in problem.cache:
-        return problem.cache[key]
+    if key in _NLP_CACHE:
+        return _NLP_CACHE[key]
     cloth = replace(problem.cloth, eps_m=float(sv["eps"]), _cache={})
     N, lam, link = cloth.rows, cloth.lam_s_per_m, cloth.link_m
     h = T / (K - 1)
@@ -164,7 +204,7 @@ def _build(problem: Problem, T: float) -> _NLP:
         line_res.append(1e3 * (R[[0, 2], 0] - target[:, 0]))
         for i in range(1, N):
             u = target[:, i] - target[:, i - 1]
-            u = u / ca.norm_2(u)
+            u = u / ca.sqrt(ca.sumsqr(u) + 1e-18)  # guarded: targets moved into reach may meet
             w = R[[0, 2], i] - target[:, i - 1]
             line_res.append(1e3 * (w[0] * u[1] - w[1] * u[0]))
             ahead.append(ca.dot(w, u) / link)
@@ -183,16 +223,21 @@ def _build(problem: Problem, T: float) -> _NLP:
         "ipopt.acceptable_tol": 1e-6,
     }
 
-    def least_squares(name: str, res: ca.SX, g: ca.SX) -> ca.Function:
-        # Gauss-Newton Hessian 2 J^T J of the least-squares objective (the constraints are
-        # linear or, for `ahead`, left out of the Hessian), plus a Levenberg term 1e-6 I since
-        # J^T J alone is singular (tens of residuals, hundreds of knot values). The exact
-        # Hessian is indefinite where the link correction bends sharply and IPOPT crawls.
+    def least_squares(name: str, res: ca.SX, g: ca.SX, gauss_newton: bool) -> ca.Function:
+        # Gauss-Newton Hessian 2 J^T J of the least-squares objective plus the exact curvature
+        # of the constraints (the dynamics are linear; `ahead` is not), and a Levenberg term
+        # 1e-6 I since J^T J alone is singular (tens of residuals, hundreds of knot values).
+        # The objective's exact Hessian is indefinite where the link correction bends sharply,
+        # and IPOPT then crawls.
         lam_f = ca.SX.sym("lam_f")
         lam_g = ca.SX.sym("lam_g", g.shape[0])
         Jr = ca.jacobian(res, x)
-        hess = ca.triu(lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0])))
+        curvature = ca.hessian(ca.dot(lam_g, g), x)[0]
+        gn = lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0]))
+        hess = ca.triu(gn + curvature)
         o = dict(opts)
+        if not gauss_newton:
+            return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
         o["hess_lag"] = ca.Function(
             f"{name}_hess_l",
             [x, p, lam_f, lam_g],
@@ -203,14 +248,16 @@ def _build(problem: Problem, T: float) -> _NLP:
         return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
 
     lines = least_squares(
-        "foldopt_lines", ca.vertcat(*line_res, smooth), ca.vertcat(dynamics, *ahead)
+        "foldopt_lines", ca.vertcat(*line_res, smooth), ca.vertcat(dynamics, *ahead), GN_LINES
     )
-    polish = least_squares("foldopt_profile", ca.vertcat(*profile_res, smooth), dynamics)
+    polish = least_squares("foldopt_profile", ca.vertcat(*profile_res, smooth), dynamics, True)
     profile_error = ca.Function("profile_error", [x, p], [ca.vertcat(*profile_res)])
+    dynamics_error = ca.Function("dynamics_error", [x], [dynamics])
     nlp = _NLP(
         lines=lines,
         polish=polish,
         profile_error=profile_error,
+        dynamics_error=dynamics_error,
         n_dyn=dynamics.shape[0],
         n_ahead=len(ahead),
         K=K,
@@ -220,7 +267,9 @@ def _build(problem: Problem, T: float) -> _NLP:
         vnom=np.asarray(vnom).ravel(),
         anom=np.asarray(anom).ravel(),
     )
-    problem.cache[key] = nlp
+    if len(_NLP_CACHE) >= 32:
+        _NLP_CACHE.pop(next(iter(_NLP_CACHE)))
+    _NLP_CACHE[key] = nlp
     return nlp
 
 
@@ -278,7 +327,9 @@ def _solve_nlp(
     status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
     err = np.asarray(nlp.profile_error(x, p)).ravel()
     stages = [("lines", status, int(iterations), float(np.sqrt(np.mean(err**2))))]
-    if success and np.sqrt(np.mean(err**2)) > POLISH_ABOVE_MM:
+    if not success or np.sqrt(np.mean(err**2)) > POLISH_ABOVE_MM:
+        # the profile error itself, from stage 1's result (where stage 1 failed, its rays
+        # cannot all be followed, e.g. a target moved into reach, and it is a start nonetheless)
         sol2 = nlp.polish(x0=x, p=p, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
         stats2 = nlp.polish.stats()
         x2 = np.asarray(sol2["x"]).ravel()
@@ -292,8 +343,14 @@ def _solve_nlp(
                 float(np.sqrt(np.mean(err2**2))),
             )
         )
-        if stats2["success"] and err2 @ err2 < err @ err:
-            x, err, status = x2, err2, stats2["return_status"]
+        usable = stats2["success"] or (
+            stats2["return_status"] in UNCONVERGED_BUT_USABLE
+            and np.abs(np.asarray(nlp.dynamics_error(x2))).max() < 1e-8
+            and np.all(x2 >= lbx - 1e-9)
+            and np.all(x2 <= ubx + 1e-9)
+        )
+        if usable and (not success or err2 @ err2 < err @ err):
+            x, err, status, success = x2, err2, stats2["return_status"], True
     return _Solved(
         x=x,
         f=float(err @ err),
@@ -311,12 +368,14 @@ def _full_joints(nlp: _NLP, q: np.ndarray) -> np.ndarray:
 
 
 def _choose_duration(problem: Problem, solved_cb) -> float:
-    """T for a free duration: a grid over [min, max], then golden-section refinement.
+    """T for a free duration: a grid over [min, max], then bisection for the shortest T.
 
-    Each T is scored by the model's profile error (sum of squares, mm^2) of its NLP optimum,
-    on the sample grid. Where several T reach the target equally well (within 1e-3 mm^2, or
-    1 % of the best), the shortest wins: the model notes measure a faster motion closer to
-    physics (gravity matters less).
+    Each T (on the sample grid) is scored by the model's profile error (sum of squares, mm^2)
+    of its NLP optimum. Of the durations that reach the target as well as the best grid point
+    (within 1e-3 mm^2, or 1 % of it), the shortest wins: the model notes measure a faster
+    motion closer to physics (gravity matters less). The bisection between the best grid point
+    and its shorter neighbour assumes the score falls with T there, as it does when a longer
+    motion lets the delays reach more of the cloth (Eq. 7); it is a search, not a proof.
     """
     m = problem.motion
     rate = m.sample_rate_hz
@@ -329,25 +388,24 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
             scores[T] = solved_cb(T).f
         return scores[T]
 
-    grid = np.linspace(lo, hi, 6)
+    grid = np.linspace(lo, hi, 5)
     values = [f(T) for T in grid]
     k = int(np.argmin(values))
-    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-    phi = (math.sqrt(5) - 1) / 2
-    c, d = b - phi * (b - a), a + phi * (b - a)
-    fc, fd = f(c), f(d)
-    while b - a > 2.0 / rate:
-        if fc <= fd:
-            b, d, fd = d, c, fc
-            c = b - phi * (b - a)
-            fc = f(c)
-        else:
-            a, c, fc = c, d, fd
-            d = a + phi * (b - a)
-            fd = f(d)
-    best = min(scores.values())
-    good = [T for T, v in scores.items() if v <= best + max(1e-3, 0.01 * best)]
-    return min(good)
+    threshold = values[k] + max(1e-3, 0.01 * values[k])
+    # the shortest T scoring within the threshold, by bisection between the best grid point
+    # and its shorter neighbour (which, unless it is the best itself, scores worse)
+    good = grid[k]
+    bad = grid[k - 1] if k > 0 else None
+    if bad is not None and f(bad) > threshold:
+        while good - bad > 1.5 / rate:
+            mid = round(0.5 * (good + bad) * rate) / rate
+            if mid in (good, bad):
+                break
+            if f(mid) <= threshold:
+                good = mid
+            else:
+                bad = mid
+    return round(good * rate) / rate
 
 
 def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Plan:
@@ -378,6 +436,9 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
             x0 = warm_start
         else:
             x0 = guesses.get(T)
+            if x0 is None and guesses:
+                # a free duration: start from the nearest duration solved (same layout)
+                x0 = guesses[min(guesses, key=lambda known: abs(known - T))]
             if x0 is None:
                 x0 = _initial_guess(problem, nlp, profile, q0)
         s = _solve_nlp(problem, nlp, profile, q0, x0, scale)

@@ -13,13 +13,16 @@ Limits are only checked, never enforced: constant speed from rest is a velocity 
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
-from ..errors import ProblemError
-from ..plan import Plan, finish_plan
+from ..errors import FoldoptWarning, ProblemError, SolverError
+from ..plan import Plan, finish_plan, profile_error
 from ..problem import Problem
-from ..trajectory import Trajectory
+from ..retime import retime_samples
+from ..simulate import simulate
+from ..trajectory import Trajectory, check_limits
 from .common import check_start, joints_alike, paper_grasp_path, target_of, to_reachable
 
 
@@ -57,17 +60,37 @@ def plan_paper(problem: Problem) -> Plan:
     path = paper_grasp_path(problem, profile, t[-1], t)
     q = np.array([joints_alike(problem, x, z) for x, z in path])
     solve = time.perf_counter() - t0
-    return finish_plan(
-        problem,
-        "paper",
-        "algebraic",
-        Trajectory(t, q),
-        target,
-        solve,
-        0.0,
-        0,
-        info={
-            "moved_target_joints": [i + 1 for i in moved],
-            "gravity_compensation": problem.cloth.sag,
-        },
-    )
+    info = {
+        "moved_target_joints": [i + 1 for i in moved],
+        "gravity_compensation": problem.cloth.sag,
+        "within_limits": within_limits(problem, t, q, target),
+    }
+    traj = Trajectory(t, q)
+    return finish_plan(problem, "paper", "algebraic", traj, target, solve, 0.0, 0, info=info)
+
+
+def within_limits(problem: Problem, t: np.ndarray, q: np.ndarray, target: np.ndarray) -> dict:
+    """The paper trajectory made feasible: toppra-retimed under the limits, clock-capped.
+
+    The paper method only checks limits; this is what the same path gives when the robot is
+    held to them (slower where it must be, so the cloth model's timing and profile change).
+    """
+    lim = problem.robot.limits
+    try:
+        rt = retime_samples(t, q, lim.velocity, lim.acceleration, problem.motion.sample_rate_hz)
+    except SolverError as exc:
+        return {"error": str(exc)}
+    traj = Trajectory(rt.t, rt.q)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FoldoptWarning)
+        err = profile_error(simulate(problem, traj), target)
+    rep = check_limits(traj, lim)
+    return {
+        "profile_rms_m": err.rms_m,
+        "profile_max_m": err.max_m,
+        "duration_s": rt.duration_s,
+        "limits_ok": rep.ok,
+        "max_speed_ratio": rep.max_speed_ratio,
+        "max_accel_ratio": rep.max_accel_ratio,
+        "retime_time_s": rt.time_s,
+    }

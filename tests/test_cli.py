@@ -1,0 +1,131 @@
+"""The command line: outputs in their documented formats, one-line errors, nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foldopt.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+PROBLEMS = ROOT / "problems"
+
+
+def run(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "foldopt.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
+
+
+def test_version_and_help(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert "foldopt 0.1.0" in capsys.readouterr().out
+    assert main([]) == 0
+    assert "simulate" in capsys.readouterr().out
+
+
+def test_simulate_writes_npz_and_figure(tmp_path):
+    out = tmp_path / "sim"
+    rc = main(
+        [
+            "simulate",
+            str(PROBLEMS / "forward_example.toml"),
+            "--trajectory",
+            str(PROBLEMS / "forward_example_trajectory.csv"),
+            "-o",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    data = np.load(out / "cloth.npz")
+    K = len(data["t"])
+    assert data["cloth"].shape[:2] == (K, 20) and data["cloth"].shape[2:] == (20, 3)
+    assert data["hands"].shape == (K, 2, 3)
+    assert (out / "side_view.png").stat().st_size > 10_000
+
+
+def test_solve_writes_the_plan(tmp_path):
+    out = tmp_path / "plan"
+    rc = main(["solve", str(PROBLEMS / "paper_fold.toml"), "-o", str(out)])
+    assert rc == 0
+    plan = json.loads((out / "plan.json").read_text())
+    for key in (
+        "method",
+        "status",
+        "profile_rms_m",
+        "profile_max_m",
+        "duration_s",
+        "lam",
+        "limits_ok",
+        "max_speed_ratio",
+        "max_accel_ratio",
+        "solve_time_s",
+        "retime_time_s",
+        "iterations",
+    ):
+        assert key in plan
+    assert plan["limits_ok"] and plan["profile_rms_m"] < 5e-3
+    header = (out / "trajectory.csv").read_text().splitlines()[0]
+    assert header == "t,slider_1,wrist_1,slider_2,wrist_2,r1_x,r1_y,r1_z,r2_x,r2_y,r2_z"
+    for fig in ("profile.png", "joints.png", "snapshots.png"):
+        assert (out / fig).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        (
+            "[cloth]\nrows = 1\ncols = 3\nlink = 0.02\n[motion]\nduration = 0.3\n",
+            r"\[cloth\] rows: must be at least 2",
+        ),
+        (
+            "[cloth]\nrows = 5\ncols = 3\nlink = 0.02\n[motion]\nduration = 0.3\n[target]\n"
+            "points = [[0.0, 0.5], [0.08, 0.5]]\n",
+            "out of the robot's reach",
+        ),
+        ("[cloth]\nrows = 5\ncols = 3\nlink = 0.02\n[motion]\nduration = 0.3\n", "no \\[target\\]"),
+        ("this is not toml", "not valid TOML"),
+    ],
+)
+def test_bad_problems_fail_in_one_line_and_leave_nothing(tmp_path, body, message):
+    import re
+
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    out = tmp_path / "out"
+    res = run("solve", str(path), "-o", str(out))
+    assert res.returncode == 1
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("foldopt: error: ")
+    assert re.search(message, lines[0]), lines[0]
+    assert "Traceback" not in res.stderr
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_failed_command_keeps_previous_outputs(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "plan.json").write_text("{}")
+    res = run(
+        "simulate",
+        str(PROBLEMS / "forward_example.toml"),
+        "--trajectory",
+        str(tmp_path / "missing.csv"),
+        "-o",
+        str(out),
+    )
+    assert res.returncode == 1 and "cannot read trajectory" in res.stderr
+    assert (out / "plan.json").read_text() == "{}"
+    assert sorted(p.name for p in out.iterdir()) == ["plan.json"]
