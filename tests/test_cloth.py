@@ -187,3 +187,14 @@ def test_invariants_hold_for_any_grid(rows, cols, link, lam, blend, t_query):
     if blend == 0.0:
         within = [j for j in range(cols - 1) if model.owner[j] == model.owner[j + 1]]
         assert np.allclose(lat[:, within], link, rtol=1e-9)
+
+
+def test_a_modified_copy_does_not_reuse_the_old_functions():
+    from dataclasses import replace
+
+    model = ClothModel(5, 4, 0.02, 1.0, blend=0.5)
+    t, hands = swing(model)
+    model.evaluate([0.2], t, hands, backend="casadi")  # builds and caches the Function
+    other = replace(model, blend=0.9)
+    raw = other.raw_positions([0.2], t, hands)
+    assert np.abs(other.correct(raw, "casadi") - other.correct(raw, "numpy")).max() < 1e-12

@@ -102,6 +102,13 @@ def _solve(results: dict) -> None:
     results["solve_warm_over_cold"] = results["solve_warm_s"] / results["solve_cold_s"]
 
 
+@bench("fit_lambda")
+def _fit_lambda(results: dict) -> None:
+    from .identify import bench_fit_lambda
+
+    results["fit_lambda_s"] = bench_fit_lambda()
+
+
 DESCRIPTIONS = {
     "forward_s": "model, 20 x 20 cloth at all 401 samples of a 0.4 s motion (numpy fast path)",
     "forward_casadi_s": "the same through the symbolic CasADi Function, mapped",
@@ -113,6 +120,8 @@ DESCRIPTIONS = {
     "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
     "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",
     "solve_warm_over_cold": "ratio, same run",
+    "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
+    "0.5 mm noise)",
 }
 
 

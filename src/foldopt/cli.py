@@ -44,6 +44,25 @@ def _cmd_solve(args) -> None:
     )
 
 
+def _cmd_fit_lambda(args) -> None:
+    from .identify import fit_lambda_to_folder
+
+    fit = fit_lambda_to_folder(
+        args.data,
+        args.problem,
+        Path(args.out),
+        window=tuple(args.window) if args.window else None,
+        fit_sag=args.fit_sag,
+    )
+    lo, hi = fit.lam_interval
+    sag = "" if fit.sag is None else f", sag {fit.sag:.3f}"
+    print(
+        f"lambda = {fit.lam:.4f} s/m (95 % [{lo:.4f}, {hi:.4f}]){sag}; RMS {fit.rms_m * 1e3:.2f}"
+        f" mm over {fit.markers_used} markers; {fit.samples_skipped} samples skipped; wrote "
+        f"{args.out}/lambda.json, lambda_fit.png"
+    )
+
+
 def _cmd_schema(args) -> None:
     from .problem import schema_text
 
@@ -69,6 +88,19 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--out", required=True, help="output folder")
     s.add_argument("--method", choices=["optimize", "paper"], help="override [solver] method")
     s.set_defaults(func=_cmd_solve)
+    s = sub.add_parser("fit-lambda", help="identify lambda from recorded marker data")
+    s.add_argument("data", help="marker CSV: t,i,j,x,y,z (s, grid indices from 1, m)")
+    s.add_argument("--problem", required=True, help="problem file: rows, cols, link")
+    s.add_argument("-o", "--out", required=True, help="output folder")
+    s.add_argument(
+        "--window",
+        nargs=2,
+        type=float,
+        metavar=("T0", "T1"),
+        help="fit over [T0, T1] (s, the file's times); default: while the hands move",
+    )
+    s.add_argument("--fit-sag", action="store_true", help="fit the gravity gain kappa too")
+    s.set_defaults(func=_cmd_fit_lambda)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)
     for register in _EXTRA_COMMANDS:
@@ -97,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     except FoldoptError as exc:
         print(f"foldopt: error: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # output piped into `head` and closed: not an error of ours
+        return 0
     except OSError as exc:
         print(f"foldopt: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 1

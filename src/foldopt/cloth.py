@@ -84,7 +84,9 @@ class ClothModel:
     sag: float = 0.0
     eps_m: float = 1e-9
     gravity: float = GRAVITY
-    _cache: dict = field(default_factory=dict, repr=False, compare=False, hash=False)
+    # built CasADi functions; not an init field, so dataclasses.replace() gives a copy with
+    # other parameters a fresh cache (a shared one would hand it the old functions)
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False, hash=False)
 
     # ------------------------------------------------------------------ grid bookkeeping
     @cached_property

@@ -24,6 +24,9 @@ def _save(fig, path: Path) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
     os.close(fd)
     fig.savefig(tmp, dpi=110)
+    from .util import _umask_mode
+
+    os.chmod(tmp, _umask_mode())
     os.replace(tmp, path)
     _plt().close(fig)
 

@@ -328,7 +328,7 @@ class Problem:
         from dataclasses import replace
 
         return replace(
-            self, cloth=replace(self.cloth, lam_s_per_m=float(lam), _cache={}), lam_given=True
+            self, cloth=replace(self.cloth, lam_s_per_m=float(lam)), lam_given=True
         )
 
 

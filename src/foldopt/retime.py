@@ -129,6 +129,7 @@ def retime(
     Raises:
         SolverError: toppra finds no feasible parameterisation.
     """
+    _toppra()  # the first import (toppra pulls in pyplot) is not part of the retiming time
     t0 = time.perf_counter()
     vpath = PiecewiseQuadraticPath(path.knots, path.Q, path.V, path.A, virtual=True)
     sd_start = 1.0 if np.allclose(path.V[0], 0) else 0.0
@@ -151,8 +152,8 @@ def retime_samples(
     speed from rest): the result is as close to the original timing as the limits allow,
     starting and ending at rest.
     """
-    t0 = time.perf_counter()
     toppra = _toppra()
+    t0 = time.perf_counter()
     path = toppra.SplineInterpolator(t, np.column_stack([q, t]))
     grid = np.linspace(t[0], t[-1], grid_points)
     # the spline's speed and curvature vary between grid points, where toppra does not look:

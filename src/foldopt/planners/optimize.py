@@ -154,7 +154,7 @@ def _build(problem: Problem, T: float) -> _NLP:
     )
     if key in _NLP_CACHE:
         return _NLP_CACHE[key]
-    cloth = replace(problem.cloth, eps_m=float(sv["eps"]), _cache={})
+    cloth = replace(problem.cloth, eps_m=float(sv["eps"]))
     N, lam, link = cloth.rows, cloth.lam_s_per_m, cloth.link_m
     h = T / (K - 1)
     # variables scaled by the nominal limits: speeds and accelerations of order 1
