@@ -31,7 +31,7 @@ def simulate_to_folder(problem_path, trajectory_path, out: Path, fold: bool = Tr
     """``foldopt simulate``: the model's cloth for a trajectory file, into ``out``."""
     problem = load_problem(problem_path)
     traj = read_trajectory(trajectory_path)
-    sim = simulate(problem, traj, where=str(trajectory_path))
+    sim = simulate(problem, traj, where=str(trajectory_path), fold=fold)
     with staged_output(out) as stage:
         write_simulation(sim, stage, title=f"{problem.name}, {Path(trajectory_path).name}")
     return sim
@@ -77,3 +77,46 @@ def solve_to_folder(problem_path, out: Path, method: str | None = None):
     with staged_output(out) as stage:
         write_plan(plan, problem, stage)
     return plan
+
+
+def verify_folder(
+    plan_dir: Path, problem_path=None, export_markers: Path | None = None, progress: bool = False
+):
+    """``foldopt verify``: a plan folder's trajectory in physics; ``verify.json``, ``verify.png``.
+
+    The problem is ``problem_path``, or the one ``plan.json`` names. With ``export_markers`` the
+    physics run is also written in ``fit-lambda``'s marker format (every joint).
+    """
+    import json
+
+    from .errors import ProblemError
+    from .identify import write_markers
+    from .util import write_json
+    from .verify import plot_verification, verify
+
+    plan_dir = Path(plan_dir)
+    traj_path = plan_dir / "trajectory.csv"
+    if problem_path is None:
+        try:
+            problem_path = json.loads((plan_dir / "plan.json").read_text())["problem"]
+        except (OSError, ValueError, KeyError):
+            raise ProblemError(
+                f"{plan_dir}: no plan.json naming the problem; pass --problem"
+            ) from None
+    problem = load_problem(problem_path)
+    traj = read_trajectory(traj_path)
+    result = verify(problem, traj, progress=progress)
+    summary = {"problem": str(problem_path), "trajectory": str(traj_path), **result.summary()}
+    with staged_output(plan_dir) as stage:
+        write_json(stage / "verify.json", summary)
+        plot_verification(result, stage / "verify.png")
+        write_npz(
+            stage / "verify.npz",
+            t=result.physics.t,
+            physics=result.physics.cloth,
+            hands=result.physics.hands,
+            stop_index=result.model.stop_index,
+        )
+    if export_markers is not None:
+        write_markers(Path(export_markers), result.physics.t, result.physics.cloth)
+    return result

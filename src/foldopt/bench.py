@@ -59,11 +59,15 @@ def _forward(results: dict) -> None:
         "[cloth]\nrows = 20\ncols = 20\nlink = 0.02\n[motion]\nduration = 0.4\n"
     )
     traj = _paper_swing(problem)
-    results["forward_s"] = median_time(lambda: simulate(problem, traj))
+    results["forward_s"] = median_time(lambda: simulate(problem, traj, fold=False))
     results["forward_casadi_s"] = median_time(
-        lambda: simulate(problem, traj, backend="casadi"), repeat=5
+        lambda: simulate(problem, traj, backend="casadi", fold=False), repeat=5
     )
     results["forward_casadi_over_numpy"] = results["forward_casadi_s"] / results["forward_s"]
+    sim = simulate(problem, traj, fold=False)
+    from .fold import fold_after
+
+    results["fold_s"] = median_time(lambda: fold_after(problem.cloth, sim, 0.5, 0.03), repeat=5)
 
 
 def _paper_fold_text(shift_m: float = 0.0) -> str:
@@ -109,10 +113,33 @@ def _fit_lambda(results: dict) -> None:
     results["fit_lambda_s"] = bench_fit_lambda()
 
 
+@bench("physics")
+def _physics(results: dict) -> None:
+    import warnings
+
+    from . import planners
+    from .errors import FoldoptWarning
+    from .problem import problem_from_string
+    from .simulate import simulate
+    from .verify import verify
+
+    warnings.simplefilter("ignore", FoldoptWarning)
+    problem = problem_from_string(_paper_fold_text())
+    plan = planners.solve(problem)
+    forward = median_time(lambda: simulate(problem, plan.trajectory, fold=False))
+    v = verify(problem, plan.trajectory)
+    results["physics_s"] = v.physics.wall_time_s
+    results["physics_forward_s"] = forward
+    results["physics_over_forward"] = v.physics.wall_time_s / forward
+    results["physics_profile_rms_m"] = v.physics_profile.rms_m
+    results["model_vs_physics_motion_rms_m"] = v.model_vs_physics_motion_rms_m
+
+
 DESCRIPTIONS = {
     "forward_s": "model, 20 x 20 cloth at all 401 samples of a 0.4 s motion (numpy fast path)",
     "forward_casadi_s": "the same through the symbolic CasADi Function, mapped",
     "forward_casadi_over_numpy": "ratio of the two, same run",
+    "fold_s": "fold phase after that motion, 0.5 s at 1 ms (20 x 20)",
     "solve_first_call_s": "paper_fold planned in a fresh process: imports (toppra, matplotlib) "
     "+ NLP build + solve + retime",
     "solve_cold_s": "paper_fold planned from a new problem, NLP built anew (imports warm)",
@@ -120,6 +147,11 @@ DESCRIPTIONS = {
     "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
     "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",
     "solve_warm_over_cold": "ratio, same run",
+    "physics_s": "MuJoCo run of the paper_fold plan: settle 0.5 s, motion 0.4 s, fold 0.5 s",
+    "physics_forward_s": "the model over the same motion, same run",
+    "physics_over_forward": "ratio physics / model, same run",
+    "physics_profile_rms_m": "physics hand column at the stop vs the target (m)",
+    "model_vs_physics_motion_rms_m": "model vs physics over the motion, all joints (m)",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }

@@ -63,6 +63,28 @@ def _cmd_fit_lambda(args) -> None:
     )
 
 
+def _cmd_verify(args) -> None:
+    from . import api
+
+    v = api.verify_folder(
+        Path(args.plan), args.problem, args.export_markers, progress=not args.quiet
+    )
+    prof = (
+        ""
+        if v.physics_profile is None
+        else (
+            f"physics profile at the stop {v.physics_profile.rms_m * 1e3:.1f} mm RMS from the "
+            "target; "
+        )
+    )
+    print(
+        f"{prof}model vs physics {v.model_vs_physics_motion_rms_m * 1e3:.1f} mm RMS over the "
+        f"motion, {v.model_vs_physics_stop_rms_m * 1e3:.1f} mm at the stop; physics "
+        f"{v.physics.wall_time_s:.1f} s; wrote {args.plan}/verify.json, verify.png"
+        + (f", {args.export_markers}" if args.export_markers else "")
+    )
+
+
 def _cmd_schema(args) -> None:
     from .problem import schema_text
 
@@ -101,6 +123,16 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--fit-sag", action="store_true", help="fit the gravity gain kappa too")
     s.set_defaults(func=_cmd_fit_lambda)
+    s = sub.add_parser("verify", help="run a plan on an independent cloth physics (MuJoCo)")
+    s.add_argument("plan", help="plan folder (with trajectory.csv, plan.json)")
+    s.add_argument("--problem", help="problem file (default: the one plan.json names)")
+    s.add_argument(
+        "--export-markers",
+        metavar="DATA.csv",
+        help="also write the physics run in fit-lambda's marker format",
+    )
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)
     for register in _EXTRA_COMMANDS:

@@ -100,6 +100,7 @@ class Plan:
             "samples": len(self.trajectory.t),
             "sample_rate_hz": float(round(1.0 / np.median(np.diff(self.trajectory.t)), 6)),
             "per_joint_error_m": self.error.per_joint_m,
+            "fold": None if self.simulation.fold is None else self.simulation.fold.as_dict(),
             **self.info,
         }
 

@@ -327,9 +327,7 @@ class Problem:
         """The same problem with another lambda (s/m)."""
         from dataclasses import replace
 
-        return replace(
-            self, cloth=replace(self.cloth, lam_s_per_m=float(lam)), lam_given=True
-        )
+        return replace(self, cloth=replace(self.cloth, lam_s_per_m=float(lam)), lam_given=True)
 
 
 def _build(values: dict, where: str, base_dir: Path) -> Problem:

@@ -1,9 +1,10 @@
-"""The forward problem (paper Fig. 6): joint trajectory -> grasp points -> cloth."""
+"""The forward problem (paper Fig. 6): joint trajectory -> grasp points -> cloth -> fold."""
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -11,22 +12,27 @@ from .errors import FoldoptWarning, TrajectoryError
 from .problem import Problem
 from .trajectory import Trajectory, check_limits, check_positions
 
+if TYPE_CHECKING:
+    from .fold import FoldResult
+
 
 @dataclass(frozen=True)
 class Simulation:
-    """The model's cloth over a motion (and, once the fold phase is added, after it).
+    """The model's cloth over a motion and, when asked, the fold phase after it.
 
     Attributes:
-        t: Sample times (s), shape (K,).
+        t: Sample times (s), shape (K,): the motion's samples, then the fold's.
         cloth: Joint positions (m), shape (K, rows, cols, 3).
         hands: Grasp points (m), shape (K, 2, 3).
-        stop_index: Index of the last sample of the motion (the stop, t = T).
+        stop_index: Index of the stop (t = T), the motion's last sample.
+        fold: The fold phase (paper Section IV-F) with the grasp timing, or None.
     """
 
     t: np.ndarray
     cloth: np.ndarray
     hands: np.ndarray
     stop_index: int
+    fold: FoldResult | None = None
 
     @property
     def stop_time_s(self) -> float:
@@ -63,24 +69,39 @@ def grasp_trajectory(problem: Problem, traj: Trajectory, where: str = "trajector
 
 
 def simulate(
-    problem: Problem, trajectory: Trajectory, backend: str = "numpy", where: str = "trajectory"
+    problem: Problem,
+    trajectory: Trajectory,
+    backend: str = "numpy",
+    where: str = "trajectory",
+    fold: bool = True,
 ) -> Simulation:
-    """The model's cloth at every sample of ``trajectory`` (paper Eq. 1-6).
+    """The model's cloth at every sample of ``trajectory`` (Eq. 1-6), then the fold phase.
 
     Args:
-        problem: The problem (its cloth model and robot).
+        problem: The problem (its cloth model, robot and ``[fold]`` section).
         trajectory: Joint trajectory from t = 0 to the stop.
         backend: ``"numpy"`` (fast path) or ``"casadi"`` (the symbolic definition, mapped).
         where: Name of the trajectory's source, for messages.
+        fold: Append the fold phase (:func:`foldopt.fold.fold_after`) over ``[fold] horizon``.
 
     Returns:
         A :class:`Simulation`; repeated calls on the same problem reuse its built functions.
     """
     hands = grasp_trajectory(problem, trajectory, where)
-    cloth = problem.cloth.evaluate(trajectory.t, trajectory.t, hands, backend=backend)
+    t = np.asarray(trajectory.t, float)
+    cloth = problem.cloth.evaluate(t, t, hands, backend=backend)
+    sim = Simulation(t=t, cloth=cloth, hands=hands, stop_index=len(t) - 1)
+    if not fold:
+        return sim
+    from .fold import fold_after
+
+    result = fold_after(
+        problem.cloth, sim, float(problem.fold["horizon"]), float(problem.fold["capture_radius"])
+    )
     return Simulation(
-        t=np.asarray(trajectory.t, float),
-        cloth=cloth,
-        hands=hands,
-        stop_index=len(trajectory.t) - 1,
+        t=np.concatenate([t, result.t[1:]]),
+        cloth=np.concatenate([cloth, result.cloth[1:]]),
+        hands=np.concatenate([hands, result.hands[1:]]),
+        stop_index=sim.stop_index,
+        fold=result,
     )

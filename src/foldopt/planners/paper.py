@@ -83,7 +83,7 @@ def within_limits(problem: Problem, t: np.ndarray, q: np.ndarray, target: np.nda
     traj = Trajectory(rt.t, rt.q)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FoldoptWarning)
-        err = profile_error(simulate(problem, traj), target)
+        err = profile_error(simulate(problem, traj, fold=False), target)
     rep = check_limits(traj, lim)
     return {
         "profile_rms_m": err.rms_m,

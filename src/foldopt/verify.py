@@ -1,0 +1,256 @@
+"""Verification: a plan's trajectory on an independent cloth simulation (MuJoCo).
+
+The algebraic model (Eq. 2-6) is a bold simplification; this stage runs the same joint
+trajectory on a physical cloth (:mod:`foldopt.physics`: a MuJoCo flex grid of the same size, grid
+and hand spacing, hanging under gravity and settled before the motion, then followed through
+the whole fold horizon) and measures:
+
+- the physics profile at the stop (hand 1's column, side view) against the target;
+- the model against physics, over the motion and at the stop (RMS over all joints);
+- the fold in physics (grasp timing, closest approach, capture) beside the model's.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import FoldoptWarning, PhysicsError
+from .fold import FoldResult, grasp_timing
+from .physics import PhysicsRun, PhysicsSettings, simulate_cloth
+from .plan import ProfileError
+from .problem import Problem
+from .simulate import Simulation, simulate
+from .trajectory import Trajectory
+
+
+def physics_settings(problem: Problem) -> PhysicsSettings:
+    """The ``[physics]`` section as :class:`~foldopt.physics.PhysicsSettings`."""
+    ph = problem.physics
+    kw = {
+        "mass_kg": ph["mass"],
+        "membrane_stiffness": ph["membrane_stiffness"],
+        "bending_stiffness": ph["bending_stiffness"],
+        "timestep_s": ph["timestep"],
+        "settle_s": ph["settle"],
+        "gravity": problem.cloth.gravity,
+    }
+    if ph["damping"] is not None:
+        kw["damping"] = ph["damping"]
+    try:
+        return PhysicsSettings(**kw)
+    except PhysicsError as exc:
+        raise PhysicsError(f"{problem.name}: [physics]: {exc}") from None
+
+
+def _rms(a: np.ndarray, b: np.ndarray, axis=None) -> np.ndarray:
+    return np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1), axis=axis))
+
+
+@dataclass(frozen=True)
+class Verification:
+    """A trajectory in the model and in physics, side by side.
+
+    Attributes:
+        model: The model over the motion.
+        model_fold: The model's fold phase.
+        physics: The physics run over the motion and the fold (same sample times).
+        physics_fold: The grasp timing read off the physics run after the stop.
+        physics_profile: Physics hand 1's column at the stop against the target (or None).
+        model_vs_physics_motion_rms_m: RMS distance (m) model-physics over all joints and all
+            samples of the motion.
+        model_vs_physics_stop_rms_m: The same at the stop.
+        model_vs_physics_profile_stop_rms_m: Hand 1's column only, side view, at the stop.
+        error_over_time_m: RMS over all joints at each motion sample (m), (K,).
+        wall_time_s: Physics wall time (s); ``model_time_s`` the model's, same run.
+    """
+
+    model: Simulation
+    model_fold: FoldResult
+    physics: PhysicsRun
+    physics_fold: FoldResult
+    physics_profile: ProfileError | None
+    model_vs_physics_motion_rms_m: float
+    model_vs_physics_stop_rms_m: float
+    model_vs_physics_profile_stop_rms_m: float
+    error_over_time_m: np.ndarray
+    model_time_s: float
+    target: np.ndarray | None = field(default=None, repr=False)
+
+    def summary(self) -> dict:
+        """The JSON-ready content of ``verify.json``."""
+        s = self.physics.settings
+        out = {
+            "physics_profile_rms_m": None
+            if self.physics_profile is None
+            else self.physics_profile.rms_m,
+            "physics_profile_max_m": None
+            if self.physics_profile is None
+            else self.physics_profile.max_m,
+            "model_vs_physics_rms_m": {
+                "motion_all_joints": self.model_vs_physics_motion_rms_m,
+                "stop_all_joints": self.model_vs_physics_stop_rms_m,
+                "stop_hand1_profile": self.model_vs_physics_profile_stop_rms_m,
+            },
+            "fold": {"physics": self.physics_fold.as_dict(), "model": self.model_fold.as_dict()},
+            "engine": self.physics.engine,
+            "version": self.physics.version,
+            "settings": {k: getattr(s, k) for k in s.__dataclass_fields__},
+            "physics_wall_time_s": self.physics.wall_time_s,
+            "model_wall_time_s": self.model_time_s,
+            "stop_time_s": self.model.stop_time_s,
+        }
+        if self.physics_profile is not None:
+            out["per_joint_physics_error_m"] = self.physics_profile.per_joint_m
+        return out
+
+
+def verify(
+    problem: Problem,
+    trajectory: Trajectory,
+    target: np.ndarray | None = None,
+    progress: bool = False,
+) -> Verification:
+    """Run ``trajectory`` in the model and in physics and compare them.
+
+    Args:
+        problem: The problem (cloth, robot, ``[fold]`` horizon and capture radius,
+            ``[physics]`` material).
+        trajectory: The joint trajectory (a plan's ``trajectory.csv``).
+        target: The target profile (N, 2) (m); default the problem's.
+        progress: Show a progress bar over simulated time.
+
+    Raises:
+        PhysicsError: The hand spacing differs from the cloth's width (the physics cloth is
+            held by two corners of its grasped edge), or the simulation diverges.
+    """
+    cloth = problem.cloth
+    width = (cloth.cols - 1) * cloth.link_m
+    if abs(problem.robot.hand_spacing_m - width) > 1e-9:
+        raise PhysicsError(
+            f"{problem.name}: physics holds the cloth by its two corners: hand "
+            f"spacing {problem.robot.hand_spacing_m:.4f} m must equal the width "
+            f"{width:.4f} m"
+        )
+    target = problem.target if target is None else target
+    horizon = float(problem.fold["horizon"])
+    radius = float(problem.fold["capture_radius"])
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FoldoptWarning)
+        full = simulate(problem, trajectory)  # the motion and the fold phase
+    model_time = time.perf_counter() - t0
+    K = full.stop_index + 1
+    model = Simulation(full.t[:K], full.cloth[:K], full.hands[:K], full.stop_index)
+    model_fold = full.fold
+    dt = float(np.median(np.diff(trajectory.t)))
+    run = simulate_cloth(
+        cloth.rows,
+        cloth.cols,
+        cloth.link_m,
+        model.t,
+        model.hands,
+        settings=physics_settings(problem),
+        horizon_s=horizon,
+        sample_dt_s=dt,
+        progress=progress,
+    )
+    # physics samples: k dt, plus the exact end; the motion's samples are the first K
+    if not np.allclose(run.t[:K], model.t, atol=1e-9):
+        raise PhysicsError("physics: sample times do not match the trajectory's")
+    stop = K - 1
+    phys_motion = run.cloth[:K]
+    per_time = _rms(model.cloth, phys_motion, axis=(1, 2))
+    prof_phys = run.cloth[stop, :, 0][:, [0, 2]]
+    physics_profile = None
+    if target is not None:
+        d = np.linalg.norm(prof_phys - target, axis=1)
+        physics_profile = ProfileError(prof_phys, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
+    prof_model = model.cloth[stop, :, 0][:, [0, 2]]
+    physics_fold = grasp_timing(run.t[stop:], run.cloth[stop:], run.hands[stop:], radius)
+    return Verification(
+        model=model,
+        model_fold=model_fold,
+        physics=run,
+        physics_fold=physics_fold,
+        physics_profile=physics_profile,
+        model_vs_physics_motion_rms_m=float(np.sqrt(np.mean(per_time**2))),
+        model_vs_physics_stop_rms_m=float(per_time[stop]),
+        model_vs_physics_profile_stop_rms_m=float(
+            np.sqrt(np.mean(np.sum((prof_model - prof_phys) ** 2, axis=1)))
+        ),
+        error_over_time_m=per_time,
+        model_time_s=model_time,
+        target=target,
+    )
+
+
+def plot_verification(v: Verification, path, count: int = 8) -> None:
+    """Model and physics side by side (side view, hand 1's column) over the motion and the
+    fold, and the model-physics RMS over time."""
+    from .plots import _plt, _save, snapshot_indices
+
+    plt = _plt()
+    t_all = v.physics.t
+    stop = v.model.stop_index
+    model_all = np.concatenate([v.model.cloth, v.model_fold.cloth[1:]])
+    t_model = np.concatenate([v.model.t, v.model_fold.t[1:]])
+    idx = snapshot_indices(t_all, count, stop)
+    ncols = min(5, len(idx))
+    nrows = int(np.ceil(len(idx) / ncols)) + 1
+    fig = plt.figure(figsize=(3.0 * ncols, 2.9 * nrows))
+    grid = fig.add_gridspec(nrows, ncols)
+    pts = np.concatenate(
+        [v.physics.cloth[..., [0, 2]].reshape(-1, 2), model_all[..., [0, 2]].reshape(-1, 2)]
+    )
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.03
+    for n, k in enumerate(idx):
+        ax = fig.add_subplot(grid[n // ncols, n % ncols])
+        km = int(np.argmin(np.abs(t_model - t_all[k])))
+        ax.plot(
+            v.physics.cloth[k, :, 0, 0],
+            v.physics.cloth[k, :, 0, 2],
+            "o-",
+            ms=2,
+            lw=1,
+            color="tab:green",
+            label="physics",
+        )
+        ax.plot(
+            model_all[km, :, 0, 0],
+            model_all[km, :, 0, 2],
+            ".-",
+            ms=2,
+            lw=1,
+            color="tab:blue",
+            label="model",
+        )
+        if v.target is not None and k == stop:
+            ax.plot(v.target[:, 0], v.target[:, 1], "x", color="tab:red", ms=3, label="target")
+        ax.plot(v.physics.hands[k, 0, 0], v.physics.hands[k, 0, 2], "ko", ms=5)
+        phase = "stop" if k == stop else ("fold" if k > stop else "")
+        ax.set_title(f"t = {t_all[k]:.3f} s {phase}".strip(), fontsize=9)
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        if n == 0:
+            ax.legend(fontsize=7)
+    ax = fig.add_subplot(grid[-1, :])
+    ax.plot(v.model.t, 1000 * v.error_over_time_m, color="tab:purple")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("model - physics, RMS (mm)")
+    ax.grid(alpha=0.3)
+    ax.set_title(
+        f"model vs physics over the motion (all joints): "
+        f"{1000 * v.model_vs_physics_motion_rms_m:.1f} mm RMS, "
+        f"{1000 * v.model_vs_physics_stop_rms_m:.1f} mm at the stop",
+        fontsize=9,
+    )
+    fig.suptitle("hand 1's column, side view: model (blue) and MuJoCo physics (green)", fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)

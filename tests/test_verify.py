@@ -1,0 +1,103 @@
+"""Verification in physics: a plan's trajectory on the MuJoCo cloth, beside the model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from foldopt import PhysicsError, problem_from_string
+from foldopt.api import solve_to_folder, verify_folder
+from foldopt.cli import main
+from foldopt.identify import fit_lambda, read_markers
+
+SMALL = """
+[cloth]
+rows = 6
+cols = 6
+link = 0.03
+[motion]
+duration = 0.2
+[target]
+shape = "arc"
+center = [0.0, -0.05]
+radius = 0.0955
+start_deg = 90.0
+end_deg = 0.0
+[solver]
+knots = 41
+[fold]
+horizon = 0.1
+[physics]
+settle = 0.2
+"""
+
+
+@pytest.fixture(scope="module")
+def small_plan(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("plan")
+    path = folder / "small.toml"
+    path.write_text(SMALL)
+    solve_to_folder(path, folder / "out")
+    return path, folder / "out"
+
+
+def test_verify_writes_the_comparison(small_plan):
+    problem_path, out = small_plan
+    v = verify_folder(out)
+    report = json.loads((out / "verify.json").read_text())
+    assert report["engine"] == "mujoco" and report["version"]
+    for key in (
+        "physics_profile_rms_m",
+        "model_vs_physics_rms_m",
+        "fold",
+        "settings",
+        "physics_wall_time_s",
+    ):
+        assert key in report
+    for side in ("physics", "model"):
+        assert set(report["fold"][side]) >= {"grasp_time_s", "min_distance_m", "captured"}
+    assert (out / "verify.png").stat().st_size > 10_000
+    # the grasped corners follow the trajectory exactly, in physics as in the model
+    K = v.model.stop_index + 1
+    assert np.allclose(v.physics.cloth[:K, 0, 0], v.model.hands[:, 0], atol=1e-9)
+    assert np.allclose(v.physics.cloth[:K, 0, -1], v.model.hands[:, 1], atol=1e-9)
+    # at t = 0 both hang from the same corners: the settled physics cloth sags a little under
+    # its weight (membrane 2000 N/m: strain ~ 0.03 kg * 9.81 / 2000 N/m ~ 1.5e-4 per link)
+    assert v.error_over_time_m[0] < 5e-3
+    # and they part as the hands move fast: the model is an approximation, by this much
+    assert np.all(np.isfinite(v.error_over_time_m))
+    assert report["model_vs_physics_rms_m"]["motion_all_joints"] == pytest.approx(
+        v.model_vs_physics_motion_rms_m
+    )
+    # physics covers the fold horizon after the stop
+    assert v.physics.t[-1] == pytest.approx(v.model.stop_time_s + 0.1, abs=1e-9)
+
+
+def test_exported_markers_feed_fit_lambda(small_plan, tmp_path):
+    problem_path, out = small_plan
+    markers = tmp_path / "markers.csv"
+    verify_folder(out, problem_path, export_markers=markers)
+    data = read_markers(markers, 6, 6)
+    assert data.t[0] == 0.0 and data.hands.shape[1:] == (2, 3)
+    problem = problem_from_string(SMALL)
+    fit = fit_lambda(problem, data, window=(0.0, 0.2))
+    lo, hi = fit.lam_interval
+    assert lo <= fit.lam <= hi and np.isfinite(fit.rms_m)
+
+
+def test_verify_without_a_problem_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "trajectory.csv").write_text("t,slider_1,wrist_1,slider_2,wrist_2\n")
+    assert main(["verify", str(tmp_path), "-q"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pass --problem" in err[0]
+    assert not (tmp_path / "verify.json").exists()
+
+
+def test_hand_spacing_must_match_the_physics_cloth(small_plan):
+    problem_path, out = small_plan
+    wide = problem_path.parent / "wide.toml"
+    wide.write_text(SMALL.replace("link = 0.03", "link = 0.03\nhand_spacing = 0.2"))
+    with pytest.raises(PhysicsError, match="hand spacing"):
+        verify_folder(out, wide)
