@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench lint format clean
+.PHONY: install run test bench notebooks lint format clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,9 @@ test: install
 
 bench: install
 	$(PY) -m foldopt.bench
+
+notebooks: install
+	$(PY) notebooks/run_all.py
 
 lint: install
 	$(VENV)/bin/ruff check src tests

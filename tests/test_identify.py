@@ -361,3 +361,16 @@ def test_fast_and_careful_parsers_agree(tmp_path):
     for name in ("t", "hands", "k", "ij", "xyz"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.skipped == b.skipped == 1
+
+
+def test_lambda_stays_in_the_bracket_the_all_sample_grid_found(problem):
+    # data the model cannot reproduce (a cloth with strong sag fitted without sag): which
+    # samples are well conditioned then depends strongly on lambda, and a fit free to follow
+    # its own selection drifts to a lambda that merely excludes what it cannot fit. The fit
+    # must stay within one grid step of the best lambda over all samples in the window.
+    t, cloth = synthetic_trial(truth_model(problem, sag=0.8), hold_s=0.1)
+    fit = fit_lambda(problem, markers_from_cloth(t, cloth))
+    best = int(np.argmin(fit.grid_rms_m))
+    lo = fit.grid_lam[max(best - 1, 0)]
+    hi = fit.grid_lam[min(best + 1, len(fit.grid_lam) - 1)]
+    assert lo <= fit.lam <= hi

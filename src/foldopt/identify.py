@@ -899,14 +899,22 @@ def fit_lambda(
     if fit_sag:
         # start from the best of a coarse (lambda, kappa) table: the fit with kappa = 0 can sit
         # in a corner (kappa pushed below 0) from which a local method does not escape
-        table = np.array([[_ssr(model, every, k, x) for x in grid[::2]] for k in SAG_GRID])
+        coarse = grid[::2]
+        table = np.array([[_ssr(model, every, k, x) for x in coarse] for k in SAG_GRID])
         a, b = np.unravel_index(int(np.argmin(table)), table.shape)
-        lam, sag = float(grid[::2][b]), SAG_GRID[a]
+        lam, sag = float(coarse[b]), SAG_GRID[a]
+        bracket = (float(coarse[max(b - 1, 0)]), float(coarse[min(b + 1, len(coarse) - 1)]))
     else:
         # squared residual of every observation at every grid point, for any subset later
         sq = np.array([_residuals(model, every, x, sag).reshape(-1, 3) for x in grid])
         sq = np.einsum("gpc,gpc->gp", sq, sq)
-        lam = float(grid[int(np.argmin(sq.sum(axis=1)))])
+        g = int(np.argmin(sq.sum(axis=1)))
+        lam = float(grid[g])
+        bracket = (float(grid[max(g - 1, 0)]), float(grid[min(g + 1, len(grid) - 1)]))
+    # The refinement runs on the well-conditioned samples only, and which samples those are
+    # depends on lambda; left free, the estimate can drift to a lambda that simply excludes
+    # what it cannot fit (measured on physics data: to the lower bound, most samples dropped).
+    # So lambda stays within the bracket the grid found on *all* samples.
     keep = None
     for round_ in range(MASK_ROUNDS):
         now = _keep(model, every, lam, sag)
@@ -916,21 +924,17 @@ def fit_lambda(
         s = every.subset(keep)
         _check_enough(s, data.source, "well-conditioned")
         if fit_sag:
-            lam, sag = _levenberg_marquardt(model, s, lam, sag, (lo, hi))
+            lam, sag = _levenberg_marquardt(model, s, lam, sag, bracket)
             continue
         ssr = partial(_ssr, model, s, sag)
-        if round_ == 0:  # between the grid neighbours of the best grid point
-            g_ssr = sq[:, keep].sum(axis=1)
-            g = int(np.argmin(g_ssr))
-            a, b = grid[max(g - 1, 0)], grid[min(g + 1, len(grid) - 1)]
-            lam, _ = _brent(ssr, a, b, grid[g], g_ssr[g])
+        if round_ == 0:  # within the bracket, from the best grid point in it
+            lam, _ = _brent(ssr, bracket[0], bracket[1], lam, ssr(lam))
         else:  # the selection changed a little: refine near the last estimate
-            a, b = max(lo, lam / 1.02), min(hi, lam * 1.02)
+            a, b = max(bracket[0], lam / 1.02), min(bracket[1], lam * 1.02)
             lam, _ = _brent(ssr, a, b, lam, ssr(lam))
-    if fit_sag:
-        grid_ssr = np.array([_ssr(model, s, sag, x) for x in grid])
-    else:
-        grid_ssr = sq[:, keep].sum(axis=1)
+    # the curve shown and saved: RMS over all samples in the window, the same set at every
+    # lambda (the fit's own RMS, `rms_m`, is over the well-conditioned ones)
+    grid_ssr = np.array([_ssr(model, every, sag, x) for x in grid]) if fit_sag else sq.sum(axis=1)
     if lam <= lo * (1 + 1e-6) or lam >= hi * (1 - 1e-6):
         warnings.warn(
             f"{data.source}: lambda = {lam:.4g} s/m is at the bound of {lam_bounds}",
@@ -966,7 +970,7 @@ def fit_lambda(
         else None,
         rms_m=math.sqrt(_sumsq(r) / P),
         grid_lam=grid,
-        grid_rms_m=np.sqrt(grid_ssr / P),
+        grid_rms_m=np.sqrt(grid_ssr / len(every.xyz)),
         markers_used=s.markers,
         samples_used=P,
         samples_excluded=len(every.xyz) - P,

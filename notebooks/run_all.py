@@ -1,0 +1,38 @@
+"""Run every notebook in full mode (``make notebooks``): figures into ``docs/figures/``.
+
+The notebooks themselves stay stripped of outputs; the figures they save are what the README
+shows. ``FOLDOPT_NOTEBOOK_MODE=short`` runs the short mode the test suite uses.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+from nbclient import NotebookClient
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> int:
+    os.environ.setdefault("FOLDOPT_FIGURES", str(HERE.parent / "docs" / "figures"))
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    for path in sorted(HERE.glob("*.ipynb")):
+        t0 = time.perf_counter()
+        nb = nbformat.read(path, as_version=4)
+        NotebookClient(nb, timeout=3600, kernel_name="python3",
+                       resources={"metadata": {"path": str(HERE)}}).execute()
+        print(f"{path.name}: ran in {time.perf_counter() - t0:.0f} s", flush=True)
+        # the printed results of each notebook, for the record
+        for cell in nb.cells:
+            for out in cell.get("outputs", []):
+                if out.get("name") == "stdout":
+                    print("  " + out["text"].rstrip().replace("\n", "\n  "))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
