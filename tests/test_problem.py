@@ -113,3 +113,12 @@ def test_shipped_problems_load():
     assert files
     for f in files:
         load_problem(f)
+
+
+def test_readme_schema_table_is_the_schema():
+    from pathlib import Path
+
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    start, end = "<!-- schema:start -->\n", "\n<!-- schema:end -->"
+    block = readme[readme.index(start) + len(start) : readme.index(end)]
+    assert block == schema_text().rstrip()

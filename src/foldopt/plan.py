@@ -30,11 +30,16 @@ class ProfileError:
     max_m: float
 
 
-def profile_error(sim: Simulation, target: np.ndarray, column: int = 0) -> ProfileError:
-    """Compare hand ``column``'s (0 or -1) side view at the stop with ``target`` (N, 2)."""
-    achieved = sim.cloth[sim.stop_index, :, column][:, [0, 2]]
+def compare_profile(cloth_at_stop: np.ndarray, target: np.ndarray, column: int = 0) -> ProfileError:
+    """Hand ``column``'s (0 or -1) side view of a cloth (rows, cols, 3) against ``target``."""
+    achieved = cloth_at_stop[:, column][:, [0, 2]]
     d = np.linalg.norm(achieved - target, axis=1)
     return ProfileError(achieved, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
+
+
+def profile_error(sim: Simulation, target: np.ndarray, column: int = 0) -> ProfileError:
+    """Compare hand ``column``'s (0 or -1) side view at the stop with ``target`` (N, 2)."""
+    return compare_profile(sim.cloth[sim.stop_index], target, column)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ import numpy as np
 from .errors import FoldoptWarning, PhysicsError
 from .fold import FoldResult, grasp_timing
 from .physics import PhysicsRun, PhysicsSettings, simulate_cloth
-from .plan import ProfileError
+from .plan import ProfileError, compare_profile
 from .problem import Problem
 from .simulate import Simulation, simulate
 from .trajectory import Trajectory
@@ -165,10 +165,7 @@ def verify(
     phys_motion = run.cloth[:K]
     per_time = _rms(model.cloth, phys_motion, axis=(1, 2))
     prof_phys = run.cloth[stop, :, 0][:, [0, 2]]
-    physics_profile = None
-    if target is not None:
-        d = np.linalg.norm(prof_phys - target, axis=1)
-        physics_profile = ProfileError(prof_phys, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
+    physics_profile = None if target is None else compare_profile(run.cloth[stop], target)
     prof_model = model.cloth[stop, :, 0][:, [0, 2]]
     physics_fold = grasp_timing(run.t[stop:], run.cloth[stop:], run.hands[stop:], radius)
     return Verification(
