@@ -45,7 +45,7 @@ def write_plan(plan, problem, out: Path) -> dict:
     write_trajectory(plan.trajectory, out / "trajectory.csv")
     summary = {"problem": problem.source, **plan.summary()}
     write_json(out / "plan.json", summary)
-    sim = plan.simulation
+    sim = plan.with_fold
     write_npz(
         out / "cloth.npz",
         t=sim.t,

@@ -142,7 +142,8 @@ DESCRIPTIONS = {
     "fold_s": "fold phase after that motion, 0.5 s at 1 ms (20 x 20)",
     "solve_first_call_s": "paper_fold planned in a fresh process: imports (toppra, matplotlib) "
     "+ NLP build + solve + retime",
-    "solve_cold_s": "paper_fold planned from a new problem, NLP built anew (imports warm)",
+    "solve_cold_s": "paper_fold planned from a new problem, NLP built anew (imports warm; the "
+    "fold phase, computed on demand, not included)",
     "solve_warm_s": "re-solve after a 2 mm change of the target, NLP reused, warm start",
     "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
     "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",

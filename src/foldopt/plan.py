@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .errors import FoldoptWarning
 from .problem import Problem
-from .simulate import Simulation, simulate
+from .simulate import Simulation, simulate, with_fold
 from .trajectory import LimitReport, Trajectory, check_limits
 
 
@@ -50,7 +51,8 @@ class Plan:
         method: ``"paper"`` or ``"optimize"``.
         status: The solver's status text (``"Solve_Succeeded"``, ``"algebraic"``...).
         trajectory: The final joint trajectory at the sample rate, grasp points filled in.
-        simulation: The model's cloth over the final trajectory.
+        simulation: The model's cloth over the final trajectory (the motion; ``with_fold`` adds
+            the fold phase).
         error: Hand 1's profile at the stop against the target.
         error_hand2: Hand 2's column against the target (shifted by L).
         limits: The final samples against the robot's limits.
@@ -78,6 +80,12 @@ class Plan:
     target: np.ndarray
     info: dict = field(default_factory=dict)
     solution: np.ndarray | None = field(default=None, repr=False)
+    problem: Problem | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def with_fold(self) -> Simulation:
+        """The motion followed by the fold phase (paper Section IV-F), computed on first use."""
+        return with_fold(self.problem, self.simulation)
 
     @property
     def duration_s(self) -> float:
@@ -105,7 +113,7 @@ class Plan:
             "samples": len(self.trajectory.t),
             "sample_rate_hz": float(round(1.0 / np.median(np.diff(self.trajectory.t)), 6)),
             "per_joint_error_m": self.error.per_joint_m,
-            "fold": None if self.simulation.fold is None else self.simulation.fold.as_dict(),
+            "fold": self.with_fold.fold.as_dict(),
             **self.info,
         }
 
@@ -127,7 +135,7 @@ def finish_plan(
     with warnings.catch_warnings():
         # the limits are measured and reported in the plan; no need to warn twice
         warnings.simplefilter("ignore", FoldoptWarning)
-        sim = simulate(problem, traj, where=f"{method} plan")
+        sim = simulate(problem, traj, where=f"{method} plan", fold=False)
     err = profile_error(sim, target, 0)
     err2 = profile_error(sim, target, -1)  # hand 2's column: the same x-z target
     if status not in ("Solve_Succeeded", "algebraic"):
@@ -160,4 +168,5 @@ def finish_plan(
         target=target,
         info=info or {},
         solution=solution,
+        problem=problem,
     )

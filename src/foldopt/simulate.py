@@ -91,17 +91,21 @@ def simulate(
     t = np.asarray(trajectory.t, float)
     cloth = problem.cloth.evaluate(t, t, hands, backend=backend)
     sim = Simulation(t=t, cloth=cloth, hands=hands, stop_index=len(t) - 1)
-    if not fold:
-        return sim
+    return with_fold(problem, sim) if fold else sim
+
+
+def with_fold(problem: Problem, sim: Simulation) -> Simulation:
+    """``sim`` (a motion) followed by its fold phase over ``[fold] horizon``."""
     from .fold import fold_after
 
+    k = sim.stop_index
     result = fold_after(
         problem.cloth, sim, float(problem.fold["horizon"]), float(problem.fold["capture_radius"])
     )
     return Simulation(
-        t=np.concatenate([t, result.t[1:]]),
-        cloth=np.concatenate([cloth, result.cloth[1:]]),
-        hands=np.concatenate([hands, result.hands[1:]]),
-        stop_index=sim.stop_index,
+        t=np.concatenate([sim.t[: k + 1], result.t[1:]]),
+        cloth=np.concatenate([sim.cloth[: k + 1], result.cloth[1:]]),
+        hands=np.concatenate([sim.hands[: k + 1], result.hands[1:]]),
+        stop_index=k,
         fold=result,
     )
