@@ -218,3 +218,29 @@ def test_unconverged_iterate_is_flagged_not_hidden():
         plan = plan_optimize(arc_problem(extra="max_iter = 3\n"))
     assert plan.status != "Solve_Succeeded"
     assert plan.limits.ok
+
+
+def test_duration_search_returns_the_shortest_good_duration():
+    from types import SimpleNamespace
+
+    from foldopt.planners.optimize import _choose_duration
+
+    # a score flat from 0.35 s on: the shortest good T is 0.35 s (to the 1 ms grid), not the
+    # best-scoring grid point, wherever that is
+    motion = SimpleNamespace(sample_rate_hz=1000.0, min_s=0.2, max_s=0.5)
+    fake = SimpleNamespace(motion=motion)
+
+    def score(T):
+        return SimpleNamespace(f=(0.0 if T >= 0.35 else 1.0) + 1e-9 * (0.5 - T))
+
+    assert _choose_duration(fake, score) == pytest.approx(0.35, abs=1.5e-3)
+
+
+def test_wrist_position_limits_bound_the_reachable_set():
+    # wrist within +-0.3 rad: the grasp reaches z in +-0.2 sin(0.3) = +-0.059 m only; the
+    # arc's lower joints are moved into that band with a warning, not a failed solve
+    problem = arc_problem(top=0.05, extra="[robot]\nwrist_position = [-0.3, 0.3]\n")
+    with pytest.warns(FoldoptWarning, match=r"c_\d+.*out of reach"):
+        plan = solve(problem)
+    assert plan.limits.ok
+    assert np.all(np.abs(plan.trajectory.q[:, [1, 3]]) <= 0.3 + 1e-9)

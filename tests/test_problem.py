@@ -122,3 +122,34 @@ def test_readme_schema_table_is_the_schema():
     start, end = "<!-- schema:start -->\n", "\n<!-- schema:end -->"
     block = readme[readme.index(start) + len(start) : readme.index(end)]
     assert block == schema_text().rstrip()
+
+
+def test_resampled_profile_starts_at_the_grasp_and_keeps_links():
+    import warnings
+
+    from foldopt.errors import FoldoptWarning
+    from foldopt.profiles import arc_points, line_points, resample_to_links
+
+    line = resample_to_links(line_points([0.0, 0.0], [0.08, 0.0]), 5, 0.02)
+    assert np.allclose(line, [[0.0, 0], [0.02, 0], [0.04, 0], [0.06, 0], [0.08, 0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FoldoptWarning)
+        fine = resample_to_links(arc_points([0, -0.12], 0.24192, 90, 0), 20, 0.001)
+    assert np.allclose(fine[0], [0.0, 0.12192])
+    # a first segment spanning several links, then a turn
+    pts = np.array([[0.0, 0.0], [0.1, 0.0], [0.1, -0.1]])
+    out = resample_to_links(pts, 11, 0.02)
+    assert np.allclose(out[0], [0.0, 0.0])
+    assert np.allclose(np.linalg.norm(np.diff(out, axis=0), axis=1), 0.02)
+    # every joint lies on the polyline
+    on_first = np.isclose(out[:, 1], 0.0) & (out[:, 0] <= 0.1 + 1e-12)
+    on_second = np.isclose(out[:, 0], 0.1) & (out[:, 1] <= 1e-12)
+    assert np.all(on_first | on_second)
+
+
+def test_shipped_hook_target_starts_where_the_file_says():
+    from pathlib import Path
+
+    p = load_problem(Path(__file__).parent.parent / "problems" / "hook.toml")
+    assert np.allclose(p.target[0], [0.0, 0.10])
+    assert np.allclose(np.linalg.norm(np.diff(p.target, axis=0), axis=1), p.cloth.link_m)

@@ -140,7 +140,7 @@ def finish_plan(
     err2 = profile_error(sim, target, -1)  # hand 2's column: the same x-z target
     if status not in ("Solve_Succeeded", "algebraic"):
         warnings.warn(
-            f"{problem.name}: {method} did not converge ({status}); the plan is the "
+            f"{problem.source}: {method} did not converge ({status}); the plan is the "
             "last feasible iterate, measured as it is",
             FoldoptWarning,
             stacklevel=2,
@@ -149,7 +149,7 @@ def finish_plan(
     if err.max_m > 5e-3:
         names = ", ".join(f"c_{i + 1} ({err.per_joint_m[i] * 1000:.1f} mm)" for i in worst)
         warnings.warn(
-            f"{problem.name}: {method} reaches the target only in part; worst joints {names}",
+            f"{problem.source}: {method} reaches the target only in part; worst joints {names}",
             FoldoptWarning,
             stacklevel=2,
         )

@@ -68,26 +68,37 @@ def resample_to_links(
             FoldoptWarning,
             stacklevel=2,
         )
-    out = [pts[0]]
-    seg = 0
-    prev = pts[0]
+    out = [pts[0].copy()]
+    seg = 0  # the segment the walk is on
+    start = pts[0].copy()  # where on it the walk continues (the last joint, or its start)
+    past_end = 0.0
     for _ in range(count - 1):
-        # find first crossing of |p - prev| = l along the polyline from segment `seg` on
+        prev = out[-1]
+        # the first crossing of |p - prev| = l along the polyline from `start` on
         while True:
             if seg >= len(pts) - 1:
-                # past the end (rounding): go straight on along the last segment
+                # past the end: go straight on along the last segment
                 d = pts[-1] - pts[-2]
                 u = d / np.linalg.norm(d)
-                nxt = _circle_hit(prev, prev, prev + 10 * link_m * u, link_m)
+                nxt = _circle_hit(prev, start, start + 10 * link_m * u, link_m)
+                past_end = float(np.linalg.norm(nxt - pts[-1]))
                 break
-            a, b = pts[seg], pts[seg + 1]
+            b = pts[seg + 1]
             if np.linalg.norm(b - prev) >= link_m:
-                nxt = _circle_hit(prev, a, b, link_m)
+                nxt = _circle_hit(prev, start, b, link_m)
                 break
             seg += 1
+            start = pts[seg].copy()
         out.append(nxt)
-        prev = nxt
-        pts[seg] = nxt  # continue from the new joint on the same segment
+        start = nxt.copy()
+    if past_end > 0.5 * link_m and length >= need * (1 - 5e-3):
+        # chords cut the corners of a bent polyline: it can run out although it is long enough
+        warnings.warn(
+            f"{where}: the cloth's joints run {past_end:.4f} m past the profile's end "
+            "(its chords cut the corners); extended straight",
+            FoldoptWarning,
+            stacklevel=2,
+        )
     return np.array(out)
 
 

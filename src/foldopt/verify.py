@@ -43,7 +43,7 @@ def physics_settings(problem: Problem) -> PhysicsSettings:
     try:
         return PhysicsSettings(**kw)
     except PhysicsError as exc:
-        raise PhysicsError(f"{problem.name}: [physics]: {exc}") from None
+        raise PhysicsError(f"{problem.source}: [physics]: {exc}") from None
 
 
 def _rms(a: np.ndarray, b: np.ndarray, axis=None) -> np.ndarray:
@@ -131,7 +131,7 @@ def verify(
     width = (cloth.cols - 1) * cloth.link_m
     if abs(problem.robot.hand_spacing_m - width) > 1e-9:
         raise PhysicsError(
-            f"{problem.name}: physics holds the cloth by its two corners: hand "
+            f"{problem.source}: physics holds the cloth by its two corners: hand "
             f"spacing {problem.robot.hand_spacing_m:.4f} m must equal the width "
             f"{width:.4f} m"
         )

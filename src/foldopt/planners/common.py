@@ -14,48 +14,63 @@ from ..problem import Problem
 REACH_MARGIN = 0.995
 
 
-def reachable_box(problem: Problem, hand: int = 1) -> tuple[float, float, float, float]:
-    """Side-view reach of a hand: (z_lo, z_hi) of the wrist and the slider range (lo, hi)."""
+def reachable_box(problem: Problem, hand: int = 1) -> tuple[float, float, float, float, float]:
+    """Side-view reach of a hand: wrist-angle range as ``phi = beta - theta`` (rad), wrist axis
+    (x, z) at slider 0 (m), hand length rho (m).
+
+    With ``z - a_z = rho sin(phi)`` and ``x = s + a_x + rho cos(phi)`` (see
+    :meth:`~foldopt.robot.Robot.inverse_side_view`), the wrist's position limits bound
+    ``phi`` and so z; :data:`REACH_MARGIN` keeps ``|sin(phi)|`` off 1, where the side-view
+    Jacobian loses rank.
+    """
     robot = problem.robot
-    origins, _, _ = robot._side_geometry
-    a = origins[hand - 1]
-    rho = robot.hand_length_m(hand)
-    return a[2] - REACH_MARGIN * rho, a[2] + REACH_MARGIN * rho, a[0], rho
+    origins, hands, _ = robot._side_geometry
+    a, h = origins[hand - 1], hands[hand - 1]
+    rho = float(np.hypot(h[0], h[2]))
+    beta = float(np.arctan2(h[2], h[0]))
+    jw = 2 * (hand - 1) + 1
+    edge = float(np.arcsin(REACH_MARGIN))
+    phi_lo = max(beta - robot.limits.upper[jw], -edge)
+    phi_hi = min(beta - robot.limits.lower[jw], edge)
+    return phi_lo, phi_hi, float(a[0]), float(a[2]), rho
+
+
+def clip_to_reach(problem: Problem, points: np.ndarray) -> np.ndarray:
+    """Each side-view point (K, 2) moved to the nearest reachable one: z clipped into the
+    wrist's range, then x into the slider's range for that wrist angle."""
+    robot = problem.robot
+    phi_lo, phi_hi, ax, az, rho = reachable_box(problem)
+    z = np.clip(points[:, 1], az + rho * np.sin(phi_lo), az + rho * np.sin(phi_hi))
+    reach = rho * np.cos(np.arcsin((z - az) / rho))
+    x = np.clip(
+        points[:, 0], robot.limits.lower[0] + ax + reach, robot.limits.upper[0] + ax + reach
+    )
+    return np.column_stack([x, z])
 
 
 def to_reachable(problem: Problem, profile: np.ndarray) -> tuple[np.ndarray, list[int]]:
     """The paper's conversion step (Section IV-E): move each point into the robot's reach.
 
-    A point out of reach is moved to the nearest reachable point of the side view (z clipped
-    into the wrist's reach, then x into the slider's range for that wrist angle). Returns the
-    converted profile and the 0-based indices of the points moved.
+    Points out of reach are moved by :func:`clip_to_reach`. Returns the converted profile and
+    the 0-based indices of the points moved.
 
     Raises:
         ReachError: The grasp point at the stop (c_1) is out of reach: the hands must hold it.
     """
-    robot = problem.robot
-    z_lo, z_hi, ax, rho = reachable_box(problem)
-    out = profile.copy()
-    moved = []
-    for i, (x, z) in enumerate(profile):
-        zc = float(np.clip(z, z_lo, z_hi))
-        phi = np.arcsin((zc - 0.5 * (z_lo + z_hi)) / rho)
-        reach = rho * np.cos(phi)
-        lo, hi = robot.limits.lower[0], robot.limits.upper[0]
-        xc = float(np.clip(x, lo + ax + reach, hi + ax + reach))
-        if abs(xc - x) > 1e-12 or abs(zc - z) > 1e-12:
-            if i == 0:
-                raise ReachError(
-                    f"{problem.name}: the target's grasp point c_1 = ({x:.3f}, "
-                    f"{z:.3f}) m is out of the robot's reach"
-                )
-            moved.append(i)
-        out[i] = (xc, zc)
+    out = clip_to_reach(problem, profile)
+    off = np.nonzero(np.abs(out - profile).max(axis=1) > 1e-12)[0]
+    if off.size and off[0] == 0:
+        x, z = profile[0]
+        raise ReachError(
+            f"{problem.source}: the target's grasp point c_1 = ({x:.3f}, {z:.3f}) "
+            "m is out of the robot's reach"
+        )
+    moved = [int(i) for i in off]
     if len(moved) == len(profile) - 1:
-        raise ReachError(f"{problem.name}: no point of the target but c_1 is within reach")
+        raise ReachError(f"{problem.source}: no point of the target but c_1 is within reach")
     if moved:
         warnings.warn(
-            f"{problem.name}: target joints {', '.join(f'c_{i + 1}' for i in moved)} "
+            f"{problem.source}: target joints {', '.join(f'c_{i + 1}' for i in moved)} "
             "are out of reach; moved to the nearest reachable points",
             FoldoptWarning,
             stacklevel=2,
@@ -66,9 +81,9 @@ def to_reachable(problem: Problem, profile: np.ndarray) -> tuple[np.ndarray, lis
 def target_of(problem: Problem) -> np.ndarray:
     """The problem's link-corrected target, or a :class:`ProblemError` if it has none."""
     if problem.target is None:
-        raise ProblemError(f"{problem.name}: no [target]: planning needs a target profile")
+        raise ProblemError(f"{problem.source}: no [target]: planning needs a target profile")
     if problem.robot.hand_spacing_m <= 0:
-        raise ProblemError(f"{problem.name}: hand spacing must be positive")
+        raise ProblemError(f"{problem.source}: hand spacing must be positive")
     return problem.target
 
 
@@ -84,6 +99,20 @@ def joints_alike(problem: Problem, x: float, z: float) -> np.ndarray:
     s1, w1 = problem.robot.inverse_side_view(x, z, 1)
     s2, w2 = problem.robot.inverse_side_view(x, z, 2)
     return np.array([s1, w1, s2, w2])
+
+
+def path_joints(problem: Problem, path: np.ndarray) -> np.ndarray:
+    """Joint values (K, 4) along a side-view grasp path (K, 2), both hands alike.
+
+    Raises:
+        ReachError: A point of the path is out of reach, naming the problem file.
+    """
+    try:
+        return np.array([joints_alike(problem, x, z) for x, z in path])
+    except ReachError as exc:
+        raise ReachError(
+            f"{problem.source}: the grasp path leaves the robot's reach: {exc}"
+        ) from None
 
 
 def profile_curve(profile: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -122,7 +151,8 @@ def paper_grasp_path(problem: Problem, profile: np.ndarray, T: float, t: np.ndar
     tc = np.clip(t, 0.0, T)
     pts = profile_curve(profile, (len(profile) - 1) * (1.0 - tc / T))
     pts[:, 1] += cloth.sag * 0.5 * cloth.gravity * (T - tc) ** 2
-    return pts
+    # the curve between reachable joints can bulge out of reach: keep it in
+    return clip_to_reach(problem, pts)
 
 
 def check_start(problem: Problem, start: np.ndarray) -> np.ndarray:
@@ -130,4 +160,4 @@ def check_start(problem: Problem, start: np.ndarray) -> np.ndarray:
     try:
         return joints_alike(problem, *start)
     except ReachError as exc:
-        raise ReachError(f"{problem.name}: start grasp point: {exc}") from None
+        raise ReachError(f"{problem.source}: start grasp point: {exc}") from None

@@ -64,8 +64,8 @@ from ..retime import PiecewiseQuadraticPath, retime
 from ..trajectory import Trajectory
 from .common import (
     check_start,
-    joints_alike,
     paper_grasp_path,
+    path_joints,
     start_grasp,
     target_of,
     to_reachable,
@@ -250,7 +250,9 @@ def _build(problem: Problem, T: float) -> _NLP:
     lines = least_squares(
         "foldopt_lines", ca.vertcat(*line_res, smooth), ca.vertcat(dynamics, *ahead), GN_LINES
     )
-    polish = least_squares("foldopt_profile", ca.vertcat(*profile_res, smooth), dynamics, True)
+    polish = least_squares(
+        "foldopt_profile", ca.vertcat(*profile_res, smooth), ca.vertcat(dynamics, *ahead), True
+    )
     profile_error = ca.Function("profile_error", [x, p], [ca.vertcat(*profile_res)])
     dynamics_error = ca.Function("dynamics_error", [x], [dynamics])
     nlp = _NLP(
@@ -278,7 +280,7 @@ def _initial_guess(problem: Problem, nlp: _NLP, profile: np.ndarray, q0: np.ndar
     t = np.linspace(0.0, nlp.T, nlp.K)
     path = paper_grasp_path(problem, profile, nlp.T, t)
     path[0] = problem.robot.grasp_points(q0)[0][[0, 2]]
-    q = np.array([joints_alike(problem, x, z) for x, z in path])[:, nlp.joints]
+    q = path_joints(problem, path)[:, nlp.joints]
     V = np.gradient(q, t, axis=0)
     V[0] = V[-1] = 0
     A = np.diff(V, axis=0) / np.diff(t)[:, None]
@@ -326,11 +328,21 @@ def _solve_nlp(
     x = np.asarray(sol["x"]).ravel()
     status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
     err = np.asarray(nlp.profile_error(x, p)).ravel()
-    stages = [("lines", status, int(iterations), float(np.sqrt(np.mean(err**2))))]
-    if not success or np.sqrt(np.mean(err**2)) > POLISH_ABOVE_MM:
-        # the profile error itself, from stage 1's result (where stage 1 failed, its rays
-        # cannot all be followed, e.g. a target moved into reach, and it is a start nonetheless)
-        sol2 = nlp.polish(x0=x, p=p, lbx=lbx, ubx=ubx, lbg=zeros, ubg=zeros)
+    stages = [("lines", status, int(iterations), _joint_rms(err))]
+    if not success or _joint_rms(err) > POLISH_ABOVE_MM:
+        # the profile error itself, from stage 1's result, its raw points still kept ahead of
+        # their predecessors (out of the correction's folding regime). Where stage 1 failed its
+        # rays cannot all be followed (a target moved into reach): then without that bound,
+        # from stage 1's iterate as a start nonetheless.
+        ahead_lo = AHEAD if success else -np.inf
+        sol2 = nlp.polish(
+            x0=x,
+            p=p,
+            lbx=lbx,
+            ubx=ubx,
+            lbg=np.r_[zeros, np.full(nlp.n_ahead, ahead_lo)],
+            ubg=np.r_[zeros, np.full(nlp.n_ahead, np.inf)],
+        )
         stats2 = nlp.polish.stats()
         x2 = np.asarray(sol2["x"]).ravel()
         err2 = np.asarray(nlp.profile_error(x2, p)).ravel()
@@ -340,7 +352,7 @@ def _solve_nlp(
                 "profile",
                 stats2["return_status"],
                 int(stats2["iter_count"]),
-                float(np.sqrt(np.mean(err2**2))),
+                _joint_rms(err2),
             )
         )
         usable = stats2["success"] or (
@@ -349,7 +361,9 @@ def _solve_nlp(
             and np.all(x2 >= lbx - 1e-9)
             and np.all(x2 <= ubx + 1e-9)
         )
-        if usable and (not success or err2 @ err2 < err @ err):
+        # a converged stage 1 gives way only to a converged, better stage 2
+        better = stats2["success"] and err2 @ err2 < err @ err
+        if (success and better) or (not success and usable):
             x, err, status, success = x2, err2, stats2["return_status"], True
     return _Solved(
         x=x,
@@ -360,6 +374,11 @@ def _solve_nlp(
         time_s=time.perf_counter() - t0,
         stages=stages,
     )
+
+
+def _joint_rms(err_mm: np.ndarray) -> float:
+    """RMS over joints (mm) of a per-coordinate (x, z) profile error vector."""
+    return float(np.sqrt(2.0 * np.mean(err_mm**2)))
 
 
 def _full_joints(nlp: _NLP, q: np.ndarray) -> np.ndarray:
@@ -373,9 +392,10 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
     Each T (on the sample grid) is scored by the model's profile error (sum of squares, mm^2)
     of its NLP optimum. Of the durations that reach the target as well as the best grid point
     (within 1e-3 mm^2, or 1 % of it), the shortest wins: the model notes measure a faster
-    motion closer to physics (gravity matters less). The bisection between the best grid point
-    and its shorter neighbour assumes the score falls with T there, as it does when a longer
-    motion lets the delays reach more of the cloth (Eq. 7); it is a search, not a proof.
+    motion closer to physics (gravity matters less). The bisection between the shortest good
+    grid point and its shorter neighbour assumes the score falls with T there, as it does when
+    a longer motion lets the delays reach more of the cloth (Eq. 7); it is a search, not a
+    proof.
     """
     m = problem.motion
     rate = m.sample_rate_hz
@@ -390,13 +410,14 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
 
     grid = np.linspace(lo, hi, 5)
     values = [f(T) for T in grid]
-    k = int(np.argmin(values))
-    threshold = values[k] + max(1e-3, 0.01 * values[k])
-    # the shortest T scoring within the threshold, by bisection between the best grid point
-    # and its shorter neighbour (which, unless it is the best itself, scores worse)
+    best = min(values)
+    threshold = best + max(1e-3, 0.01 * best)
+    # the shortest grid point within the threshold, then bisection between it and its shorter
+    # neighbour (which scores worse, or is the lower bound itself)
+    k = next(i for i, v in enumerate(values) if v <= threshold)
     good = grid[k]
     bad = grid[k - 1] if k > 0 else None
-    if bad is not None and f(bad) > threshold:
+    if bad is not None:
         while good - bad > 1.5 / rate:
             mid = round(0.5 * (good + bad) * rate) / rate
             if mid in (good, bad):
@@ -446,7 +467,7 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
         iterations += s.iterations
         if not s.success:
             raise SolverError(
-                f"{problem.name}: IPOPT failed at T = {T:.3f} s: {s.status} "
+                f"{problem.source}: IPOPT failed at T = {T:.3f} s: {s.status} "
                 f"after {s.iterations} iterations (limits too tight for the "
                 "target, or try more [solver] max_iter)"
             )
@@ -495,7 +516,7 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
         scale *= T / rt.duration_s
     else:
         raise SolverError(
-            f"{problem.name}: retiming did not reconcile with the plan in "
+            f"{problem.source}: retiming did not reconcile with the plan in "
             f"{len(rounds)} rounds (retimed {rt.duration_s:.4f} s vs {T:.4f} s)"
         )
     traj = Trajectory(rt.t, rt.q)

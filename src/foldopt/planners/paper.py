@@ -23,7 +23,7 @@ from ..problem import Problem
 from ..retime import retime_samples
 from ..simulate import simulate
 from ..trajectory import Trajectory, check_limits
-from .common import check_start, joints_alike, paper_grasp_path, target_of, to_reachable
+from .common import check_start, paper_grasp_path, path_joints, target_of, to_reachable
 
 
 def paper_duration(problem: Problem) -> float:
@@ -51,14 +51,14 @@ def plan_paper(problem: Problem) -> Plan:
         and np.linalg.norm(np.subtract(problem.start_grasp, profile[-1])) > 1e-9
     ):
         raise ProblemError(
-            f"{problem.name}: the paper method starts at the target's free end "
+            f"{problem.source}: the paper method starts at the target's free end "
             '(Eq. 7); drop [start] grasp or use method = "optimize"'
         )
     check_start(problem, profile[-1])
     T = paper_duration(problem)
     t = sample_times(T, problem.motion.sample_rate_hz)
     path = paper_grasp_path(problem, profile, t[-1], t)
-    q = np.array([joints_alike(problem, x, z) for x, z in path])
+    q = path_joints(problem, path)
     solve = time.perf_counter() - t0
     info = {
         "moved_target_joints": [i + 1 for i in moved],
