@@ -129,3 +129,36 @@ def test_failed_command_keeps_previous_outputs(tmp_path):
     assert res.returncode == 1 and "cannot read trajectory" in res.stderr
     assert (out / "plan.json").read_text() == "{}"
     assert sorted(p.name for p in out.iterdir()) == ["plan.json"]
+
+
+def test_solve_replaces_the_folder_whole(tmp_path):
+    out = tmp_path / "plan"
+    out.mkdir()
+    (out / "verify.json").write_text("{}")  # from an earlier plan: describes another motion
+    assert main(["solve", str(PROBLEMS / "paper_fold.toml"), "-o", str(out)]) == 0
+    assert not (out / "verify.json").exists()
+    assert (out / "plan.json").exists()
+
+
+def test_failed_verify_export_writes_nothing(tmp_path):
+    out = tmp_path / "plan"
+    small = tmp_path / "small.toml"
+    small.write_text(
+        "[cloth]\nrows = 5\ncols = 5\nlink = 0.03\n[motion]\nduration = 0.2\n[target]\n"
+        'shape = "line"\nstart = [0.0, 0.0]\nend = [0.12, 0.0]\n[fold]\nhorizon = 0.02\n'
+        "[physics]\nsettle = 0.05\n"
+    )
+    assert main(["solve", str(small), "-o", str(out)]) == 0
+    before = sorted(p.name for p in out.iterdir())
+    export = tmp_path / "a_folder"
+    export.mkdir()
+    res = run("verify", str(out), "-q", "--export-markers", str(export))
+    assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == before
+
+
+def test_duration_off_the_sample_grid_is_an_error(tmp_path):
+    path = tmp_path / "odd.toml"
+    path.write_text("[cloth]\nrows = 5\ncols = 5\nlink = 0.02\n[motion]\nduration = 0.4049\n")
+    res = run("solve", str(path), "-o", str(tmp_path / "o"))
+    assert res.returncode == 1 and "not a whole number of samples" in res.stderr

@@ -280,7 +280,7 @@ def test_as_dict_is_json_ready():
 
 
 # ---------------------------------------------------------------- from a simulation
-def test_fold_after_a_simulation_uses_its_stop_and_sample_step():
+def test_fold_after_a_simulation_uses_its_stop_and_a_bounded_sample_step():
     problem = make_problem(rows=8, cols=6, T=0.3, lam=1.0)
     model = problem.cloth
     hand_t = np.linspace(0.0, 0.3, 121)  # 2.5 ms samples
@@ -289,7 +289,8 @@ def test_fold_after_a_simulation_uses_its_stop_and_sample_step():
     hand_r += (hand_t / 0.3)[:, None, None] * np.array([-0.2, 0.0, 0.25])
     sim = Simulation(hand_t, model.evaluate(hand_t, hand_t, hand_r), hand_r, 120)
     r = fold_after(model, sim, problem.fold["horizon"], problem.fold["capture_radius"])
-    np.testing.assert_allclose(np.diff(r.t), 2.5e-3, rtol=1e-9)
+    # the fold step is the sample step, kept within [0.1, 1] ms: 2.5 ms samples fold at 1 ms
+    np.testing.assert_allclose(np.diff(r.t), 1e-3, rtol=1e-9)
     assert r.t[0] == 0.3 and r.horizon_s == pytest.approx(0.5)
     np.testing.assert_array_equal(r.cloth[0], sim.cloth[-1])
     direct = fold_phase(
@@ -299,7 +300,7 @@ def test_fold_after_a_simulation_uses_its_stop_and_sample_step():
         hand_r[-1],
         0.5,
         0.03,
-        2.5e-3,
+        1e-3,
         0.3,
     )
     np.testing.assert_array_equal(r.cloth, direct.cloth)

@@ -63,7 +63,7 @@ def _quiet(fn, *args, **kw):
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     rows=st.integers(6, 14),
-    T=st.floats(0.3, 0.5),
+    T=st.integers(300, 500).map(lambda ms: ms / 1000),  # on the 1 kHz sample grid
     sweep=st.floats(-110.0, -40.0),
     top=st.floats(0.0, 0.12),
 )

@@ -89,3 +89,42 @@ def test_user_urdf_keeps_its_own_spacing(tmp_path):
     path.write_text(text.replace("HAND_SPACING", "0.5"))
     robot = load_robot(str(path), hand_spacing_m=0.1)
     assert robot.hand_spacing_m == pytest.approx(0.5)
+
+
+def _builtin_text():
+    from importlib import resources
+
+    return resources.files("foldopt").joinpath("data/dual_hand_slider.urdf").read_text()
+
+
+def test_a_wrist_turning_about_minus_y_is_rejected(tmp_path):
+    path = tmp_path / "flipped.urdf"
+    text = _builtin_text().replace("HAND_SPACING", "0.38")
+    path.write_text(text.replace('<axis xyz="0 1 0"/>', '<axis xyz="0 -1 0"/>'))
+    with pytest.raises(ProblemError, match=r"wrist_1 must turn about \+y"):
+        load_robot(str(path))
+
+
+def test_user_urdf_limits_are_the_defaults_and_problem_keys_override_them(tmp_path):
+    from foldopt import load_problem
+
+    text = _builtin_text().replace("HAND_SPACING", "0.38")
+    text = text.replace(
+        'lower="-0.4" upper="0.4" velocity="2.0"', 'lower="-0.1" upper="0.1" velocity="0.5"'
+    )
+    (tmp_path / "robot.xml").write_text(text)
+    body = (
+        "[cloth]\nrows = 5\ncols = 20\nlink = 0.02\n[motion]\nduration = 0.3\n"
+        '[robot]\nmodel = "robot.xml"\n'
+    )
+    (tmp_path / "p.toml").write_text(body)
+    p = load_problem(tmp_path / "p.toml")  # the URDF path is relative to the problem file
+    assert p.robot.limits.upper[0] == pytest.approx(0.1)
+    assert p.robot.limits.velocity[0] == pytest.approx(0.5)
+    (tmp_path / "q.toml").write_text(body + "slider_velocity = 0.7\n")
+    q = load_problem(tmp_path / "q.toml")
+    assert q.robot.limits.velocity[[0, 2]].tolist() == [0.7, 0.7]
+    assert q.robot.limits.upper[0] == pytest.approx(0.1)
+    (tmp_path / "r.toml").write_text(body.replace("link = 0.02", "link = 0.02\nhand_spacing = 0.3"))
+    with pytest.raises(ProblemError, match="hand_spacing = 0.3 m, but the URDF"):
+        load_problem(tmp_path / "r.toml")

@@ -43,7 +43,7 @@ def write_plan(plan, problem, out: Path) -> dict:
     from .util import write_json
 
     write_trajectory(plan.trajectory, out / "trajectory.csv")
-    summary = {"problem": problem.source, **plan.summary()}
+    summary = {"problem": str(Path(problem.source).resolve()), **plan.summary()}
     write_json(out / "plan.json", summary)
     sim = plan.with_fold
     write_npz(
@@ -107,7 +107,7 @@ def verify_folder(
     traj = read_trajectory(traj_path)
     result = verify(problem, traj, progress=progress)
     summary = {"problem": str(problem_path), "trajectory": str(traj_path), **result.summary()}
-    with staged_output(plan_dir) as stage:
+    with staged_output(plan_dir, replace=False) as stage:
         write_json(stage / "verify.json", summary)
         plot_verification(result, stage / "verify.png")
         write_npz(
@@ -117,6 +117,6 @@ def verify_folder(
             hands=result.physics.hands,
             stop_index=result.model.stop_index,
         )
-    if export_markers is not None:
-        write_markers(Path(export_markers), result.physics.t, result.physics.cloth)
+        if export_markers is not None:  # inside the block: if it fails, nothing is written
+            write_markers(Path(export_markers), result.physics.t, result.physics.cloth)
     return result

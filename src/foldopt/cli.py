@@ -169,6 +169,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("foldopt: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug of ours: still one line, and outputs were staged
+        print(
+            f"foldopt: internal error: {type(exc).__name__}: {exc} (please report it)",
+            file=sys.stderr,
+        )
+        return 2
     return 0
 
 

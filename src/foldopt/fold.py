@@ -79,6 +79,12 @@ _NEWTON_STEPS = 10  # per active set
 _ACTIVE_ROUNDS = 20  # active-set changes allowed per time step
 
 
+#: Bounds of the default fold step (s): a 100 Hz trajectory still folds at 1 ms, and a stray
+#: tiny sample step cannot make the fold phase take millions of steps.
+MIN_STEP_S = 1e-4
+MAX_STEP_S = 1e-3
+
+
 @dataclass(frozen=True)
 class FoldResult:
     """The cloth over the fold phase and the grasp timing read off it.
@@ -260,7 +266,8 @@ def fold_after(
             are used.
         horizon_s: Length of the fold phase (s) (``[fold] horizon``).
         capture_radius_m: Capture radius (m) (``[fold] capture_radius``).
-        dt_s: Time step (s); default: the simulation's last sample step.
+        dt_s: Time step (s); default: the simulation's median sample step, within
+            [``MIN_STEP_S``, ``MAX_STEP_S``] = [0.1, 1] ms (the fold's accuracy depends on it).
 
     Raises:
         TrajectoryError: As :func:`fold_phase` and :func:`stop_velocities`.
@@ -271,7 +278,7 @@ def fold_after(
     if dt_s is None:
         if k < 1:
             raise TrajectoryError("fold phase: the simulation has one sample; give dt_s")
-        dt_s = float(t[k] - t[k - 1])
+        dt_s = float(np.clip(np.median(np.diff(t)), MIN_STEP_S, MAX_STEP_S))
     velocity = stop_velocities(model, t, hands, float(t[k]))
     return fold_phase(
         model,

@@ -31,6 +31,16 @@ def _save(fig, path: Path) -> None:
     _plt().close(fig)
 
 
+def equal_limits(ax, points: np.ndarray, pad: float = 0.02) -> None:
+    """Equal-aspect x-z limits around ``points`` (..., 2), never degenerate (a flat profile)."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo).max() + pad
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal")
+
+
 def snapshot_indices(t: np.ndarray, count: int, stop_index: int | None = None) -> np.ndarray:
     """``count`` sample indices spread over ``t``, always including the stop."""
     idx = np.unique(np.linspace(0, len(t) - 1, count).round().astype(int))
@@ -119,7 +129,7 @@ def profile(
     ax.plot(target[0, 0], target[0, 1], "ks", label="grasp c_1")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("z (m)")
-    ax.set_aspect("equal")
+    equal_limits(ax, np.concatenate([target, achieved]))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("cloth profile at the stop (hand 1's column)")

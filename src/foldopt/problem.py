@@ -18,7 +18,7 @@ import numpy as np
 
 from .cloth import ClothModel
 from .errors import ProblemError
-from .robot import DEFAULT_LIMITS, Limits, Robot, load_robot
+from .robot import BUILTIN_MODELS, DEFAULT_LIMITS, Limits, Robot, load_robot
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -98,16 +98,26 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "built-in model name or URDF path (relative to the problem file)",
         ),
         "slider_position": Key(
-            "pair", list(_SLIDER["position"]), "slider range [lo, hi] (m)", _ordered_pair
+            "pair",
+            list(_SLIDER["position"]),
+            "slider range [lo, hi] (m); default the URDF's <limit> (built-in shown)",
+            _ordered_pair,
         ),
-        "slider_velocity": Key("float", _SLIDER["velocity"], "slider speed limit (m/s)", _positive),
+        "slider_velocity": Key(
+            "float", _SLIDER["velocity"], "slider speed limit (m/s); default the URDF's", _positive
+        ),
         "slider_acceleration": Key(
             "float", _SLIDER["acceleration"], "slider acceleration limit (m/s^2)", _positive
         ),
         "wrist_position": Key(
-            "pair", list(_WRIST["position"]), "wrist range [lo, hi] (rad)", _ordered_pair
+            "pair",
+            list(_WRIST["position"]),
+            "wrist range [lo, hi] (rad); default the URDF's",
+            _ordered_pair,
         ),
-        "wrist_velocity": Key("float", _WRIST["velocity"], "wrist speed limit (rad/s)", _positive),
+        "wrist_velocity": Key(
+            "float", _WRIST["velocity"], "wrist speed limit (rad/s); default the URDF's", _positive
+        ),
         "wrist_acceleration": Key(
             "float", _WRIST["acceleration"], "wrist acceleration limit (rad/s^2)", _positive
         ),
@@ -330,7 +340,21 @@ class Problem:
         return replace(self, cloth=replace(self.cloth, lam_s_per_m=float(lam)), lam_given=True)
 
 
-def _build(values: dict, where: str, base_dir: Path) -> Problem:
+def _override_limits(base: Limits, r: dict, given: set[tuple[str, str]]) -> Limits:
+    """The robot's own limits (its URDF's), with the ``[robot]`` keys the file gives on top."""
+    lower, upper = base.lower.copy(), base.upper.copy()
+    velocity, acceleration = base.velocity.copy(), base.acceleration.copy()
+    for kind, joints in (("slider", [0, 2]), ("wrist", [1, 3])):
+        if ("robot", f"{kind}_position") in given:
+            lower[joints], upper[joints] = r[f"{kind}_position"]
+        if ("robot", f"{kind}_velocity") in given:
+            velocity[joints] = r[f"{kind}_velocity"]
+        if ("robot", f"{kind}_acceleration") in given:
+            acceleration[joints] = r[f"{kind}_acceleration"]
+    return Limits(lower, upper, velocity, acceleration)
+
+
+def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]) -> Problem:
     from .profiles import target_from_values
 
     c, r, mo = values["cloth"], values["robot"], values["motion"]
@@ -344,6 +368,12 @@ def _build(values: dict, where: str, base_dir: Path) -> Problem:
         if mo["min"] is not None or mo["max"] is not None:
             raise ProblemError(f'{where}: [motion] min and max go with duration = "free"')
         motion = Motion(mo["duration"], None, None, mo["sample_rate"])
+        samples = mo["duration"] * mo["sample_rate"]
+        if abs(samples - round(samples)) > 1e-6:
+            raise ProblemError(
+                f"{where}: [motion] duration = {mo['duration']} s is not a whole number of "
+                f"samples at sample_rate = {mo['sample_rate']} Hz"
+            )
     if motion.sample_rate_hz * (motion.duration_s or motion.max_s) < 2:
         raise ProblemError(f"{where}: [motion] sample_rate gives fewer than 2 samples")
     link = c["link"]
@@ -357,26 +387,18 @@ def _build(values: dict, where: str, base_dir: Path) -> Problem:
     cloth = ClothModel(
         rows=c["rows"], cols=c["cols"], link_m=link, lam_s_per_m=lam, blend=c["blend"], sag=c["sag"]
     )
-    limits = Limits.from_kinds(
-        {
-            "position": r["slider_position"],
-            "velocity": r["slider_velocity"],
-            "acceleration": r["slider_acceleration"],
-        },
-        {
-            "position": r["wrist_position"],
-            "velocity": r["wrist_velocity"],
-            "acceleration": r["wrist_acceleration"],
-        },
-    )
     model = r["model"]
-    if not model.endswith(".urdf") and "/" not in model:
-        robot = load_robot(model, spacing, limits)
-    else:
+    if model in BUILTIN_MODELS:
+        robot = load_robot(model, spacing)
+    else:  # a URDF path, relative to the problem file
         path = Path(model)
-        if not path.is_absolute():
-            path = base_dir / path
-        robot = load_robot(str(path), spacing, limits)
+        robot = load_robot(str(path if path.is_absolute() else base_dir / path), spacing)
+        if c["hand_spacing"] is not None and abs(robot.hand_spacing_m - spacing) > 1e-9:
+            raise ProblemError(
+                f"{where}: [cloth] hand_spacing = {spacing} m, but the URDF places hand 2 at "
+                f"{robot.hand_spacing_m:.4f} m"
+            )
+    robot = robot.with_limits(_override_limits(robot.limits, r, given))
     target = target_from_values(values["target"], cloth, where)
     grasp = values["start"]["grasp"]
     return Problem(
@@ -416,7 +438,8 @@ def problem_from_string(
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProblemError(f"{where}: not valid TOML ({exc})") from None
-    return _build(validate(data, where), where, base_dir or Path.cwd())
+    given = {(sec, key) for sec, body in data.items() if isinstance(body, dict) for key in body}
+    return _build(validate(data, where), where, base_dir or Path.cwd(), given)
 
 
 def schema_text() -> str:

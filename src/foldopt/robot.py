@@ -234,9 +234,16 @@ class Robot:
                 raise ProblemError(f"robot model: slider_{k + 1} must translate along +x")
             dq = np.zeros(4)
             dq[2 * k + 1] = 0.3
-            d = np.asarray(fk(dq))[:, k] - r0[:, k]
-            if abs(d[1]) > 1e-9:
-                raise ProblemError(f"robot model: wrist_{k + 1} must turn about the y axis")
+            centre = self._side_geometry[0][k]
+            turned = np.asarray(fk(dq))[:, k] - centre
+            h = r0[:, k] - centre
+            c, s = math.cos(0.3), math.sin(0.3)  # rotation about +y by 0.3 rad
+            expected = np.array([c * h[0] + s * h[2], h[1], -s * h[0] + c * h[2]])
+            if not np.allclose(turned, expected, atol=1e-9):
+                raise ProblemError(
+                    f"robot model: wrist_{k + 1} must turn about +y (the side-view inverse "
+                    "kinematics assumes it)"
+                )
 
     def hand_length_m(self, hand: int = 1) -> float:
         """Distance (m) from hand ``hand``'s wrist axis to its grasp frame in the x-z plane."""
@@ -283,6 +290,19 @@ class Robot:
         return replace(self, limits=limits)
 
 
+def urdf_limits(pmodel, q_index: tuple[int, ...]) -> Limits:
+    """Position and speed limits from a Pinocchio model's URDF ``<limit>`` tags (accelerations,
+    which URDF does not carry, from :data:`DEFAULT_LIMITS`)."""
+    idx = list(q_index)
+    acc = Limits.from_kinds(DEFAULT_LIMITS["slider"], DEFAULT_LIMITS["wrist"]).acceleration
+    return Limits(
+        lower=np.asarray(pmodel.lowerPositionLimit)[idx].astype(float),
+        upper=np.asarray(pmodel.upperPositionLimit)[idx].astype(float),
+        velocity=np.asarray(pmodel.velocityLimit)[idx].astype(float),
+        acceleration=acc,
+    )
+
+
 def _urdf_text(model: str) -> tuple[str, str]:
     if model in BUILTIN_MODELS:
         text = resources.files("foldopt").joinpath(f"data/{model}.urdf").read_text()
@@ -325,7 +345,7 @@ def load_robot(
         raise ProblemError(f"robot model {source}: missing joints or frames {missing}")
     q_index = tuple(pmodel.joints[pmodel.getJointId(n)].idx_q for n in JOINT_NAMES)
     if limits is None:
-        limits = Limits.from_kinds(DEFAULT_LIMITS["slider"], DEFAULT_LIMITS["wrist"])
+        limits = urdf_limits(pmodel, q_index)
     robot = Robot(
         model=pmodel,
         limits=limits,

@@ -66,19 +66,33 @@ def write_npz(path: Path, **arrays) -> None:
 
 
 @contextlib.contextmanager
-def staged_output(out_dir: Path) -> Iterator[Path]:
-    """A staging folder whose files move into ``out_dir`` only if the block succeeds.
+def staged_output(out_dir: Path, replace: bool = True) -> Iterator[Path]:
+    """A staging folder that becomes ``out_dir`` only if the block succeeds.
 
-    On an exception the staging folder is removed and ``out_dir`` is left as it was, so a
-    failed command never leaves half its outputs behind.
+    With ``replace`` (commands that own their folder: ``solve``, ``simulate``, ``fit-lambda``)
+    the new folder replaces the old one whole, so no file of an earlier run is left beside the
+    new outputs describing something else; otherwise (``verify``, which adds to a plan folder)
+    the staged files are moved in, replacing their namesakes. On an exception the staging folder
+    is removed and ``out_dir`` is left as it was, so a failed command never leaves half its
+    outputs behind.
     """
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.staging-"))
     try:
         yield stage
-        out_dir.mkdir(parents=True, exist_ok=True)
-        for item in stage.iterdir():
-            os.replace(item, out_dir / item.name)
+        if replace and out_dir.exists():
+            if not out_dir.is_dir():
+                raise NotADirectoryError(f"{out_dir} is not a folder")
+            old = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.old-"))
+            os.replace(out_dir, old / out_dir.name)
+            os.replace(stage, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        elif replace:
+            os.replace(stage, out_dir)
+        else:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            for item in stage.iterdir():
+                os.replace(item, out_dir / item.name)
     finally:
         shutil.rmtree(stage, ignore_errors=True)

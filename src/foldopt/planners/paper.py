@@ -45,6 +45,13 @@ def plan_paper(problem: Problem) -> Plan:
     """Plan with the paper's method (module docstring). Both hands alike."""
     t0 = time.perf_counter()
     target = target_of(problem)
+    if problem.solver["hands"] == "separate":
+        warnings.warn(
+            f"{problem.source}: the paper method plans both hands alike; [solver] "
+            'hands = "separate" applies to the optimiser',
+            FoldoptWarning,
+            stacklevel=2,
+        )
     profile, moved = to_reachable(problem, target)
     if (
         problem.start_grasp is not None
