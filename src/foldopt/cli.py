@@ -135,13 +135,7 @@ def _parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)
-    for register in _EXTRA_COMMANDS:
-        register(sub)
     return p
-
-
-#: Subcommand registrars added by the later pipeline stages (planning, fitting, physics).
-_EXTRA_COMMANDS: list = []
 
 
 def _warn_line(message, category, filename, lineno, file=None, line=None):
