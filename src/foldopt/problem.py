@@ -59,7 +59,24 @@ def _ordered_pair(v):
     return None if v[0] < v[1] else "must be [lower, upper] with lower < upper"
 
 
-_SLIDER, _WRIST = DEFAULT_LIMITS["slider"], DEFAULT_LIMITS["wrist"]
+def _limit_keys(kind: str, unit: str) -> dict[str, Key]:
+    """The position, speed and acceleration keys of one joint kind (both hands)."""
+    d = DEFAULT_LIMITS[kind]
+    return {
+        f"{kind}_position": Key(
+            "pair",
+            list(d["position"]),
+            f"{kind} range [lo, hi] ({unit}); default the URDF's <limit> (the built-in's shown)",
+            _ordered_pair,
+        ),
+        f"{kind}_velocity": Key(
+            "float", d["velocity"], f"{kind} speed limit ({unit}/s); default the URDF's", _positive
+        ),
+        f"{kind}_acceleration": Key(
+            "float", d["acceleration"], f"{kind} acceleration limit ({unit}/s^2)", _positive
+        ),
+    }
+
 
 #: The problem schema: section -> key -> :class:`Key`. The one source of truth.
 SCHEMA: dict[str, dict[str, Key]] = {
@@ -97,30 +114,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "dual_hand_slider",
             "built-in model name or URDF path (relative to the problem file)",
         ),
-        "slider_position": Key(
-            "pair",
-            list(_SLIDER["position"]),
-            "slider range [lo, hi] (m); default the URDF's <limit> (built-in shown)",
-            _ordered_pair,
-        ),
-        "slider_velocity": Key(
-            "float", _SLIDER["velocity"], "slider speed limit (m/s); default the URDF's", _positive
-        ),
-        "slider_acceleration": Key(
-            "float", _SLIDER["acceleration"], "slider acceleration limit (m/s^2)", _positive
-        ),
-        "wrist_position": Key(
-            "pair",
-            list(_WRIST["position"]),
-            "wrist range [lo, hi] (rad); default the URDF's",
-            _ordered_pair,
-        ),
-        "wrist_velocity": Key(
-            "float", _WRIST["velocity"], "wrist speed limit (rad/s); default the URDF's", _positive
-        ),
-        "wrist_acceleration": Key(
-            "float", _WRIST["acceleration"], "wrist acceleration limit (rad/s^2)", _positive
-        ),
+        **_limit_keys("slider", "m"),
+        **_limit_keys("wrist", "rad"),
     },
     "motion": {
         "duration": Key(

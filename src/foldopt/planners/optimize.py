@@ -316,44 +316,32 @@ def _solve_nlp(
     t0 = time.perf_counter()
     p = target.ravel()  # column-major (x_1, z_1, x_2, ...), as the NLP's target parameter
     zeros = np.zeros(nlp.n_dyn)
-    sol = nlp.lines(
-        x0=np.clip(x0, lbx, ubx),
-        p=p,
-        lbx=lbx,
-        ubx=ubx,
-        lbg=np.r_[zeros, np.full(nlp.n_ahead, AHEAD)],
-        ubg=np.r_[zeros, np.full(nlp.n_ahead, np.inf)],
-    )
-    stats = nlp.lines.stats()
-    x = np.asarray(sol["x"]).ravel()
-    status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
-    err = np.asarray(nlp.profile_error(x, p)).ravel()
-    stages = [("lines", status, int(iterations), _joint_rms(err))]
-    if not success or _joint_rms(err) > POLISH_ABOVE_MM:
-        # the profile error itself, from stage 1's result, its raw points still kept ahead of
-        # their predecessors (out of the correction's folding regime). Where stage 1 failed its
-        # rays cannot all be followed (a target moved into reach): then without that bound,
-        # from stage 1's iterate as a start nonetheless.
-        ahead_lo = AHEAD if success else -np.inf
-        sol2 = nlp.polish(
-            x0=x,
+
+    def run(solver: ca.Function, start: np.ndarray, ahead_lo: float):
+        """One stage: its solution, IPOPT's stats and the model's profile error (mm)."""
+        sol = solver(
+            x0=start,
             p=p,
             lbx=lbx,
             ubx=ubx,
             lbg=np.r_[zeros, np.full(nlp.n_ahead, ahead_lo)],
             ubg=np.r_[zeros, np.full(nlp.n_ahead, np.inf)],
         )
-        stats2 = nlp.polish.stats()
-        x2 = np.asarray(sol2["x"]).ravel()
-        err2 = np.asarray(nlp.profile_error(x2, p)).ravel()
+        xs = np.asarray(sol["x"]).ravel()
+        return xs, solver.stats(), np.asarray(nlp.profile_error(xs, p)).ravel()
+
+    x, stats, err = run(nlp.lines, np.clip(x0, lbx, ubx), AHEAD)
+    status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
+    stages = [("lines", status, int(iterations), _joint_rms(err))]
+    if not success or _joint_rms(err) > POLISH_ABOVE_MM:
+        # the profile error itself, from stage 1's result, its raw points still kept ahead of
+        # their predecessors (out of the correction's folding regime). Where stage 1 failed its
+        # rays cannot all be followed (a target moved into reach): then without that bound,
+        # from stage 1's iterate as a start nonetheless.
+        x2, stats2, err2 = run(nlp.polish, x, AHEAD if success else -np.inf)
         iterations += stats2["iter_count"]
         stages.append(
-            (
-                "profile",
-                stats2["return_status"],
-                int(stats2["iter_count"]),
-                _joint_rms(err2),
-            )
+            ("profile", stats2["return_status"], int(stats2["iter_count"]), _joint_rms(err2))
         )
         usable = stats2["success"] or (
             stats2["return_status"] in UNCONVERGED_BUT_USABLE
