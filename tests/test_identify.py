@@ -363,14 +363,32 @@ def test_fast_and_careful_parsers_agree(tmp_path):
     assert a.skipped == b.skipped == 1
 
 
-def test_lambda_stays_in_the_bracket_the_all_sample_grid_found(problem):
-    # data the model cannot reproduce (a cloth with strong sag fitted without sag): which
-    # samples are well conditioned then depends strongly on lambda, and a fit free to follow
-    # its own selection drifts to a lambda that merely excludes what it cannot fit. The fit
-    # must stay within one grid step of the best lambda over all samples in the window.
+def test_a_recording_that_starts_at_rest_fits_as_one_that_does_not(problem):
+    # a recording usually starts before the motion: 100 ms of the cloth hanging at rest in
+    # front of the trial. The model's clock starts at the motion, so the fit is unchanged
+    # (noise-free: exact to the fit's own tolerance)
+    t, cloth = trial(problem)
+    rest = 100
+    t2 = np.r_[np.arange(rest) / 1000.0, t + rest / 1000.0]
+    cloth2 = np.concatenate([np.repeat(cloth[:1], rest, axis=0), cloth])
+    fit = fit_lambda(problem, markers_from_cloth(t2, cloth2))
+    assert fit.lam == pytest.approx(LAM, abs=1e-5)
+
+
+def test_data_the_model_cannot_describe_never_fit_silently_at_a_bracket_edge(problem):
+    # a cloth with strong sag fitted without sag: the selection of well-conditioned samples
+    # moves with lambda. The fit stays within one grid step of the best lambda over all
+    # samples, and if it ends on that bracket's edge it says so
+    import warnings
+
     t, cloth = synthetic_trial(truth_model(problem, sag=0.8), hold_s=0.1)
-    fit = fit_lambda(problem, markers_from_cloth(t, cloth))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_lambda(problem, markers_from_cloth(t, cloth))
     best = int(np.argmin(fit.grid_rms_m))
     lo = fit.grid_lam[max(best - 1, 0)]
     hi = fit.grid_lam[min(best + 1, len(fit.grid_lam) - 1)]
     assert lo <= fit.lam <= hi
+    at_edge = min(abs(fit.lam - lo), abs(fit.lam - hi)) <= 1e-6 * fit.lam
+    warned = any("edge of its search bracket" in str(w.message) for w in caught)
+    assert warned == at_edge

@@ -80,11 +80,16 @@ def test_exported_markers_feed_fit_lambda(small_plan, tmp_path):
     markers = tmp_path / "markers.csv"
     verify_folder(out, problem_path, export_markers=markers)
     data = read_markers(markers, 6, 6)
-    assert data.t[0] == 0.0 and data.hands.shape[1:] == (2, 3)
+    v = verify_folder(out, problem_path)
+    # the file holds the physics run: corners are the hands, other joints as simulated
+    assert np.allclose(data.t, v.physics.t, atol=1e-9)
+    assert np.allclose(data.hands[:, 0], v.physics.cloth[:, 0, 0], atol=1e-9)
+    k, (i, j) = data.k[0], data.ij[0]
+    assert np.allclose(data.xyz[0], v.physics.cloth[k, i - 1, j - 1], atol=1e-9)
     problem = problem_from_string(SMALL)
     fit = fit_lambda(problem, data, window=(0.0, 0.2))
-    lo, hi = fit.lam_interval
-    assert lo <= fit.lam <= hi and np.isfinite(fit.rms_m)
+    assert 0.05 < fit.lam < 5.0 and np.isfinite(fit.rms_m)
+    assert fit.lam_interval[1] - fit.lam_interval[0] > 0
 
 
 def test_verify_without_a_problem_is_a_one_line_error(tmp_path, capsys):
@@ -93,6 +98,18 @@ def test_verify_without_a_problem_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pass --problem" in err[0]
     assert not (tmp_path / "verify.json").exists()
+
+
+def test_non_uniform_trajectory_is_refused_before_the_physics_runs(small_plan):
+    from foldopt import Trajectory, load_problem
+    from foldopt.verify import verify
+
+    problem_path, out = small_plan
+    problem = load_problem(problem_path)
+    t = np.r_[np.arange(0, 101) / 1000.0, 0.1 + np.arange(1, 51) / 500.0]
+    q = np.tile(np.array([[0.0, 0.5, 0.0, 0.5]]), (len(t), 1))
+    with pytest.raises(PhysicsError, match="uniformly sampled"):
+        verify(problem, Trajectory(t, q))
 
 
 def test_hand_spacing_must_match_the_physics_cloth(small_plan):

@@ -94,6 +94,7 @@ from .util import atomic_write_text, staged_output, write_json
 COLUMNS = ("t", "i", "j", "x", "y", "z")
 MIN_TIMES = 3  #: fewest time samples with markers in the window
 MIN_MARKERS = 2  #: fewest distinct non-corner markers in the window
+ONSET_SIGMAS = 3.0  # the motion starts where the hands leave their rest by this many sd
 MOTION_FRACTION = 0.02  #: default window: hand speed above this fraction of its peak
 NOISE_SIGMAS = 5.0  #: ... and above this many sds of the speed noise
 SMOOTH_S = 0.01  #: default half-width of the hand smoother (s)
@@ -231,14 +232,14 @@ def read_markers(path: str | Path, rows: int, cols: int) -> MarkerData:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet export may carry a BOM
     except OSError as exc:
         raise DataError(f"{path}: cannot read marker file ({exc.strerror})") from None
     reader = csv.reader(io.StringIO(text))
     header = next(reader, None)
     if not header or not any(h.strip() for h in header):
         raise DataError(f"{path}: empty marker file")
-    header = [h.strip() for h in header]
+    header = [h.strip().lower() for h in header]
     missing = [c for c in COLUMNS if c not in header]
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)} (need t,i,j,x,y,z)")
@@ -486,6 +487,21 @@ def motion_window(t: np.ndarray, hands: np.ndarray, half_width_s: float = SMOOTH
     return int(moving[0]), int(moving[-1])
 
 
+def motion_onset(t: np.ndarray, hands: np.ndarray, first_moving: int, noise_m: float) -> int:
+    """Index of the last sample at rest before the motion (0 if it starts at once).
+
+    The hands rest at their position at the first sample; the motion starts where the
+    (smoothed) hands first leave it by more than ``ONSET_SIGMAS`` position-noise sd (and
+    1 nm), searched no later than the first sample :func:`motion_window` calls moving. With
+    noise the onset is found late by the time the hands take to move that far, which biases
+    lambda a little; a recording trimmed to the motion's start avoids it.
+    """
+    disp = np.linalg.norm(hands - hands[:1], axis=2).max(axis=1)
+    threshold = max(ONSET_SIGMAS * noise_m, 1e-9)
+    left = np.nonzero(disp[: first_moving + 1] > threshold)[0]
+    return int(max(left[0] - 1, 0)) if left.size else int(first_moving)
+
+
 @dataclass(frozen=True)
 class _Setup:
     """What the residual needs: hands (model time base) and the observations in the window."""
@@ -544,10 +560,15 @@ def _prepare(model: ClothModel, data: MarkerData, window, smooth_s: float, max_t
     hand_t = data.t - data.t[0]
     sm = _Smoother.build(hand_t, smooth_s)
     hand_r = data.hands if sm is None else sm.apply(data.hands)[0]
+    moving = motion_window(hand_t, data.hands, smooth_s)
+    if moving is None:
+        raise DataError(f"{src}: the hands do not move, nothing to identify lambda from")
+    noise = hand_noise_m(hand_t, data.hands, smooth_s)
+    # the model's clock starts when the motion does (Eq. 3: before it the cloth hangs); a
+    # recording that starts with the hands at rest has its rest cut off the model's time base
+    onset = motion_onset(hand_t, hand_r, moving[0], noise)
+    hand_t = hand_t - hand_t[onset]
     if window is None:
-        moving = motion_window(hand_t, data.hands, smooth_s)
-        if moving is None:
-            raise DataError(f"{src}: the hands do not move, nothing to identify lambda from")
         t0, t1 = float(data.t[moving[0]]), float(data.t[moving[-1]])
     else:
         t0, t1 = (float(w) for w in window)
@@ -575,7 +596,7 @@ def _prepare(model: ClothModel, data: MarkerData, window, smooth_s: float, max_t
         hand_t=hand_t,
         hand_r=hand_r,
         smoother=sm,
-        hand_noise_m=hand_noise_m(hand_t, data.hands, smooth_s),
+        hand_noise_m=noise,
         window_s=(t0, t1),
         times=times,
         e=e,
@@ -938,6 +959,15 @@ def fit_lambda(
     if lam <= lo * (1 + 1e-6) or lam >= hi * (1 - 1e-6):
         warnings.warn(
             f"{data.source}: lambda = {lam:.4g} s/m is at the bound of {lam_bounds}",
+            FoldoptWarning,
+            stacklevel=2,
+        )
+    elif any(abs(lam - edge) <= 1e-6 * edge for edge in bracket):
+        warnings.warn(
+            f"{data.source}: lambda = {lam:.4g} s/m is at the edge of its search bracket "
+            f"[{bracket[0]:.4g}, {bracket[1]:.4g}] (the all-sample grid's best cell): on the "
+            "well-conditioned samples the fit would leave it, so the model does not describe "
+            "these data well and the interval means little",
             FoldoptWarning,
             stacklevel=2,
         )

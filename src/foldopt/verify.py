@@ -135,6 +135,12 @@ def verify(
             f"spacing {problem.robot.hand_spacing_m:.4f} m must equal the width "
             f"{width:.4f} m"
         )
+    steps = np.diff(np.asarray(trajectory.t, float))
+    if np.abs(steps - np.median(steps)).max() > 1e-9:
+        raise PhysicsError(
+            f"{problem.source}: verify needs a uniformly sampled trajectory (steps from "
+            f"{steps.min() * 1e3:.3f} to {steps.max() * 1e3:.3f} ms); resample it"
+        )
     target = problem.target if target is None else target
     horizon = float(problem.fold["horizon"])
     radius = float(problem.fold["capture_radius"])
