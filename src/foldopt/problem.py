@@ -320,7 +320,6 @@ class Problem:
     physics: dict
     source: str
     lam_given: bool
-    values: dict = field(repr=False, default_factory=dict)
     cache: dict = field(repr=False, default_factory=dict, compare=False)
 
     @property
@@ -407,7 +406,6 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
         physics=values["physics"],
         source=where,
         lam_given=c["lam"] is not None,
-        values=values,
     )
 
 
