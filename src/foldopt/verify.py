@@ -170,9 +170,9 @@ def verify(
     stop = K - 1
     phys_motion = run.cloth[:K]
     per_time = _rms(model.cloth, phys_motion, axis=(1, 2))
-    prof_phys = run.cloth[stop, :, 0][:, [0, 2]]
     physics_profile = None if target is None else compare_profile(run.cloth[stop], target)
-    prof_model = model.cloth[stop, :, 0][:, [0, 2]]
+    # hand 1's side-view column in physics against the model's, at the stop
+    model_vs_physics_profile = compare_profile(run.cloth[stop], model.cloth[stop, :, 0][:, [0, 2]])
     physics_fold = grasp_timing(run.t[stop:], run.cloth[stop:], run.hands[stop:], radius)
     return Verification(
         model=model,
@@ -182,9 +182,7 @@ def verify(
         physics_profile=physics_profile,
         model_vs_physics_motion_rms_m=float(np.sqrt(np.mean(per_time**2))),
         model_vs_physics_stop_rms_m=float(per_time[stop]),
-        model_vs_physics_profile_stop_rms_m=float(
-            np.sqrt(np.mean(np.sum((prof_model - prof_phys) ** 2, axis=1)))
-        ),
+        model_vs_physics_profile_stop_rms_m=model_vs_physics_profile.rms_m,
         error_over_time_m=per_time,
         model_time_s=model_time,
         target=target,
