@@ -13,7 +13,8 @@ import pytest
 pytest.importorskip("mujoco")
 
 from foldopt.errors import PhysicsError  # noqa: E402
-from foldopt.physics import PhysicsRun, PhysicsSettings, _Cloth, simulate_cloth  # noqa: E402
+from foldopt.physics import PhysicsRun, PhysicsSettings, simulate_cloth  # noqa: E402
+from foldopt.physics.mujoco_engine import _Cloth  # noqa: E402
 
 G = 9.81
 N = 8  # grid of the motion tests: 8 x 8 joints, 0.2 m square

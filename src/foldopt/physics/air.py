@@ -1,0 +1,62 @@
+"""Aerodynamic forces on a triangulated cloth: quadratic normal drag and skin friction.
+
+A 0.03 kg, 0.4 m x 0.4 m cloth falling face-on reaches its terminal velocity
+``sqrt(2 m g / (rho C_n A))`` = 1.6 m/s (rho = 1.2 kg/m^3, C_n = 1.2), and the paper's motions
+run at 1-5 m/s: air drag is as large as gravity, largest in the fold phase, where the free part
+swings face-on. Each triangle of area ``A`` and unit normal ``n`` moving at ``v`` (the mean of
+its three vertices' velocities) relative to the air (``wind``) feels
+
+    F = -1/2 rho (C_n A |v.n| (v.n) n + C_t A |v_t| v_t),   v_t = v - (v.n) n,
+
+the pressure drag of a flat plate on the normal component (independent of the side the normal
+points to) and a small skin friction on the tangential one, shared equally by its three
+vertices. Both terms only ever oppose the relative motion, so in still air they can only remove
+energy. The rate they give a vertex, ``rho C_n A_v |v| / (2 m_v)``, is about 4 |v| 1/s on the
+default 20 x 20 cloth: 0.01 per 0.5 ms step at 5 m/s, so an explicit force (computed from the
+state at the start of the step) is stable at every step the engines use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .settings import PhysicsSettings
+
+__all__ = ["aero_forces"]
+
+
+def aero_forces(
+    x: np.ndarray, v: np.ndarray, triangles: np.ndarray, settings: PhysicsSettings
+) -> np.ndarray:
+    """Per-vertex aerodynamic force (N), shape (V, 3).
+
+    Args:
+        x: Vertex positions (m), (V, 3).
+        v: Vertex velocities (m/s), (V, 3).
+        triangles: Vertex indices of each triangle, (F, 3) int.
+        settings: ``air``, ``air_density``, ``drag_normal``, ``drag_tangential``, ``wind``.
+
+    Returns:
+        Zeros when ``settings.air`` is False.
+    """
+    force = np.zeros_like(x, dtype=float)
+    if not settings.air:
+        return force
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    cross = np.cross(x[b] - x[a], x[c] - x[a])
+    twice_area = np.linalg.norm(cross, axis=1)
+    area = 0.5 * twice_area
+    normal = cross / np.maximum(twice_area, 1e-300)[:, None]
+    rel = (v[a] + v[b] + v[c]) / 3.0 - np.asarray(settings.wind, float)
+    vn = np.einsum("ij,ij->i", rel, normal)
+    vt = rel - vn[:, None] * normal
+    speed_t = np.linalg.norm(vt, axis=1)
+    half_rho = 0.5 * settings.air_density
+    f = -half_rho * (
+        (settings.drag_normal * area * np.abs(vn) * vn)[:, None] * normal
+        + (settings.drag_tangential * area * speed_t)[:, None] * vt
+    )
+    share = f / 3.0
+    for k in range(3):
+        np.add.at(force, triangles[:, k], share)
+    return force

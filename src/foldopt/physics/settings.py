@@ -1,0 +1,132 @@
+"""Settings and results of a physics run, shared by every cloth engine."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import PhysicsError
+
+
+@dataclass(frozen=True)
+class PhysicsSettings:
+    """Material and numerical settings of the MuJoCo cloth.
+
+    Attributes:
+        mass_kg: Mass of the whole cloth (kg), lumped equally on the grid joints.
+        membrane_stiffness: In-plane stiffness ``E * thickness`` (N/m).
+        bending_stiffness: Plate bending rigidity ``E t^3 / (12 (1 - nu^2))`` (N m); 0 turns
+            bending off (MuJoCo ``elastic2d="stretch"``).
+        poisson: Poisson ratio (dimensionless, in [0, 0.5)).
+        damping: Rayleigh stiffness-proportional damping coefficient (s); a mode of angular
+            frequency w gets damping ratio ``damping * w / 2`` (1e-4 s: ~2 % for the lowest
+            stretch mode of a 0.4 m cloth, ~1e-4 for its swinging). The discrete integrator adds
+            a little numerical dissipation of its own.
+        timestep_s: Maximum integration step (s).
+        settle_s: Time (s) the cloth settles under gravity, corners held at the hands' start
+            positions, before the motion starts; not part of the output.
+        settle_drag: Drag rate (1/s) on every free joint during the settle only (joint damping
+            ``settle_drag * joint mass``), to damp the settle oscillations; 0 disables it.
+        gravity: Gravitational acceleration (m/s^2), acting along -z.
+        self_collision: Enable flex self-collision (off by default, for speed).
+        collision_radius_m: Flex element radius (m), only relevant with self-collision; keep it
+            below half the link length then.
+        air: Aerodynamic forces on (:mod:`foldopt.physics.air`); False is a vacuum.
+        air_density: Density of the air (kg/m^3).
+        drag_normal: Normal (pressure) drag coefficient ``C_n`` of a cloth element moving face-on
+            (a flat plate: about 1.2).
+        drag_tangential: Tangential (skin-friction) coefficient ``C_t`` (about 0.02).
+        wind: Constant wind velocity (m/s), world frame; the air is still by default.
+    """
+
+    mass_kg: float = 0.03
+    membrane_stiffness: float = 2000.0
+    bending_stiffness: float = 1e-5
+    poisson: float = 0.0
+    damping: float = 1e-4
+    timestep_s: float = 0.0005
+    settle_s: float = 0.5
+    settle_drag: float = 10.0
+    gravity: float = 9.81
+    self_collision: bool = False
+    collision_radius_m: float = 0.001
+    air: bool = True
+    air_density: float = 1.2
+    drag_normal: float = 1.2
+    drag_tangential: float = 0.02
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok, rule: str) -> None:
+            value = getattr(self, name)
+            number = isinstance(value, (int, float, np.integer, np.floating))
+            if isinstance(value, bool) or not number or not math.isfinite(value) or not ok(value):
+                rule = f" {rule}" if rule else ""
+                raise PhysicsError(
+                    f"PhysicsSettings.{name} must be a finite number{rule}, got {value!r}"
+                )
+
+        for name in ("mass_kg", "membrane_stiffness", "timestep_s", "collision_radius_m"):
+            check(name, lambda v: v > 0, "> 0")
+        for name in (
+            "bending_stiffness",
+            "damping",
+            "settle_s",
+            "settle_drag",
+            "air_density",
+            "drag_normal",
+            "drag_tangential",
+        ):
+            check(name, lambda v: v >= 0, ">= 0")
+        check("gravity", lambda v: True, "")
+        check("poisson", lambda v: 0 <= v < 0.5, "in [0, 0.5)")
+        if not isinstance(self.air, bool):
+            raise PhysicsError(f"PhysicsSettings.air must be True or False, got {self.air!r}")
+        wind = tuple(self.wind)
+        if len(wind) != 3 or not all(
+            isinstance(w, (int, float, np.integer, np.floating)) and math.isfinite(w) for w in wind
+        ):
+            raise PhysicsError(f"PhysicsSettings.wind must be 3 finite numbers (m/s), got {wind!r}")
+        object.__setattr__(self, "wind", tuple(float(w) for w in wind))
+
+    @property
+    def thickness_m(self) -> float:
+        """Shell thickness (m) given to MuJoCo: ``sqrt(12 (1 - nu^2) D / Y)``.
+
+        With zero bending stiffness (bending then off) a nominal 1 mm; only ``E t`` matters.
+        """
+        if self.bending_stiffness == 0:
+            return 1e-3
+        return math.sqrt(
+            12.0 * (1.0 - self.poisson**2) * self.bending_stiffness / self.membrane_stiffness
+        )
+
+    @property
+    def young_pa(self) -> float:
+        """Young's modulus (Pa) given to MuJoCo: membrane stiffness / thickness."""
+        return self.membrane_stiffness / self.thickness_m
+
+
+@dataclass(frozen=True)
+class PhysicsRun:
+    """Result of :func:`simulate_cloth`.
+
+    Attributes:
+        t: (K,) sample times (s); t = 0 is the start of the motion (the settle is excluded).
+        cloth: (K, rows, cols, 3) positions (m) of all grid joints, ``cloth[k, i-1, j-1]``.
+        hands: (K, 2, 3) commanded positions (m) of the two grasped corners.
+        wall_time_s: Wall-clock time (s) of building the model and simulating.
+        engine: ``"mujoco"``.
+        version: ``mujoco.__version__``.
+        settings: The settings used.
+    """
+
+    t: np.ndarray
+    cloth: np.ndarray
+    hands: np.ndarray
+    wall_time_s: float
+    engine: str
+    version: str
+    settings: PhysicsSettings
