@@ -280,15 +280,22 @@ def test_as_dict_is_json_ready():
 
 
 # ---------------------------------------------------------------- from a simulation
-def test_fold_after_a_simulation_uses_its_stop_and_a_bounded_sample_step():
+def test_fold_after_a_motion_uses_its_stop_and_a_bounded_sample_step():
     problem = make_problem(rows=8, cols=6, T=0.3, lam=1.0)
     model = problem.cloth
     hand_t = np.linspace(0.0, 0.3, 121)  # 2.5 ms samples
     hand_r = np.zeros((121, 2, 3))
     hand_r[:, 1, 1] = 5 * model.link_m
     hand_r += (hand_t / 0.3)[:, None, None] * np.array([-0.2, 0.0, 0.25])
-    sim = Simulation(hand_t, model.evaluate(hand_t, hand_t, hand_r), hand_r, 120)
-    r = fold_after(model, sim, problem.fold["horizon"], problem.fold["capture_radius"])
+    sim = Simulation(hand_t, model.evaluate(hand_t, hand_t, hand_r), hand_r)
+    r = fold_after(
+        model,
+        sim.t,
+        sim.hands,
+        sim.cloth[-1],
+        problem.fold.horizon_s,
+        problem.fold.capture_radius_m,
+    )
     # the fold step is the sample step, kept within [0.1, 1] ms: 2.5 ms samples fold at 1 ms
     np.testing.assert_allclose(np.diff(r.t), 1e-3, rtol=1e-9)
     assert r.t[0] == 0.3 and r.horizon_s == pytest.approx(0.5)
@@ -357,6 +364,5 @@ def test_bad_stop_velocity_input_raises_a_foldopt_error():
     ]:
         with pytest.raises(FoldoptError, match="stop velocities"):
             stop_velocities(model, *args, **kwargs)
-    one = Simulation(t[:1], np.zeros((1, 3, 2, 3)), r[:1], 0)
     with pytest.raises(TrajectoryError, match="one sample"):
-        fold_after(model, one)
+        fold_after(model, t[:1], r[:1], np.zeros((3, 2, 3)))

@@ -75,7 +75,7 @@ def test_optimizer_reaches_generated_arcs_within_limits(rows, T, sweep, top):
     assert plan.error.rms_m < 0.5e-3
     assert plan.limits.ok
     # toppra kept the planned clock: retimed duration equals the plan's, to a tenth sample
-    last = plan.info["rounds"][-1]
+    last = plan.record.rounds[-1]
     assert abs(last["retimed_s"] - last["planned_s"]) <= 0.1 / problem.motion.sample_rate_hz
     assert plan.duration_s == pytest.approx(T, abs=1e-3)
 
@@ -112,7 +112,7 @@ def test_limit_bound_case_optimizer_beats_paper():
     pap = _quiet(plan_paper, problem)
     assert opt.limits.ok and not pap.limits.ok
     assert opt.limits.max_speed_ratio == pytest.approx(1.0, abs=0.01)  # the limit binds
-    within = pap.info["within_limits"]
+    within = pap.record.within_limits
     assert within["limits_ok"]
     assert opt.error.rms_m < within["profile_rms_m"]
 

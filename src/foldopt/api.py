@@ -2,24 +2,27 @@
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 from . import plots
+from .errors import ProblemError
+from .plan import Plan
 from .problem import load_problem
 from .simulate import Simulation, simulate
-from .trajectory import read_trajectory
-from .util import staged_output, write_npz
+from .trajectory import read_trajectory, write_trajectory
+from .util import staged_output, write_json, write_npz
 
 
 def write_simulation(sim: Simulation, out: Path, title: str, target=None) -> None:
-    """``cloth.npz`` and ``side_view.png`` of a simulation into folder ``out``."""
-    write_npz(
-        out / "cloth.npz", t=sim.t, cloth=sim.cloth, hands=sim.hands, stop_index=sim.stop_index
-    )
+    """``cloth.npz`` and ``side_view.png`` of a simulation (motion, then fold) into ``out``."""
+    t, cloth, hands = sim.timeline()
+    write_npz(out / "cloth.npz", t=t, cloth=cloth, hands=hands, stop_index=sim.stop_index)
     plots.side_view(
-        sim.t,
-        sim.cloth,
-        sim.hands,
+        t,
+        cloth,
+        hands,
         out / "side_view.png",
         stop_index=sim.stop_index,
         title=title,
@@ -37,46 +40,62 @@ def simulate_to_folder(problem_path, trajectory_path, out: Path, fold: bool = Tr
     return sim
 
 
-def write_plan(plan, problem, out: Path) -> dict:
-    """``trajectory.csv``, ``plan.json``, ``cloth.npz`` and the figures of a plan into ``out``."""
-    from .trajectory import write_trajectory
-    from .util import write_json
+def write_plan(plan: Plan, out: Path, problem_ref: str | None = None) -> dict:
+    """``trajectory.csv``, ``plan.json``, ``cloth.npz`` and the figures of a plan into ``out``.
 
+    ``problem_ref`` is the problem file as ``plan.json`` records it (default: as the plan
+    names it); :func:`solve_to_folder` records it relative to the output folder.
+    """
     write_trajectory(plan.trajectory, out / "trajectory.csv")
-    summary = {"problem": str(Path(problem.source).resolve()), **plan.summary()}
+    summary = {"problem": problem_ref or plan.source, **plan.summary()}
     write_json(out / "plan.json", summary)
-    sim = plan.with_fold
-    write_npz(
-        out / "cloth.npz",
-        t=sim.t,
-        cloth=sim.cloth,
-        hands=sim.hands,
-        stop_index=sim.stop_index,
-        target=plan.target,
-    )
+    t, cloth, hands = plan.simulation.timeline()
+    stop = plan.simulation.stop_index
+    write_npz(out / "cloth.npz", t=t, cloth=cloth, hands=hands, stop_index=stop, target=plan.target)
     plots.profile(plan.target, plan.error.achieved, out / "profile.png", plan.error.rms_m)
-    plots.joints(plan.trajectory.t, plan.trajectory.q, out / "joints.png", problem.robot.limits)
+    plots.joints(plan.trajectory.t, plan.trajectory.q, out / "joints.png", plan.limits.limits)
     plots.side_view(
-        sim.t,
-        sim.cloth,
-        sim.hands,
+        t,
+        cloth,
+        hands,
         out / "snapshots.png",
-        stop_index=sim.stop_index,
-        title=f"{problem.name}, {plan.method}",
+        stop_index=stop,
+        title=f"{plan.name}, {plan.method}",
         target=plan.target,
     )
     return summary
 
 
-def solve_to_folder(problem_path, out: Path, method: str | None = None):
+def problem_reference(problem_path, out: Path) -> str:
+    """The problem file as seen from the output folder ``out`` (what ``plan.json`` records)."""
+    return os.path.relpath(Path(problem_path).resolve(), Path(out).resolve())
+
+
+def solve_to_folder(problem_path, out: Path, method: str | None = None) -> Plan:
     """``foldopt solve``: plan a problem file and write the plan into ``out``."""
     from .planners import solve
 
     problem = load_problem(problem_path)
     plan = solve(problem, method)
     with staged_output(out) as stage:
-        write_plan(plan, problem, stage)
+        write_plan(plan, stage, problem_reference(problem_path, out))
     return plan
+
+
+def plan_problem_path(plan_dir: Path) -> Path:
+    """The problem file a plan folder's ``plan.json`` names (relative to the folder).
+
+    Raises:
+        ProblemError: The folder does not exist, or has no readable ``plan.json`` naming it.
+    """
+    plan_dir = Path(plan_dir)
+    if not plan_dir.is_dir():
+        raise ProblemError(f"{plan_dir}: no such plan folder")
+    try:
+        recorded = json.loads((plan_dir / "plan.json").read_text())["problem"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ProblemError(f"{plan_dir}: no plan.json naming the problem; pass --problem") from None
+    return plan_dir / recorded  # an absolute recorded path stays as it is
 
 
 def verify_folder(
@@ -87,22 +106,15 @@ def verify_folder(
     The problem is ``problem_path``, or the one ``plan.json`` names. With ``export_markers`` the
     physics run is also written in ``fit-lambda``'s marker format (every joint).
     """
-    import json
-
-    from .errors import ProblemError
     from .identify import write_markers
-    from .util import write_json
     from .verify import plot_verification, verify
 
     plan_dir = Path(plan_dir)
+    if not plan_dir.is_dir():
+        raise ProblemError(f"{plan_dir}: no such plan folder")
     traj_path = plan_dir / "trajectory.csv"
     if problem_path is None:
-        try:
-            problem_path = json.loads((plan_dir / "plan.json").read_text())["problem"]
-        except (OSError, ValueError, KeyError):
-            raise ProblemError(
-                f"{plan_dir}: no plan.json naming the problem; pass --problem"
-            ) from None
+        problem_path = plan_problem_path(plan_dir)
     problem = load_problem(problem_path)
     traj = read_trajectory(traj_path)
     result = verify(problem, traj, progress=progress)

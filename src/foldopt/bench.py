@@ -67,7 +67,9 @@ def _forward(results: dict) -> None:
     sim = simulate(problem, traj, fold=False)
     from .fold import fold_after
 
-    results["fold_s"] = median_time(lambda: fold_after(problem.cloth, sim, 0.5, 0.03), repeat=5)
+    results["fold_s"] = median_time(
+        lambda: fold_after(problem.cloth, sim.t, sim.hands, sim.cloth[-1], 0.5, 0.03), repeat=5
+    )
 
 
 def _paper_fold_text(shift_m: float = 0.0) -> str:
@@ -87,16 +89,16 @@ def _solve(results: dict) -> None:
 
     warnings.simplefilter("ignore", FoldoptWarning)
     t0 = time.perf_counter()
-    plan = planners.solve(problem_from_string(_paper_fold_text()))
+    plan = planners.solve(problem_from_string(_paper_fold_text()), fold=False)
     results["solve_first_call_s"] = time.perf_counter() - t0
 
     def cold():
-        optimize._NLP_CACHE.clear()
-        return planners.solve(problem_from_string(_paper_fold_text()))
+        planners.clear_cache()
+        return planners.solve(problem_from_string(_paper_fold_text()), fold=False)
 
     results["solve_cold_s"] = median_time(cold, repeat=5, warmup=0)
     moved = problem_from_string(_paper_fold_text(shift_m=0.002))
-    plan = planners.solve(problem_from_string(_paper_fold_text()))
+    plan = planners.solve(problem_from_string(_paper_fold_text()), fold=False)
     results["solve_warm_s"] = median_time(
         lambda: optimize.plan_optimize(moved, warm_start=plan.solution), repeat=5, warmup=0
     )
@@ -143,7 +145,7 @@ DESCRIPTIONS = {
     "solve_first_call_s": "paper_fold planned in a fresh process: imports (toppra, matplotlib) "
     "+ NLP build + solve + retime",
     "solve_cold_s": "paper_fold planned from a new problem, NLP built anew (imports warm; the "
-    "fold phase, computed on demand, not included)",
+    "fold phase, solve(fold=False), not included)",
     "solve_warm_s": "re-solve after a 2 mm change of the target, NLP reused, warm start",
     "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
     "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",

@@ -71,7 +71,6 @@ from .errors import FoldoptWarning, PhysicsError, TrajectoryError
 
 if TYPE_CHECKING:
     from .cloth import ClothModel
-    from .simulate import Simulation
 
 LINK_TOL_M = 1e-12  # a taut column link is within this of its limit after the projection
 LATERAL_SWEEPS = 2  # Gauss-Seidel sweeps over the lateral links per step
@@ -253,42 +252,47 @@ def fold_phase(
 
 def fold_after(
     model: ClothModel,
-    sim: Simulation,
+    t: np.ndarray,
+    hands: np.ndarray,
+    stop_cloth: np.ndarray,
     horizon_s: float = 0.5,
     capture_radius_m: float = 0.03,
     dt_s: float | None = None,
 ) -> FoldResult:
-    """The fold phase after a simulated motion: from ``sim``'s stop, with the model's velocities.
+    """The fold phase after a motion of the model: from its stop, with the model's velocities.
 
     Args:
-        model: The cloth model the simulation used (``problem.cloth``).
-        sim: The motion (:func:`foldopt.simulate.simulate`); only samples up to its stop index
-            are used.
+        model: The cloth model of the motion (``problem.cloth``).
+        t: The motion's sample times (s), shape (K,), from 0 to the stop T = ``t[-1]``.
+        hands: Grasp points at those times (m), shape (K, 2, 3).
+        stop_cloth: The model's cloth at the stop (m), shape (rows, cols, 3).
         horizon_s: Length of the fold phase (s) (``[fold] horizon``).
         capture_radius_m: Capture radius (m) (``[fold] capture_radius``).
-        dt_s: Time step (s); default: the simulation's median sample step, within
+        dt_s: Time step (s); default: the motion's median sample step, within
             [``MIN_STEP_S``, ``MAX_STEP_S``] = [0.1, 1] ms (the fold's accuracy depends on it).
 
     Raises:
         TrajectoryError: As :func:`fold_phase` and :func:`stop_velocities`.
     """
-    k = int(sim.stop_index)
-    t = np.asarray(sim.t, float)[: k + 1]
-    hands = np.asarray(sim.hands, float)[: k + 1]
+    t = np.asarray(t, float)
+    hands = np.asarray(hands, float)
+    if t.ndim != 1 or t.size < 1:
+        raise TrajectoryError(f"fold phase: need sample times of shape (K,), got {t.shape}")
     if dt_s is None:
-        if k < 1:
-            raise TrajectoryError("fold phase: the simulation has one sample; give dt_s")
+        if t.size < 2:
+            raise TrajectoryError("fold phase: the motion has one sample; give dt_s")
         dt_s = float(np.clip(np.median(np.diff(t)), MIN_STEP_S, MAX_STEP_S))
-    velocity = stop_velocities(model, t, hands, float(t[k]))
+    stop = float(t[-1])
+    velocity = stop_velocities(model, t, hands, stop)
     return fold_phase(
         model,
-        np.asarray(sim.cloth, float)[k],
+        stop_cloth,
         velocity,
-        hands[k],
+        hands[-1],
         horizon_s=horizon_s,
         capture_radius_m=capture_radius_m,
         dt_s=dt_s,
-        stop_time_s=float(t[k]),
+        stop_time_s=stop,
     )
 
 

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
-from functools import cached_property
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from .errors import FoldoptWarning
+from .fold import FoldResult
 from .problem import Problem
-from .simulate import Simulation, simulate, with_fold
+from .simulate import Simulation, model_fold, simulate
 from .trajectory import LimitReport, Trajectory, check_limits
 
 
@@ -43,6 +45,17 @@ def profile_error(sim: Simulation, target: np.ndarray, column: int = 0) -> Profi
     return compare_profile(sim.cloth[sim.stop_index], target, column)
 
 
+class PlannerRecord(Protocol):
+    """What a planner adds to its plan (rounds, chosen duration, gravity compensation ...)."""
+
+    def as_dict(self) -> dict:
+        """JSON-ready values, merged into ``plan.json``."""
+
+
+#: Statuses of a converged plan: IPOPT's success, or the paper's algebraic solution.
+CONVERGED_STATUSES = ("Solve_Succeeded", "algebraic")
+
+
 @dataclass(frozen=True)
 class Plan:
     """A planned motion, judged on its final, retimed samples.
@@ -50,9 +63,11 @@ class Plan:
     Attributes:
         method: ``"paper"`` or ``"optimize"``.
         status: The solver's status text (``"Solve_Succeeded"``, ``"algebraic"``...).
+        converged: Whether the planner converged (an unconverged but feasible iterate is kept
+            and measured like any other plan, with ``converged`` False).
         trajectory: The final joint trajectory at the sample rate, grasp points filled in.
-        simulation: The model's cloth over the final trajectory (the motion; ``with_fold`` adds
-            the fold phase).
+        simulation: The model's cloth over the final trajectory and, once computed
+            (:func:`with_fold`), the fold phase beside it.
         error: Hand 1's profile at the stop against the target.
         error_hand2: Hand 2's column against the target (shifted by L).
         limits: The final samples against the robot's limits.
@@ -61,13 +76,14 @@ class Plan:
         retime_time_s: Wall time of the time-parameterisation (s).
         iterations: Solver iterations (summed over rounds).
         target: The target profile, (N, 2) (m).
-        info: Planner-specific details (rounds, chosen duration, gravity compensation ...),
-            JSON-ready.
+        record: The planner's own record (:class:`PlannerRecord`).
+        source: The problem file the plan was made for, as given.
         solution: The optimiser's solution vector, to warm-start a re-solve (or None).
     """
 
     method: str
     status: str
+    converged: bool
     trajectory: Trajectory
     simulation: Simulation
     error: ProfileError
@@ -78,14 +94,19 @@ class Plan:
     retime_time_s: float
     iterations: int
     target: np.ndarray
-    info: dict = field(default_factory=dict)
+    record: PlannerRecord
+    source: str
     solution: np.ndarray | None = field(default=None, repr=False)
-    problem: Problem | None = field(default=None, repr=False, compare=False)
 
-    @cached_property
-    def with_fold(self) -> Simulation:
-        """The motion followed by the fold phase (paper Section IV-F), computed on first use."""
-        return with_fold(self.problem, self.simulation)
+    @property
+    def fold(self) -> FoldResult | None:
+        """The model's fold phase after the stop (paper Section IV-F), if computed."""
+        return self.simulation.fold
+
+    @property
+    def name(self) -> str:
+        """The problem's name (its file stem)."""
+        return Path(self.source).stem
 
     @property
     def duration_s(self) -> float:
@@ -93,10 +114,11 @@ class Plan:
         return self.trajectory.duration_s
 
     def summary(self) -> dict:
-        """The JSON-ready content of ``plan.json``."""
+        """The JSON-ready content of ``plan.json`` (the planner's record merged in)."""
         return {
             "method": self.method,
             "status": self.status,
+            "converged": self.converged,
             "profile_rms_m": self.error.rms_m,
             "profile_max_m": self.error.max_m,
             "profile_rms_hand2_m": self.error_hand2.rms_m,
@@ -113,9 +135,16 @@ class Plan:
             "samples": len(self.trajectory.t),
             "sample_rate_hz": float(round(1.0 / np.median(np.diff(self.trajectory.t)), 6)),
             "per_joint_error_m": self.error.per_joint_m,
-            "fold": self.with_fold.fold.as_dict(),
-            **self.info,
+            "fold": None if self.fold is None else self.fold.as_dict(),
+            **self.record.as_dict(),
         }
+
+
+def with_fold(problem: Problem, plan: Plan) -> Plan:
+    """``plan`` with the model's fold phase after its stop (``[fold]`` of ``problem``)."""
+    sim = plan.simulation
+    fold = model_fold(problem, sim.t, sim.hands, sim.cloth[-1])
+    return replace(plan, simulation=replace(sim, fold=fold))
 
 
 def finish_plan(
@@ -127,18 +156,17 @@ def finish_plan(
     solve_time_s: float,
     retime_time_s: float,
     iterations: int,
-    info: dict | None = None,
+    record: PlannerRecord,
     solution: np.ndarray | None = None,
 ) -> Plan:
     """Simulate the final trajectory, measure it, warn where the target is missed."""
     traj = traj.with_grasp(problem.robot)
-    with warnings.catch_warnings():
-        # the limits are measured and reported in the plan; no need to warn twice
-        warnings.simplefilter("ignore", FoldoptWarning)
-        sim = simulate(problem, traj, where=f"{method} plan", fold=False)
+    # the limits are measured and reported in the plan: the simulation need not warn of them
+    sim = simulate(problem, traj, where=f"{method} plan", fold=False, warn_limits=False)
     err = profile_error(sim, target, 0)
     err2 = profile_error(sim, target, -1)  # hand 2's column: the same x-z target
-    if status not in ("Solve_Succeeded", "algebraic"):
+    converged = status in CONVERGED_STATUSES
+    if not converged:
         warnings.warn(
             f"{problem.source}: {method} did not converge ({status}); the plan is the "
             "last feasible iterate, measured as it is",
@@ -156,6 +184,7 @@ def finish_plan(
     return Plan(
         method=method,
         status=status,
+        converged=converged,
         trajectory=traj,
         simulation=sim,
         error=err,
@@ -166,7 +195,7 @@ def finish_plan(
         retime_time_s=retime_time_s,
         iterations=iterations,
         target=target,
-        info=info or {},
+        record=record,
+        source=problem.source,
         solution=solution,
-        problem=problem,
     )

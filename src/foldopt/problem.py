@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from .cloth import ClothModel
-from .errors import ProblemError
+from .errors import PhysicsError, ProblemError
+from .physics.settings import PhysicsSettings
 from .robot import BUILTIN_MODELS, DEFAULT_LIMITS, Limits, Robot, load_robot
 
 if sys.version_info >= (3, 11):
@@ -32,11 +33,16 @@ REQUIRED = object()
 class Key:
     """One key of the schema: accepted kinds, default, range check and meaning (with units)."""
 
-    kind: str  # "int", "float", "str", "bool", "pair", "points", "float|free"
+    kind: str  # "int", "float", "str", "bool", "pair", "triple", "points", "float|free"
     default: Any
     doc: str
     check: Any = None  # callable(value) -> message or None
     choices: tuple | None = None
+    attr: str | None = None  # the field of the section's settings dataclass, if not the key
+
+
+#: The physics engines' own defaults, which the ``[physics]`` keys take.
+_PHYSICS = PhysicsSettings()
 
 
 def _positive(v):
@@ -165,27 +171,68 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_iter": Key("int", 500, "IPOPT iteration limit", _positive),
         "tol": Key("float", 1e-8, "IPOPT tolerance", _positive),
         "eps": Key(
-            "float", 1e-4, "guard of the model's normalisation in the optimiser (m)", _positive
+            "float",
+            1e-4,
+            "guard of the model's normalisation in the optimiser (m)",
+            _positive,
+            attr="eps_m",
         ),
         "retime_rounds": Key("int", 4, "most re-solve rounds to reconcile with toppra", _positive),
         "verbose": Key("bool", False, "print the solver's log"),
     },
     "fold": {
-        "horizon": Key("float", 0.5, "time simulated after the stop (s)", _non_negative),
+        "horizon": Key(
+            "float", 0.5, "time simulated after the stop (s)", _non_negative, attr="horizon_s"
+        ),
         "capture_radius": Key(
             "float",
             0.03,
             "the free edge is captured within this distance of the grasp points (m)",
             _positive,
+            attr="capture_radius_m",
         ),
     },
     "physics": {
-        "mass": Key("float", 0.03, "cloth mass (kg)", _positive),
-        "membrane_stiffness": Key("float", 2000.0, "membrane stiffness (N/m)", _positive),
-        "bending_stiffness": Key("float", 1e-5, "bending stiffness (N m)", _non_negative),
-        "damping": Key("float", None, "damping (engine default when omitted)", _non_negative),
-        "timestep": Key("float", 0.0005, "time step (s)", _positive),
-        "settle": Key("float", 0.5, "settling time before the motion (s)", _non_negative),
+        "mass": Key("float", _PHYSICS.mass_kg, "cloth mass (kg)", _positive, attr="mass_kg"),
+        "membrane_stiffness": Key(
+            "float", _PHYSICS.membrane_stiffness, "membrane stiffness E t (N/m)", _positive
+        ),
+        "bending_stiffness": Key(
+            "float", _PHYSICS.bending_stiffness, "bending stiffness D (N m)", _non_negative
+        ),
+        "damping": Key(
+            "float",
+            _PHYSICS.damping,
+            "stiffness-proportional (Rayleigh) damping coefficient (s)",
+            _non_negative,
+        ),
+        "timestep": Key(
+            "float", _PHYSICS.timestep_s, "largest time step (s)", _positive, attr="timestep_s"
+        ),
+        "settle": Key(
+            "float",
+            _PHYSICS.settle_s,
+            "settling time before the motion (s)",
+            _non_negative,
+            attr="settle_s",
+        ),
+        "air": Key("bool", _PHYSICS.air, "aerodynamic drag on the cloth (false: a vacuum)"),
+        "air_density": Key(
+            "float", _PHYSICS.air_density, "density of the air (kg/m^3)", _non_negative
+        ),
+        "drag_normal": Key(
+            "float",
+            _PHYSICS.drag_normal,
+            "normal drag coefficient C_n of a cloth element moving face-on",
+            _non_negative,
+        ),
+        "drag_tangential": Key(
+            "float",
+            _PHYSICS.drag_tangential,
+            "tangential (skin-friction) coefficient C_t",
+            _non_negative,
+        ),
+        "wind": Key("triple", list(_PHYSICS.wind), "constant wind velocity [x, y, z] (m/s)"),
     },
 }
 
@@ -205,10 +252,10 @@ def _kind_ok(kind: str, v: Any) -> tuple[bool, Any]:
         return isinstance(v, str), v
     if kind == "bool":
         return isinstance(v, bool), v
-    if kind == "pair":
+    if kind in ("pair", "triple"):
         ok = (
             isinstance(v, list)
-            and len(v) == 2
+            and len(v) == (2 if kind == "pair" else 3)
             and all(
                 isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
                 for x in v
@@ -227,6 +274,7 @@ _KIND_TEXT = {
     "str": "a string",
     "bool": "true or false",
     "pair": "a pair of numbers [a, b]",
+    "triple": "three numbers [x, y, z]",
     "points": "a list of at least 2 pairs [[x, z], ...]",
     "float|free": 'a positive number or "free"',
 }
@@ -279,6 +327,43 @@ def validate(data: dict, where: str) -> dict[str, dict[str, Any]]:
 
 
 @dataclass(frozen=True)
+class SolverSettings:
+    """``[solver]``: the planner and the optimiser's settings (meanings in :data:`SCHEMA`)."""
+
+    method: str
+    hands: str
+    knots: int
+    smoothness: float
+    max_iter: int
+    tol: float
+    eps_m: float
+    retime_rounds: int
+    verbose: bool
+
+
+@dataclass(frozen=True)
+class FoldSettings:
+    """``[fold]``: the fold phase after the stop (meanings in :data:`SCHEMA`)."""
+
+    horizon_s: float
+    capture_radius_m: float
+
+
+def section_settings(section: str, values: dict[str, Any] | None = None, **extra):
+    """The typed settings of a ``section`` from its validated ``values`` (default: defaults).
+
+    ``[solver]`` gives a :class:`SolverSettings`, ``[fold]`` a :class:`FoldSettings`,
+    ``[physics]`` a :class:`~foldopt.physics.settings.PhysicsSettings`; each key goes to the
+    field its :class:`Key` names (``attr``), ``extra`` adds fields no key sets.
+    """
+    cls = {"solver": SolverSettings, "fold": FoldSettings, "physics": PhysicsSettings}[section]
+    keys = SCHEMA[section]
+    if values is None:
+        values = {key: spec.default for key, spec in keys.items()}
+    return cls(**{spec.attr or key: values[key] for key, spec in keys.items()}, **extra)
+
+
+@dataclass(frozen=True)
 class Motion:
     """Motion timing: fixed ``duration_s``, or free within ``[min_s, max_s]``."""
 
@@ -303,9 +388,9 @@ class Problem:
         motion: Timing.
         target: The link-length-corrected target profile, (N, 2) (m), or None.
         start_grasp: Grasp point (x, z) at t = 0 (m), or None for the default.
-        solver: ``[solver]`` values.
-        fold: ``[fold]`` values.
-        physics: ``[physics]`` values.
+        solver: ``[solver]`` settings.
+        fold: ``[fold]`` settings.
+        physics: ``[physics]`` settings (the physics cloth that judges a plan).
         source: The file it came from ("<string>" when built in memory).
         lam_given: Whether the file set lambda (otherwise it follows Eq. 7).
     """
@@ -315,9 +400,9 @@ class Problem:
     motion: Motion
     target: np.ndarray | None
     start_grasp: tuple[float, float] | None
-    solver: dict
-    fold: dict
-    physics: dict
+    solver: SolverSettings
+    fold: FoldSettings
+    physics: PhysicsSettings
     source: str
     lam_given: bool
     cache: dict = field(repr=False, default_factory=dict, compare=False)
@@ -395,15 +480,19 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
     robot = robot.with_limits(_override_limits(robot.limits, r, given))
     target = target_from_values(values["target"], cloth, where)
     grasp = values["start"]["grasp"]
+    try:
+        physics = section_settings("physics", values["physics"], gravity=cloth.gravity)
+    except PhysicsError as exc:
+        raise ProblemError(f"{where}: [physics]: {exc}") from None
     return Problem(
         cloth=cloth,
         robot=robot,
         motion=motion,
         target=target,
         start_grasp=tuple(grasp) if grasp is not None else None,
-        solver=values["solver"],
-        fold=values["fold"],
-        physics=values["physics"],
+        solver=section_settings("solver", values["solver"]),
+        fold=section_settings("fold", values["fold"]),
+        physics=physics,
         source=where,
         lam_given=c["lam"] is not None,
     )

@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +82,7 @@ class LimitReport:
     max_accel_ratio: float
     worst_speed_joint: str
     worst_accel_joint: str
+    limits: Limits = field(repr=False, compare=False)  # the limits checked
 
     @property
     def ok(self) -> bool:
@@ -119,6 +120,7 @@ def check_limits(traj: Trajectory, limits: Limits, at_rest: bool = True) -> Limi
         float(sa.max()),
         JOINT_NAMES[int(sv.argmax())],
         JOINT_NAMES[int(sa.argmax())],
+        limits,
     )
 
 

@@ -13,37 +13,17 @@ the whole fold horizon) and measures:
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import FoldoptWarning, PhysicsError
+from .errors import PhysicsError
 from .fold import FoldResult, grasp_timing
-from .physics import PhysicsRun, PhysicsSettings, simulate_cloth
+from .physics import PhysicsRun, simulate_cloth
 from .plan import ProfileError, compare_profile
 from .problem import Problem
 from .simulate import Simulation, simulate
 from .trajectory import Trajectory
-
-
-def physics_settings(problem: Problem) -> PhysicsSettings:
-    """The ``[physics]`` section as :class:`~foldopt.physics.PhysicsSettings`."""
-    ph = problem.physics
-    kw = {
-        "mass_kg": ph["mass"],
-        "membrane_stiffness": ph["membrane_stiffness"],
-        "bending_stiffness": ph["bending_stiffness"],
-        "timestep_s": ph["timestep"],
-        "settle_s": ph["settle"],
-        "gravity": problem.cloth.gravity,
-    }
-    if ph["damping"] is not None:
-        kw["damping"] = ph["damping"]
-    try:
-        return PhysicsSettings(**kw)
-    except PhysicsError as exc:
-        raise PhysicsError(f"{problem.source}: [physics]: {exc}") from None
 
 
 def _rms(a: np.ndarray, b: np.ndarray, axis=None) -> np.ndarray:
@@ -55,8 +35,7 @@ class Verification:
     """A trajectory in the model and in physics, side by side.
 
     Attributes:
-        model: The model over the motion.
-        model_fold: The model's fold phase.
+        model: The model over the motion, its fold phase beside it (``model.fold``).
         physics: The physics run over the motion and the fold (same sample times).
         physics_fold: The grasp timing read off the physics run after the stop.
         physics_profile: Physics hand 1's column at the stop against the target (or None).
@@ -69,7 +48,6 @@ class Verification:
     """
 
     model: Simulation
-    model_fold: FoldResult
     physics: PhysicsRun
     physics_fold: FoldResult
     physics_profile: ProfileError | None
@@ -95,7 +73,7 @@ class Verification:
                 "stop_all_joints": self.model_vs_physics_stop_rms_m,
                 "stop_hand1_profile": self.model_vs_physics_profile_stop_rms_m,
             },
-            "fold": {"physics": self.physics_fold.as_dict(), "model": self.model_fold.as_dict()},
+            "fold": {"physics": self.physics_fold.as_dict(), "model": self.model.fold.as_dict()},
             "engine": self.physics.engine,
             "version": self.physics.version,
             "settings": {k: getattr(s, k) for k in s.__dataclass_fields__},
@@ -142,16 +120,12 @@ def verify(
             f"{steps.min() * 1e3:.3f} to {steps.max() * 1e3:.3f} ms); resample it"
         )
     target = problem.target if target is None else target
-    horizon = float(problem.fold["horizon"])
-    radius = float(problem.fold["capture_radius"])
+    horizon = problem.fold.horizon_s
+    radius = problem.fold.capture_radius_m
     t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FoldoptWarning)
-        full = simulate(problem, trajectory)  # the motion and the fold phase
+    model = simulate(problem, trajectory)  # the motion and the fold phase
     model_time = time.perf_counter() - t0
-    K = full.stop_index + 1
-    model = Simulation(full.t[:K], full.cloth[:K], full.hands[:K], full.stop_index)
-    model_fold = full.fold
+    K = model.stop_index + 1
     dt = float(np.median(np.diff(trajectory.t)))
     run = simulate_cloth(
         cloth.rows,
@@ -159,7 +133,7 @@ def verify(
         cloth.link_m,
         model.t,
         model.hands,
-        settings=physics_settings(problem),
+        settings=problem.physics,
         horizon_s=horizon,
         sample_dt_s=dt,
         progress=progress,
@@ -176,7 +150,6 @@ def verify(
     physics_fold = grasp_timing(run.t[stop:], run.cloth[stop:], run.hands[stop:], radius)
     return Verification(
         model=model,
-        model_fold=model_fold,
         physics=run,
         physics_fold=physics_fold,
         physics_profile=physics_profile,
@@ -197,8 +170,7 @@ def plot_verification(v: Verification, path, count: int = 8) -> None:
     plt = _plt()
     t_all = v.physics.t
     stop = v.model.stop_index
-    model_all = np.concatenate([v.model.cloth, v.model_fold.cloth[1:]])
-    t_model = np.concatenate([v.model.t, v.model_fold.t[1:]])
+    t_model, model_all, _ = v.model.timeline()
     idx = snapshot_indices(t_all, count, stop)
     ncols = min(5, len(idx))
     nrows = int(np.ceil(len(idx) / ncols)) + 1

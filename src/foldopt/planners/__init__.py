@@ -6,20 +6,40 @@ retimed with toppra. :func:`solve` picks the one the problem's ``[solver] method
 
 from __future__ import annotations
 
-from ..plan import Plan
+from ..plan import Plan, with_fold
 from ..problem import Problem
-from .optimize import plan_optimize
-from .paper import plan_paper
+from .optimize import OptimizeRecord, clear_cache, plan_optimize
+from .paper import PaperRecord, plan_paper
 
 PLANNERS = {"paper": plan_paper, "optimize": plan_optimize}
 
 
-def solve(problem: Problem, method: str | None = None) -> Plan:
-    """Plan ``problem`` with ``method`` (default: the problem's ``[solver] method``)."""
-    method = method or problem.solver["method"]
+def solve(problem: Problem, method: str | None = None, fold: bool = True) -> Plan:
+    """Plan ``problem`` with ``method`` (default: the problem's ``[solver] method``).
+
+    Args:
+        problem: The problem.
+        method: ``"optimize"`` or ``"paper"``.
+        fold: Also compute the model's fold phase after the stop (``plan.fold``; about 0.3 s
+            on a 20 x 20 cloth); ``with_fold(problem, plan)`` adds it later.
+
+    Raises:
+        ValueError: An unknown method.
+    """
+    method = method or problem.solver.method
     if method not in PLANNERS:
         raise ValueError(f"unknown method {method!r}: one of {', '.join(PLANNERS)}")
-    return PLANNERS[method](problem)
+    plan = PLANNERS[method](problem)
+    return with_fold(problem, plan) if fold else plan
 
 
-__all__ = ["PLANNERS", "plan_optimize", "plan_paper", "solve"]
+__all__ = [
+    "PLANNERS",
+    "OptimizeRecord",
+    "PaperRecord",
+    "clear_cache",
+    "plan_optimize",
+    "plan_paper",
+    "solve",
+    "with_fold",
+]

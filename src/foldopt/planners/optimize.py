@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -89,6 +89,39 @@ UNCONVERGED_BUT_USABLE = (
 )
 
 
+@dataclass(frozen=True)
+class OptimizeRecord:
+    """What the optimiser adds to its plan (``plan.json``).
+
+    Attributes:
+        rounds: Every solve/retime round: limit scale, planned and retimed duration (s),
+            smallest path speed, IPOPT status and iterations, and its stages.
+        moved_target_joints: Target joints (1-based) moved into the robot's reach.
+        hands: ``"alike"`` or ``"separate"``.
+        knots: Knots of the joint trajectory.
+        duration_free: Whether the optimiser chose T.
+        nlp_objective: The NLP's profile error at the optimum (mm^2).
+        wall_time_s: Wall time of the whole plan (s).
+    """
+
+    rounds: list[dict]
+    moved_target_joints: list[int]
+    hands: str
+    knots: int
+    duration_free: bool
+    nlp_objective: float
+    wall_time_s: float
+
+    def as_dict(self) -> dict:
+        """JSON-ready values."""
+        return asdict(self)
+
+
+def clear_cache() -> None:
+    """Forget every built NLP (they are cached by structure; see :func:`plan_optimize`)."""
+    _NLP_CACHE.clear()
+
+
 @dataclass
 class _NLP:
     """A built NLP for one (problem, T): solver, sizes and index layout."""
@@ -121,14 +154,14 @@ class _NLP:
 
 
 def _hand_joints(problem: Problem) -> tuple[int, list[int]]:
-    separate = problem.solver["hands"] == "separate"
+    separate = problem.solver.hands == "separate"
     return (4, [0, 1, 2, 3]) if separate else (2, [0, 1])
 
 
 def _build(problem: Problem, T: float) -> _NLP:
     """Build (or fetch from the problem's cache) the NLP for duration ``T``."""
     sv = problem.solver
-    K = int(sv["knots"])
+    K = int(sv.knots)
     J, joints = _hand_joints(problem)
     robot, cloth0 = problem.robot, problem.cloth
     lim = robot.limits
@@ -146,15 +179,15 @@ def _build(problem: Problem, T: float) -> _NLP:
         round(T, 12),
         K,
         J,
-        sv["smoothness"],
-        sv["eps"],
-        sv["tol"],
-        sv["max_iter"],
-        sv["verbose"],
+        sv.smoothness,
+        sv.eps_m,
+        sv.tol,
+        sv.max_iter,
+        sv.verbose,
     )
     if key in _NLP_CACHE:
         return _NLP_CACHE[key]
-    cloth = replace(problem.cloth, eps_m=float(sv["eps"]))
+    cloth = replace(problem.cloth, eps_m=float(sv.eps_m))
     N, lam, link = cloth.rows, cloth.lam_s_per_m, cloth.link_m
     h = T / (K - 1)
     # variables scaled by the nominal limits: speeds and accelerations of order 1
@@ -194,7 +227,7 @@ def _build(problem: Problem, T: float) -> _NLP:
             if cloth.sag:
                 p = p - ca.DM([0, 0, cloth.sag * 0.5 * cloth.gravity * min(T, d) ** 2])
             raw[k].append(p)
-    smooth = math.sqrt(sv["smoothness"]) * ca.vec(As[:, 1:] - As[:, :-1])
+    smooth = math.sqrt(sv.smoothness) * ca.vec(As[:, 1:] - As[:, :-1])
     profile_res, line_res, ahead = [], [], []
     for k in hands:
         R = ca.horzcat(*raw[k])
@@ -215,11 +248,11 @@ def _build(problem: Problem, T: float) -> _NLP:
     x = ca.vertcat(ca.vec(Q), ca.vec(Vs), ca.vec(As))  # knot-major, as unpack reads it
     p = ca.vec(target)
     opts = {
-        "ipopt.print_level": 5 if sv["verbose"] else 0,
-        "print_time": bool(sv["verbose"]),
+        "ipopt.print_level": 5 if sv.verbose else 0,
+        "print_time": bool(sv.verbose),
         "ipopt.sb": "yes",
-        "ipopt.max_iter": int(sv["max_iter"]),
-        "ipopt.tol": float(sv["tol"]),
+        "ipopt.max_iter": int(sv.max_iter),
+        "ipopt.tol": float(sv.tol),
         "ipopt.acceptable_tol": 1e-6,
     }
 
@@ -474,7 +507,7 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
     scale = 1.0
     rounds = []
     retime_time = 0.0
-    for _round in range(int(problem.solver["retime_rounds"])):
+    for _round in range(problem.solver.retime_rounds):
         sol = solve_at(T, scale)
         nlp = _build(problem, T)
         Q, V, A = nlp.unpack(sol.x)
@@ -509,15 +542,15 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
         )
     traj = Trajectory(rt.t, rt.q)
     total = time.perf_counter() - t_start
-    info = {
-        "rounds": rounds,
-        "moved_target_joints": [i + 1 for i in moved],
-        "hands": problem.solver["hands"],
-        "knots": int(problem.solver["knots"]),
-        "duration_free": problem.motion.free,
-        "nlp_objective": sol.f,
-        "wall_time_s": total,
-    }
+    record = OptimizeRecord(
+        rounds=rounds,
+        moved_target_joints=[i + 1 for i in moved],
+        hands=problem.solver.hands,
+        knots=problem.solver.knots,
+        duration_free=problem.motion.free,
+        nlp_objective=sol.f,
+        wall_time_s=total,
+    )
     return finish_plan(
         problem,
         "optimize",
@@ -527,6 +560,6 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
         solve_time,
         retime_time,
         iterations,
-        info=info,
+        record,
         solution=sol.x,
     )

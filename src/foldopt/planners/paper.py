@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -45,7 +46,7 @@ def plan_paper(problem: Problem) -> Plan:
     """Plan with the paper's method (module docstring). Both hands alike."""
     t0 = time.perf_counter()
     target = target_of(problem)
-    if problem.solver["hands"] == "separate":
+    if problem.solver.hands == "separate":
         warnings.warn(
             f"{problem.source}: the paper method plans both hands alike; [solver] "
             'hands = "separate" applies to the optimiser',
@@ -67,13 +68,33 @@ def plan_paper(problem: Problem) -> Plan:
     path = paper_grasp_path(problem, profile, t[-1], t)
     q = path_joints(problem, path)
     solve = time.perf_counter() - t0
-    info = {
-        "moved_target_joints": [i + 1 for i in moved],
-        "gravity_compensation": problem.cloth.sag,
-        "within_limits": within_limits(problem, t, q, target),
-    }
+    record = PaperRecord(
+        moved_target_joints=[i + 1 for i in moved],
+        gravity_compensation=problem.cloth.sag,
+        within_limits=within_limits(problem, t, q, target),
+    )
     traj = Trajectory(t, q)
-    return finish_plan(problem, "paper", "algebraic", traj, target, solve, 0.0, 0, info=info)
+    return finish_plan(problem, "paper", "algebraic", traj, target, solve, 0.0, 0, record)
+
+
+@dataclass(frozen=True)
+class PaperRecord:
+    """What the paper method adds to its plan (``plan.json``).
+
+    Attributes:
+        moved_target_joints: Target joints (1-based) moved into the robot's reach.
+        gravity_compensation: kappa of the path's gravity compensation (the model's ``sag``).
+        within_limits: The same path toppra-retimed under the limits, and what that does to
+            the profile (:func:`within_limits`).
+    """
+
+    moved_target_joints: list[int]
+    gravity_compensation: float
+    within_limits: dict
+
+    def as_dict(self) -> dict:
+        """JSON-ready values."""
+        return asdict(self)
 
 
 def within_limits(problem: Problem, t: np.ndarray, q: np.ndarray, target: np.ndarray) -> dict:
@@ -88,9 +109,7 @@ def within_limits(problem: Problem, t: np.ndarray, q: np.ndarray, target: np.nda
     except SolverError as exc:
         return {"error": str(exc)}
     traj = Trajectory(rt.t, rt.q)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FoldoptWarning)
-        err = profile_error(simulate(problem, traj, fold=False), target)
+    err = profile_error(simulate(problem, traj, fold=False, warn_limits=False), target)
     rep = check_limits(traj, lim)
     return {
         "profile_rms_m": err.rms_m,
