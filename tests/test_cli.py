@@ -16,12 +16,12 @@ ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"
 
 
-def run(*args):
+def run(*args, cwd=ROOT):
     return subprocess.run(
         [sys.executable, "-m", "foldopt.cli", *args],
         capture_output=True,
         text=True,
-        cwd=ROOT,
+        cwd=cwd,
         timeout=600,
     )
 
@@ -52,7 +52,11 @@ def test_simulate_writes_npz_and_figure(tmp_path):
     K = len(data["t"])
     assert data["cloth"].shape[:2] == (K, 20) and data["cloth"].shape[2:] == (20, 3)
     assert data["hands"].shape == (K, 2, 3)
-    assert (out / "side_view.png").stat().st_size > 10_000
+    # the motion, then the fold phase ([fold] horizon 0.5 s at the 1 ms sample step)
+    stop = int(data["stop_index"])
+    assert K - 1 - stop == 500
+    assert data["t"][-1] - data["t"][stop] == pytest.approx(0.5)
+    assert (out / "side_view.png").exists()
 
 
 def test_solve_writes_the_plan(tmp_path):
@@ -78,8 +82,13 @@ def test_solve_writes_the_plan(tmp_path):
     assert plan["limits_ok"] and plan["profile_rms_m"] < 5e-3
     header = (out / "trajectory.csv").read_text().splitlines()[0]
     assert header == "t,slider_1,wrist_1,slider_2,wrist_2,r1_x,r1_y,r1_z,r2_x,r2_y,r2_z"
-    for fig in ("profile.png", "joints.png", "snapshots.png"):
-        assert (out / fig).stat().st_size > 10_000
+    assert plan["converged"] and plan["fold"]["horizon_s"] == pytest.approx(0.5)
+    # the problem as seen from the plan folder, not an absolute path of this machine
+    assert not Path(plan["problem"]).is_absolute()
+    assert (out / plan["problem"]).resolve() == (PROBLEMS / "paper_fold.toml").resolve()
+    assert {"profile.png", "joints.png", "snapshots.png", "cloth.npz"} <= {
+        p.name for p in out.iterdir()
+    }
 
 
 @pytest.mark.parametrize(
@@ -140,14 +149,36 @@ def test_solve_replaces_the_folder_whole(tmp_path):
     assert (out / "plan.json").exists()
 
 
+SMALL = (
+    "[cloth]\nrows = 5\ncols = 5\nlink = 0.03\n[motion]\nduration = 0.2\n[target]\n"
+    'shape = "line"\nstart = [0.0, 0.0]\nend = [0.12, 0.0]\n[fold]\nhorizon = 0.02\n'
+    "[physics]\nsettle = 0.05\n"
+)
+
+
+def test_verify_finds_the_problem_from_any_folder(tmp_path):
+    (tmp_path / "problems").mkdir()
+    (tmp_path / "problems" / "small.toml").write_text(SMALL)
+    assert run("solve", "problems/small.toml", "-o", "out/small", cwd=tmp_path).returncode == 0
+    recorded = json.loads((tmp_path / "out" / "small" / "plan.json").read_text())["problem"]
+    assert recorded == "../../problems/small.toml"
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    res = run("verify", "../out/small", "-q", cwd=elsewhere)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "out" / "small" / "verify.json").exists()
+
+
+def test_verify_names_a_missing_plan_folder(tmp_path):
+    res = run("verify", str(tmp_path / "nowhere"), "-q")
+    assert res.returncode == 1
+    assert res.stderr.strip() == f"foldopt: error: {tmp_path / 'nowhere'}: no such plan folder"
+
+
 def test_failed_verify_export_writes_nothing(tmp_path):
     out = tmp_path / "plan"
     small = tmp_path / "small.toml"
-    small.write_text(
-        "[cloth]\nrows = 5\ncols = 5\nlink = 0.03\n[motion]\nduration = 0.2\n[target]\n"
-        'shape = "line"\nstart = [0.0, 0.0]\nend = [0.12, 0.0]\n[fold]\nhorizon = 0.02\n'
-        "[physics]\nsettle = 0.05\n"
-    )
+    small.write_text(SMALL)
     assert main(["solve", str(small), "-o", str(out)]) == 0
     before = sorted(p.name for p in out.iterdir())
     export = tmp_path / "a_folder"

@@ -7,13 +7,18 @@ stripped; :func:`test_outputs_are_stripped` holds that.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import nbformat
 import pytest
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
+#: The figures each notebook states it writes (the README shows them).
+FIGURES = {
+    "01_paper_reproduction": {"01_paper_snapshots.png", "01_paper_vs_optimize.png"},
+    "02_lambda_tuning": {"02_lambda_sensitivity.png"},
+    "03_where_the_model_holds": {"03_model_vs_physics.png"},
+}
 
 
 def test_there_are_three_notebooks():
@@ -44,5 +49,8 @@ def test_notebook_runs_in_short_mode(path, tmp_path, monkeypatch):
         nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
     )
     client.execute()  # raises CellExecutionError, naming the cell, if any cell fails
-    assert list(tmp_path.glob("*.png")), "the notebook saves its figure"
-    assert os.environ["FOLDOPT_NOTEBOOK_MODE"] == "short"
+    # the kernel saw short mode: the first code cell prints the mode it runs in
+    first = next(c for c in nb.cells if c.cell_type == "code")
+    printed = "".join(o.get("text", "") for o in first.outputs if o.output_type == "stream")
+    assert "mode: short" in printed
+    assert {p.name for p in tmp_path.glob("*.png")} == FIGURES[path.stem]

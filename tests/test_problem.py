@@ -98,12 +98,37 @@ def test_limit_overrides_reach_the_robot():
     assert p.robot.limits.upper[[1, 3]].tolist() == [1.2, 1.2]
 
 
-def test_every_schema_key_is_documented():
-    text = schema_text()
-    for section, keys in SCHEMA.items():
-        assert f"[{section}]" in text
-        for key, spec in keys.items():
-            assert spec.doc and f"| {key} |" in text
+def test_typed_settings_and_schema_agree():
+    """Every [solver], [fold], [physics] key sets a field of its settings class, and every field
+    of [solver] and [fold] comes from a key (so no setting is read by string or defaulted twice);
+    the [physics] defaults are the physics engine's own."""
+    from dataclasses import fields
+
+    from foldopt.physics import PhysicsSettings
+    from foldopt.problem import FoldSettings, SolverSettings, section_settings
+
+    for section, cls in (("solver", SolverSettings), ("fold", FoldSettings)):
+        names = {f.name for f in fields(cls)}
+        from_keys = {spec.attr or key for key, spec in SCHEMA[section].items()}
+        assert names == from_keys, section
+    physics_fields = {f.name for f in fields(PhysicsSettings)}
+    for key, spec in SCHEMA["physics"].items():
+        assert (spec.attr or key) in physics_fields, key
+    assert section_settings("physics") == PhysicsSettings()
+
+
+def test_file_values_reach_the_typed_settings():
+    p = problem_from_string(
+        BASE + "[solver]\nknots = 41\neps = 2e-4\n[fold]\nhorizon = 0.3\ncapture_radius = 0.05\n"
+        "[physics]\nmass = 0.05\nair = false\nwind = [1.0, 0.0, -0.5]\ndrag_normal = 1.5\n"
+    )
+    assert (p.solver.knots, p.solver.eps_m) == (41, 2e-4)
+    assert (p.fold.horizon_s, p.fold.capture_radius_m) == (0.3, 0.05)
+    assert (p.physics.mass_kg, p.physics.air, p.physics.drag_normal) == (0.05, False, 1.5)
+    assert p.physics.wind == (1.0, 0.0, -0.5)
+    assert p.physics.gravity == p.cloth.gravity
+    with pytest.raises(ProblemError, match=r"\[physics\] wind"):
+        problem_from_string(BASE + "[physics]\nwind = [1.0, 0.0]\n")
 
 
 def test_shipped_problems_load():

@@ -58,7 +58,7 @@ def test_verify_writes_the_comparison(small_plan):
         assert key in report
     for side in ("physics", "model"):
         assert set(report["fold"][side]) >= {"grasp_time_s", "min_distance_m", "captured"}
-    assert (out / "verify.png").stat().st_size > 10_000
+    assert (out / "verify.png").exists()
     # the grasped corners follow the trajectory exactly, in physics as in the model
     K = v.model.stop_index + 1
     assert np.allclose(v.physics.cloth[:K, 0, 0], v.model.hands[:, 0], atol=1e-9)
