@@ -92,6 +92,39 @@ def test_numpy_fast_path_equals_symbolic_definition():
     assert np.abs(model.correct(raw, "numpy") - model.correct(raw, "casadi")).max() < 1e-12
 
 
+@pytest.mark.parametrize("shape", [(6, 5), (4, 6)])
+def test_symbolic_raw_points_equal_the_numeric_ones(shape):
+    """Eq. 3 built symbolically (what the optimiser uses) equals :meth:`raw_positions` at every
+    joint, before the delays have passed (the history) and after, with the sag term on."""
+    import casadi as ca
+
+    model = ClothModel(*shape, link_m=0.02, lam_s_per_m=1.053, sag=0.3)
+    t, hands = swing(model)
+    knots = ca.SX.sym("r", 3, 2 * len(t))  # hand positions at the samples, symbolic
+
+    def hand_at(k):
+        def at(tau):  # linear between samples, as raw_positions interpolates
+            s = min(tau / (t[1] - t[0]), len(t) - 1.0)
+            a = min(int(s), len(t) - 2)
+            w = s - a
+            return (1 - w) * knots[:, 2 * a + k] + w * knots[:, 2 * (a + 1) + k]
+
+        return at
+
+    values = hands.transpose(2, 0, 1).reshape(3, -1)  # column 2a + k: hand k at sample a
+    for tq in (0.0, 0.031, 0.2537, 0.4):
+        sym = ca.horzcat(
+            *[
+                model.raw_point(hand_at(model.owner[j]), tq, i, j)
+                for i in range(model.rows)
+                for j in range(model.cols)
+            ]
+        )
+        got = np.asarray(ca.Function("raw", [knots], [sym])(values)).T.reshape(*shape, 3)
+        want = model.raw_positions(np.array([tq]), t, hands)[0]
+        assert np.abs(got - want).max() < 1e-12
+
+
 def test_grasped_corners_are_the_hands_and_hand_columns_keep_their_links():
     model = ClothModel(20, 20, 0.02, 1.053)
     t, hands = swing(model)

@@ -165,6 +165,38 @@ class ClothModel:
             out[..., 2] -= self.sag * 0.5 * self.gravity * elapsed**2
         return out
 
+    def raw_point(self, hand_at, t: float, i: int, j: int):
+        """Raw position c_hat_ij(t) (m) of one joint (Eq. 3), for a symbolic or numeric hand.
+
+        The same rule as :meth:`raw_positions` (delay, the history before the motion, the
+        lateral offset, the sag term), written for one joint at one instant so that the
+        optimiser can build it from symbolic hand positions; ``tests/test_cloth.py`` holds the
+        two equal.
+
+        Args:
+            hand_at: ``hand_at(tau)`` -> position (3,) (m) of the joint's owning hand at
+                ``tau >= 0``: CasADi (SX/MX/DM) or numpy.
+            t: The instant (s), a number (delays and the history are decided at build time).
+            i: Row, 0-based.
+            j: Column, 0-based.
+        """
+        lam, l = self.lam_s_per_m, self.link_m
+        delta = int(self.lateral_index[j])
+        d = lam * l * (i + delta)
+        tau = t - d
+        r0 = hand_at(0.0)
+        symbolic = isinstance(r0, (ca.SX, ca.MX, ca.DM))
+        z = ca.DM([0.0, 0.0, 1.0]) if symbolic else np.array([0.0, 0.0, 1.0])
+        offset = ca.DM(self.offsets_m[j]) if symbolic else self.offsets_m[j]
+        # before the motion: climbing the joint's own hanging column, then waiting for the
+        # lateral delay
+        p = hand_at(tau) if tau >= 0 else r0 - z * max(0.0, -tau / lam - delta * l)
+        p = p + offset
+        if self.sag:
+            elapsed = min(max(t, 0.0), d)
+            p = p - z * (self.sag * 0.5 * self.gravity * elapsed**2)
+        return p
+
     # ------------------------------------------------------------------ correction (Eq. 4-6)
     def _order(self, hand_columns_only: bool) -> list[tuple[int, int, tuple | None, tuple | None]]:
         """Evaluation order: (i, j, longitudinal predecessor, lateral predecessor), 0-based."""

@@ -158,26 +158,22 @@ def _hand_joints(problem: Problem) -> tuple[int, list[int]]:
     return (4, [0, 1, 2, 3]) if separate else (2, [0, 1])
 
 
-def _build(problem: Problem, T: float) -> _NLP:
-    """Build (or fetch from the problem's cache) the NLP for duration ``T``."""
-    sv = problem.solver
-    K = int(sv.knots)
-    J, joints = _hand_joints(problem)
-    robot, cloth0 = problem.robot, problem.cloth
-    lim = robot.limits
-    # everything the built NLP depends on; the target and the bounds are run-time inputs, so
-    # a re-solve after a change of target (or of limits' values) reuses it
-    key = (
+def _cache_key(problem: Problem, T: float) -> tuple:
+    """Everything a built NLP depends on. The target and the bounds' values are run-time
+    inputs, so a re-solve after a change of target (or of the limits' values) reuses it."""
+    sv, robot, cloth = problem.solver, problem.robot, problem.cloth
+    J, _ = _hand_joints(problem)
+    return (
         robot.source,
         robot.hand_spacing_m,
-        tuple(lim.velocity),
-        tuple(lim.acceleration),
-        cloth0.rows,
-        cloth0.link_m,
-        cloth0.lam_s_per_m,
-        cloth0.sag,
+        tuple(robot.limits.velocity),
+        tuple(robot.limits.acceleration),
+        cloth.rows,
+        cloth.link_m,
+        cloth.lam_s_per_m,
+        cloth.sag,
         round(T, 12),
-        K,
+        sv.knots,
         J,
         sv.smoothness,
         sv.eps_m,
@@ -185,68 +181,111 @@ def _build(problem: Problem, T: float) -> _NLP:
         sv.max_iter,
         sv.verbose,
     )
-    if key in _NLP_CACHE:
-        return _NLP_CACHE[key]
-    cloth = replace(problem.cloth, eps_m=float(sv.eps_m))
-    N, lam, link = cloth.rows, cloth.lam_s_per_m, cloth.link_m
-    h = T / (K - 1)
-    # variables scaled by the nominal limits: speeds and accelerations of order 1
-    vnom = ca.DM(problem.robot.limits.velocity[joints])
-    anom = ca.DM(problem.robot.limits.acceleration[joints])
+
+
+@dataclass
+class _Variables:
+    """The NLP's decision variables on ``K`` knots: positions ``Q``, speeds ``V`` and
+    accelerations ``A`` (the last two scaled by the nominal limits, so of order 1)."""
+
+    Q: ca.SX  # (J, K) joint units
+    Vs: ca.SX  # (J, K) scaled
+    As: ca.SX  # (J, K - 1) scaled
+    V: ca.SX  # (J, K) joint units
+    A: ca.SX  # (J, K - 1) joint units
+    h: float  # knot spacing (s)
+    vnom: np.ndarray
+    anom: np.ndarray
+
+    @property
+    def x(self) -> ca.SX:
+        """The solution vector, knot-major, as :meth:`_NLP.unpack` reads it."""
+        return ca.vertcat(ca.vec(self.Q), ca.vec(self.Vs), ca.vec(self.As))
+
+    def joints_at(self, t: float) -> ca.SX:
+        """Joint values at time ``t`` (s): exactly quadratic between knots."""
+        K = self.Q.shape[1]
+        if t <= 0:
+            return self.Q[:, 0]
+        k = min(int(t / self.h), K - 2)
+        tau = t - k * self.h
+        return self.Q[:, k] + self.V[:, k] * tau + 0.5 * self.A[:, k] * tau**2
+
+    def dynamics(self) -> ca.SX:
+        """Exact double-integrator residuals between knots (m, m/s; rad, rad/s)."""
+        Q, V, A, h = self.Q, self.V, self.A, self.h
+        return ca.vertcat(
+            ca.vec(Q[:, 1:] - Q[:, :-1] - h * V[:, :-1] - 0.5 * h * h * A),
+            ca.vec(V[:, 1:] - V[:, :-1] - h * A),
+        )
+
+
+def _variables(problem: Problem, T: float, joints: list[int]) -> _Variables:
+    K, J = problem.solver.knots, len(joints)
+    vnom = problem.robot.limits.velocity[joints]
+    anom = problem.robot.limits.acceleration[joints]
     Q = ca.SX.sym("Q", J, K)
     Vs = ca.SX.sym("V", J, K)
     As = ca.SX.sym("A", J, K - 1)
-    V = Vs * ca.repmat(vnom, 1, K)
-    A = As * ca.repmat(anom, 1, K - 1)
-    target = ca.SX.sym("target", 2, N)
-    fk = problem.robot.fk_function
-    column = cloth.column_correction_function()
+    V = Vs * ca.repmat(ca.DM(vnom), 1, K)
+    A = As * ca.repmat(ca.DM(anom), 1, K - 1)
+    return _Variables(Q, Vs, As, V, A, T / (K - 1), vnom, anom)
 
-    def joints_at(t: float):
-        if t <= 0:
-            return Q[:, 0]
-        k = min(int(t / h), K - 2)
-        tau = t - k * h
-        return Q[:, k] + V[:, k] * tau + 0.5 * A[:, k] * tau**2
+
+def _raw_hand_columns(problem: Problem, var: _Variables, T: float) -> dict[int, ca.SX]:
+    """The raw points (3, N) of each optimised hand's column at the stop, through the robot's
+    symbolic kinematics and the model's own Eq. 3 (:meth:`~foldopt.cloth.ClothModel.raw_point`).
+    """
+    cloth, fk = problem.cloth, problem.robot.fk_function
+    J = var.Q.shape[0]
 
     def grasp(q):
-        full = ca.vertcat(q, q) if J == 2 else q
-        return fk(full)
+        return fk(ca.vertcat(q, q) if J == 2 else q)  # (3, 2): both hands
 
     hands = (0,) if J == 2 else (0, 1)
-    r0 = grasp(Q[:, 0])
-    raw = {k: [] for k in hands}
-    for i in range(N):
-        d = lam * link * i
-        t = T - d
-        r = grasp(joints_at(max(t, 0.0)))
-        for k in hands:
-            p = r[:, k]
-            if t < 0:  # history: the joint still climbs its hanging column (Eq. 3, notes)
-                p = r0[:, k] - ca.DM([0, 0, (-t) / lam])
-            if cloth.sag:
-                p = p - ca.DM([0, 0, cloth.sag * 0.5 * cloth.gravity * min(T, d) ** 2])
-            raw[k].append(p)
-    smooth = math.sqrt(sv.smoothness) * ca.vec(As[:, 1:] - As[:, :-1])
+    columns = {0: 0, 1: cloth.cols - 1}
+    return {
+        k: ca.horzcat(
+            *[
+                cloth.raw_point(lambda tau, k=k: grasp(var.joints_at(tau))[:, k], T, i, columns[k])
+                for i in range(cloth.rows)
+            ]
+        )
+        for k in hands
+    }
+
+
+def _residuals(problem: Problem, raw: dict[int, ca.SX], target: ca.SX, var: _Variables):
+    """Least-squares residuals (mm) of both stages and the raw-points-ahead constraints."""
+    sv, link = problem.solver, problem.cloth.link_m
+    column = replace(problem.cloth, eps_m=sv.eps_m).column_correction_function()
+    smooth = math.sqrt(sv.smoothness) * ca.vec(var.As[:, 1:] - var.As[:, :-1])
     profile_res, line_res, ahead = [], [], []
-    for k in hands:
-        R = ca.horzcat(*raw[k])
+    for R in raw.values():
         c = column(R)
         profile_res.append(1e3 * ca.vec(ca.vertcat(c[0, :], c[2, :]) - target))  # mm
         # teacher-forced residuals: raw point i on the target's link line i (module docstring)
         line_res.append(1e3 * (R[[0, 2], 0] - target[:, 0]))
-        for i in range(1, N):
+        for i in range(1, R.shape[1]):
             u = target[:, i] - target[:, i - 1]
             u = u / ca.sqrt(ca.sumsqr(u) + 1e-18)  # guarded: targets moved into reach may meet
             w = R[[0, 2], i] - target[:, i - 1]
             line_res.append(1e3 * (w[0] * u[1] - w[1] * u[0]))
             ahead.append(ca.dot(w, u) / link)
-    dynamics = ca.vertcat(
-        ca.vec(Q[:, 1:] - Q[:, :-1] - h * V[:, :-1] - 0.5 * h * h * A),
-        ca.vec(V[:, 1:] - V[:, :-1] - h * A),
-    )
-    x = ca.vertcat(ca.vec(Q), ca.vec(Vs), ca.vec(As))  # knot-major, as unpack reads it
-    p = ca.vec(target)
+    return ca.vertcat(*profile_res), ca.vertcat(*line_res), ca.vertcat(*ahead), smooth
+
+
+def _least_squares(
+    name: str, x: ca.SX, p: ca.SX, res: ca.SX, g: ca.SX, gauss_newton: bool, sv
+) -> ca.Function:
+    """An IPOPT solver of ``min |res|^2 s.t. g``, with a Gauss-Newton Hessian if asked.
+
+    Gauss-Newton Hessian ``2 J^T J`` of the least-squares objective plus the exact curvature
+    of the constraints (the dynamics are linear; ``ahead`` is not), and a Levenberg term
+    ``1e-6 I`` since ``J^T J`` alone is singular (tens of residuals, hundreds of knot values).
+    The objective's exact Hessian is indefinite where the link correction bends sharply, and
+    IPOPT then crawls.
+    """
     opts = {
         "ipopt.print_level": 5 if sv.verbose else 0,
         "print_time": bool(sv.verbose),
@@ -255,52 +294,52 @@ def _build(problem: Problem, T: float) -> _NLP:
         "ipopt.tol": float(sv.tol),
         "ipopt.acceptable_tol": 1e-6,
     }
-
-    def least_squares(name: str, res: ca.SX, g: ca.SX, gauss_newton: bool) -> ca.Function:
-        # Gauss-Newton Hessian 2 J^T J of the least-squares objective plus the exact curvature
-        # of the constraints (the dynamics are linear; `ahead` is not), and a Levenberg term
-        # 1e-6 I since J^T J alone is singular (tens of residuals, hundreds of knot values).
-        # The objective's exact Hessian is indefinite where the link correction bends sharply,
-        # and IPOPT then crawls.
-        lam_f = ca.SX.sym("lam_f")
-        lam_g = ca.SX.sym("lam_g", g.shape[0])
-        Jr = ca.jacobian(res, x)
-        curvature = ca.hessian(ca.dot(lam_g, g), x)[0]
-        gn = lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0]))
-        hess = ca.triu(gn + curvature)
-        o = dict(opts)
-        if not gauss_newton:
-            return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
-        o["hess_lag"] = ca.Function(
-            f"{name}_hess_l",
-            [x, p, lam_f, lam_g],
-            [hess],
-            ["x", "p", "lam_f", "lam_g"],
-            ["triu_hess_gamma_x_x"],
-        )
-        return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
-
-    lines = least_squares(
-        "foldopt_lines", ca.vertcat(*line_res, smooth), ca.vertcat(dynamics, *ahead), GN_LINES
+    nlp = {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}
+    if not gauss_newton:
+        return ca.nlpsol(name, "ipopt", nlp, opts)
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.shape[0])
+    Jr = ca.jacobian(res, x)
+    curvature = ca.hessian(ca.dot(lam_g, g), x)[0]
+    gn = lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0]))
+    opts["hess_lag"] = ca.Function(
+        f"{name}_hess_l",
+        [x, p, lam_f, lam_g],
+        [ca.triu(gn + curvature)],
+        ["x", "p", "lam_f", "lam_g"],
+        ["triu_hess_gamma_x_x"],
     )
-    polish = least_squares(
-        "foldopt_profile", ca.vertcat(*profile_res, smooth), ca.vertcat(dynamics, *ahead), True
-    )
-    profile_error = ca.Function("profile_error", [x, p], [ca.vertcat(*profile_res)])
-    dynamics_error = ca.Function("dynamics_error", [x], [dynamics])
+    return ca.nlpsol(name, "ipopt", nlp, opts)
+
+
+def _build(problem: Problem, T: float) -> _NLP:
+    """Build (or fetch from the NLP cache) the NLP for duration ``T``."""
+    key = _cache_key(problem, T)
+    if key in _NLP_CACHE:
+        return _NLP_CACHE[key]
+    J, joints = _hand_joints(problem)
+    var = _variables(problem, T, joints)
+    target = ca.SX.sym("target", 2, problem.cloth.rows)
+    raw = _raw_hand_columns(problem, var, T)
+    profile_res, line_res, ahead, smooth = _residuals(problem, raw, target, var)
+    dynamics = var.dynamics()
+    x, p, g = var.x, ca.vec(target), ca.vertcat(dynamics, ahead)
+    sv = problem.solver
     nlp = _NLP(
-        lines=lines,
-        polish=polish,
-        profile_error=profile_error,
-        dynamics_error=dynamics_error,
+        lines=_least_squares("foldopt_lines", x, p, ca.vertcat(line_res, smooth), g, GN_LINES, sv),
+        polish=_least_squares(
+            "foldopt_profile", x, p, ca.vertcat(profile_res, smooth), g, True, sv
+        ),
+        profile_error=ca.Function("profile_error", [x, p], [profile_res]),
+        dynamics_error=ca.Function("dynamics_error", [x], [dynamics]),
         n_dyn=dynamics.shape[0],
-        n_ahead=len(ahead),
-        K=K,
+        n_ahead=ahead.shape[0],
+        K=sv.knots,
         J=J,
         T=T,
         joints=joints,
-        vnom=np.asarray(vnom).ravel(),
-        anom=np.asarray(anom).ravel(),
+        vnom=np.asarray(var.vnom, float),
+        anom=np.asarray(var.anom, float),
     )
     if len(_NLP_CACHE) >= 32:
         _NLP_CACHE.pop(next(iter(_NLP_CACHE)))
