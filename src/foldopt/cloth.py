@@ -1,7 +1,7 @@
 """The cloth: the paper's algebraic time-delay model with link-length correction (Eq. 2-6).
 
-Read as fixed in ``shared/model-notes.md``, with the departures listed in the README
-(section "The model, precisely"). Grid ``m x n`` (rows x cols), row ``i`` counts away from the
+Read as fixed in ``docs/model.md`` (the project's precise reading of the paper's model, with
+the gaps it fills). Grid ``m x n`` (rows x cols), row ``i`` counts away from the
 grasped edge, column ``j`` runs along it; arrays here are 0-based, ``c[i - 1, j - 1]``.
 
 Delays (Eq. 2-3). Column ``j`` belongs to hand 1 when ``j <= n/2``, to hand 2 otherwise; its
@@ -25,8 +25,9 @@ reaches the grasped edge, then waits there for the lateral delay:
 .. math:: \\bar r_k(\\tau; j) = r_k(0) - \\hat z\\, \\max(0, -\\tau/\\lambda - \\delta_j l),
     \\qquad \\tau < 0.
 
-For the hand columns (``delta = 0``) this is the model notes' history exactly; for the others it
-keeps ``c(0)`` equal to the initial shape, which the notes' single history per hand does not.
+For the hand columns (``delta = 0``) this is the single history per hand; for the others it
+keeps ``c(0)`` equal to the initial shape, which a single history per hand does not
+(``docs/model.md``).
 
 Link-length correction (Eq. 4-6), in the normalised form of Eq. 5-6 with a smooth guard:
 

@@ -11,7 +11,7 @@ speed everywhere and ``|A| <= a_max`` the acceleration. Start: ``Q_0`` at the st
 (inverse kinematics), ``V_0 = V_{K-1} = 0`` (rest at both ends).
 
 Objective, in two stages (both least squares in millimetres, the scaling that makes IPOPT
-converge, per the model notes; ``w`` is ``[solver] smoothness``, ``A~`` the accelerations
+converge (``docs/model.md``); ``w`` is ``[solver] smoothness``, ``A~`` the accelerations
 divided by their limits):
 
 1. *Lines* (teacher forcing). If the model's joint ``i - 1`` sits on its target ``p_{i-1}``,
@@ -348,7 +348,7 @@ def _build(problem: Problem, T: float) -> _NLP:
 
 
 def _initial_guess(problem: Problem, nlp: _NLP, profile: np.ndarray, q0: np.ndarray):
-    """The paper method's trajectory at the knots (the notes: never start from a constant)."""
+    """The paper method's trajectory at the knots (never from a constant: ``docs/model.md``)."""
     t = np.linspace(0.0, nlp.T, nlp.K)
     path = paper_grasp_path(problem, profile, nlp.T, t)
     path[0] = problem.robot.grasp_points(q0)[0][[0, 2]]
@@ -451,7 +451,7 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
 
     Each T (on the sample grid) is scored by the model's profile error (sum of squares, mm^2)
     of its NLP optimum. Of the durations that reach the target as well as the best grid point
-    (within 1e-3 mm^2, or 1 % of it), the shortest wins: the model notes measure a faster
+    (within 1e-3 mm^2, or 1 % of it), the shortest wins: ``docs/model.md`` records a faster
     motion closer to physics (gravity matters less). The bisection between the shortest good
     grid point and its shorter neighbour assumes the score falls with T there, as it does when
     a longer motion lets the delays reach more of the cloth (Eq. 7); it is a search, not a
