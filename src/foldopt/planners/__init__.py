@@ -6,9 +6,11 @@ retimed with toppra. :func:`solve` picks the one the problem's ``[solver] method
 
 from __future__ import annotations
 
+from ..errors import ProblemError
 from ..plan import Plan, with_fold
 from ..problem import Problem
-from .optimize import OptimizeRecord, clear_cache, plan_optimize
+from .nlp import clear_cache
+from .optimize import OptimizeRecord, plan_optimize
 from .paper import PaperRecord, plan_paper
 
 PLANNERS = {"paper": plan_paper, "optimize": plan_optimize}
@@ -24,11 +26,11 @@ def solve(problem: Problem, method: str | None = None, fold: bool = True) -> Pla
             on a 20 x 20 cloth); ``with_fold(problem, plan)`` adds it later.
 
     Raises:
-        ValueError: An unknown method.
+        ProblemError: An unknown method.
     """
     method = method or problem.solver.method
     if method not in PLANNERS:
-        raise ValueError(f"unknown method {method!r}: one of {', '.join(PLANNERS)}")
+        raise ProblemError(f"unknown method {method!r}: one of {', '.join(PLANNERS)}")
     plan = PLANNERS[method](problem)
     return with_fold(problem, plan) if fold else plan
 

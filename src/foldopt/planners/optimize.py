@@ -50,9 +50,8 @@ the limits, so the loop ends; the rounds and the mismatch are reported in ``plan
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import casadi as ca
 import numpy as np
@@ -70,16 +69,14 @@ from .common import (
     target_of,
     to_reachable,
 )
+from .nlp import NLP, build_nlp
 
 #: Limits the NLP sees are this fraction of the robot's: room for IPOPT's tolerance.
 LIMIT_MARGIN = 0.999
-#: Built NLPs by structure (a few hundred ms to build each), oldest dropped first.
-_NLP_CACHE: dict[tuple, _NLP] = {}
 #: Stage 1 keeps each raw point at least this many links ahead of its predecessor's target.
 AHEAD = 0.25
 #: Stage 2 (the profile error itself) runs when stage 1 leaves more than this RMS (mm).
 POLISH_ABOVE_MM = 0.05
-GN_LINES = False
 #: IPOPT statuses whose iterate is kept if it is feasible (dynamics and bounds hold): the plan
 #: is then measured like any other, and its status says it did not converge.
 UNCONVERGED_BUT_USABLE = (
@@ -117,237 +114,7 @@ class OptimizeRecord:
         return asdict(self)
 
 
-def clear_cache() -> None:
-    """Forget every built NLP (they are cached by structure; see :func:`plan_optimize`)."""
-    _NLP_CACHE.clear()
-
-
-@dataclass
-class _NLP:
-    """A built NLP for one (problem, T): solver, sizes and index layout."""
-
-    lines: ca.Function  # stage 1: teacher-forced line residuals, raw points ahead
-    polish: ca.Function  # stage 2: the model's profile error itself
-    profile_error: ca.Function  # (x, target) -> per-coordinate profile error (mm)
-    dynamics_error: ca.Function  # x -> double-integrator residuals (m, m/s)
-    n_dyn: int
-    n_ahead: int
-    K: int
-    J: int
-    T: float
-    joints: list  # robot joint index of each NLP joint (both hands alike: 0, 1)
-    vnom: np.ndarray  # speed scaling of the V variables, (J,)
-    anom: np.ndarray  # acceleration scaling of the A variables, (J,)
-
-    def unpack(self, x: np.ndarray):
-        """Solution vector -> Q (K, J), V (K, J), A (K - 1, J) in joint units."""
-        K, J = self.K, self.J
-        x = np.asarray(x).ravel()
-        Q = x[: J * K].reshape(K, J)
-        V = x[J * K : 2 * J * K].reshape(K, J) * self.vnom
-        A = x[2 * J * K :].reshape(K - 1, J) * self.anom
-        return Q, V, A
-
-    def pack(self, Q, V, A) -> np.ndarray:
-        """Q, V, A in joint units -> solution vector."""
-        return np.r_[Q.ravel(), (V / self.vnom).ravel(), (A / self.anom).ravel()]
-
-
-def _hand_joints(problem: Problem) -> tuple[int, list[int]]:
-    separate = problem.solver.hands == "separate"
-    return (4, [0, 1, 2, 3]) if separate else (2, [0, 1])
-
-
-def _cache_key(problem: Problem, T: float) -> tuple:
-    """Everything a built NLP depends on. The target and the bounds' values are run-time
-    inputs, so a re-solve after a change of target (or of the limits' values) reuses it."""
-    sv, robot, cloth = problem.solver, problem.robot, problem.cloth
-    J, _ = _hand_joints(problem)
-    return (
-        robot.source,
-        robot.hand_spacing_m,
-        tuple(robot.limits.velocity),
-        tuple(robot.limits.acceleration),
-        cloth.rows,
-        cloth.link_m,
-        cloth.lam_s_per_m,
-        cloth.sag,
-        round(T, 12),
-        sv.knots,
-        J,
-        sv.smoothness,
-        sv.eps_m,
-        sv.tol,
-        sv.max_iter,
-        sv.verbose,
-    )
-
-
-@dataclass
-class _Variables:
-    """The NLP's decision variables on ``K`` knots: positions ``Q``, speeds ``V`` and
-    accelerations ``A`` (the last two scaled by the nominal limits, so of order 1)."""
-
-    Q: ca.SX  # (J, K) joint units
-    Vs: ca.SX  # (J, K) scaled
-    As: ca.SX  # (J, K - 1) scaled
-    V: ca.SX  # (J, K) joint units
-    A: ca.SX  # (J, K - 1) joint units
-    h: float  # knot spacing (s)
-    vnom: np.ndarray
-    anom: np.ndarray
-
-    @property
-    def x(self) -> ca.SX:
-        """The solution vector, knot-major, as :meth:`_NLP.unpack` reads it."""
-        return ca.vertcat(ca.vec(self.Q), ca.vec(self.Vs), ca.vec(self.As))
-
-    def joints_at(self, t: float) -> ca.SX:
-        """Joint values at time ``t`` (s): exactly quadratic between knots."""
-        K = self.Q.shape[1]
-        if t <= 0:
-            return self.Q[:, 0]
-        k = min(int(t / self.h), K - 2)
-        tau = t - k * self.h
-        return self.Q[:, k] + self.V[:, k] * tau + 0.5 * self.A[:, k] * tau**2
-
-    def dynamics(self) -> ca.SX:
-        """Exact double-integrator residuals between knots (m, m/s; rad, rad/s)."""
-        Q, V, A, h = self.Q, self.V, self.A, self.h
-        return ca.vertcat(
-            ca.vec(Q[:, 1:] - Q[:, :-1] - h * V[:, :-1] - 0.5 * h * h * A),
-            ca.vec(V[:, 1:] - V[:, :-1] - h * A),
-        )
-
-
-def _variables(problem: Problem, T: float, joints: list[int]) -> _Variables:
-    K, J = problem.solver.knots, len(joints)
-    vnom = problem.robot.limits.velocity[joints]
-    anom = problem.robot.limits.acceleration[joints]
-    Q = ca.SX.sym("Q", J, K)
-    Vs = ca.SX.sym("V", J, K)
-    As = ca.SX.sym("A", J, K - 1)
-    V = Vs * ca.repmat(ca.DM(vnom), 1, K)
-    A = As * ca.repmat(ca.DM(anom), 1, K - 1)
-    return _Variables(Q, Vs, As, V, A, T / (K - 1), vnom, anom)
-
-
-def _raw_hand_columns(problem: Problem, var: _Variables, T: float) -> dict[int, ca.SX]:
-    """The raw points (3, N) of each optimised hand's column at the stop, through the robot's
-    symbolic kinematics and the model's own Eq. 3 (:meth:`~foldopt.cloth.ClothModel.raw_point`).
-    """
-    cloth, fk = problem.cloth, problem.robot.fk_function
-    J = var.Q.shape[0]
-
-    def grasp(q):
-        return fk(ca.vertcat(q, q) if J == 2 else q)  # (3, 2): both hands
-
-    hands = (0,) if J == 2 else (0, 1)
-    columns = {0: 0, 1: cloth.cols - 1}
-    return {
-        k: ca.horzcat(
-            *[
-                cloth.raw_point(lambda tau, k=k: grasp(var.joints_at(tau))[:, k], T, i, columns[k])
-                for i in range(cloth.rows)
-            ]
-        )
-        for k in hands
-    }
-
-
-def _residuals(problem: Problem, raw: dict[int, ca.SX], target: ca.SX, var: _Variables):
-    """Least-squares residuals (mm) of both stages and the raw-points-ahead constraints."""
-    sv, link = problem.solver, problem.cloth.link_m
-    column = replace(problem.cloth, eps_m=sv.eps_m).column_correction_function()
-    smooth = math.sqrt(sv.smoothness) * ca.vec(var.As[:, 1:] - var.As[:, :-1])
-    profile_res, line_res, ahead = [], [], []
-    for R in raw.values():
-        c = column(R)
-        profile_res.append(1e3 * ca.vec(ca.vertcat(c[0, :], c[2, :]) - target))  # mm
-        # teacher-forced residuals: raw point i on the target's link line i (module docstring)
-        line_res.append(1e3 * (R[[0, 2], 0] - target[:, 0]))
-        for i in range(1, R.shape[1]):
-            u = target[:, i] - target[:, i - 1]
-            u = u / ca.sqrt(ca.sumsqr(u) + 1e-18)  # guarded: targets moved into reach may meet
-            w = R[[0, 2], i] - target[:, i - 1]
-            line_res.append(1e3 * (w[0] * u[1] - w[1] * u[0]))
-            ahead.append(ca.dot(w, u) / link)
-    return ca.vertcat(*profile_res), ca.vertcat(*line_res), ca.vertcat(*ahead), smooth
-
-
-def _least_squares(
-    name: str, x: ca.SX, p: ca.SX, res: ca.SX, g: ca.SX, gauss_newton: bool, sv
-) -> ca.Function:
-    """An IPOPT solver of ``min |res|^2 s.t. g``, with a Gauss-Newton Hessian if asked.
-
-    Gauss-Newton Hessian ``2 J^T J`` of the least-squares objective plus the exact curvature
-    of the constraints (the dynamics are linear; ``ahead`` is not), and a Levenberg term
-    ``1e-6 I`` since ``J^T J`` alone is singular (tens of residuals, hundreds of knot values).
-    The objective's exact Hessian is indefinite where the link correction bends sharply, and
-    IPOPT then crawls.
-    """
-    opts = {
-        "ipopt.print_level": 5 if sv.verbose else 0,
-        "print_time": bool(sv.verbose),
-        "ipopt.sb": "yes",
-        "ipopt.max_iter": int(sv.max_iter),
-        "ipopt.tol": float(sv.tol),
-        "ipopt.acceptable_tol": 1e-6,
-    }
-    nlp = {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}
-    if not gauss_newton:
-        return ca.nlpsol(name, "ipopt", nlp, opts)
-    lam_f = ca.SX.sym("lam_f")
-    lam_g = ca.SX.sym("lam_g", g.shape[0])
-    Jr = ca.jacobian(res, x)
-    curvature = ca.hessian(ca.dot(lam_g, g), x)[0]
-    gn = lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0]))
-    opts["hess_lag"] = ca.Function(
-        f"{name}_hess_l",
-        [x, p, lam_f, lam_g],
-        [ca.triu(gn + curvature)],
-        ["x", "p", "lam_f", "lam_g"],
-        ["triu_hess_gamma_x_x"],
-    )
-    return ca.nlpsol(name, "ipopt", nlp, opts)
-
-
-def _build(problem: Problem, T: float) -> _NLP:
-    """Build (or fetch from the NLP cache) the NLP for duration ``T``."""
-    key = _cache_key(problem, T)
-    if key in _NLP_CACHE:
-        return _NLP_CACHE[key]
-    J, joints = _hand_joints(problem)
-    var = _variables(problem, T, joints)
-    target = ca.SX.sym("target", 2, problem.cloth.rows)
-    raw = _raw_hand_columns(problem, var, T)
-    profile_res, line_res, ahead, smooth = _residuals(problem, raw, target, var)
-    dynamics = var.dynamics()
-    x, p, g = var.x, ca.vec(target), ca.vertcat(dynamics, ahead)
-    sv = problem.solver
-    nlp = _NLP(
-        lines=_least_squares("foldopt_lines", x, p, ca.vertcat(line_res, smooth), g, GN_LINES, sv),
-        polish=_least_squares(
-            "foldopt_profile", x, p, ca.vertcat(profile_res, smooth), g, True, sv
-        ),
-        profile_error=ca.Function("profile_error", [x, p], [profile_res]),
-        dynamics_error=ca.Function("dynamics_error", [x], [dynamics]),
-        n_dyn=dynamics.shape[0],
-        n_ahead=ahead.shape[0],
-        K=sv.knots,
-        J=J,
-        T=T,
-        joints=joints,
-        vnom=np.asarray(var.vnom, float),
-        anom=np.asarray(var.anom, float),
-    )
-    if len(_NLP_CACHE) >= 32:
-        _NLP_CACHE.pop(next(iter(_NLP_CACHE)))
-    _NLP_CACHE[key] = nlp
-    return nlp
-
-
-def _initial_guess(problem: Problem, nlp: _NLP, profile: np.ndarray, q0: np.ndarray):
+def _initial_guess(problem: Problem, nlp: NLP, profile: np.ndarray, q0: np.ndarray):
     """The paper method's trajectory at the knots (never from a constant: ``docs/model.md``)."""
     t = np.linspace(0.0, nlp.T, nlp.K)
     path = paper_grasp_path(problem, profile, nlp.T, t)
@@ -371,7 +138,7 @@ class _Solved:
 
 
 def _solve_nlp(
-    problem: Problem, nlp: _NLP, target: np.ndarray, q0: np.ndarray, x0: np.ndarray, scale: float
+    problem: Problem, nlp: NLP, target: np.ndarray, q0: np.ndarray, x0: np.ndarray, scale: float
 ) -> _Solved:
     lim = problem.robot.limits
     js = nlp.joints
@@ -441,7 +208,7 @@ def _joint_rms(err_mm: np.ndarray) -> float:
     return float(np.sqrt(2.0 * np.mean(err_mm**2)))
 
 
-def _full_joints(nlp: _NLP, q: np.ndarray) -> np.ndarray:
+def _full_joints(nlp: NLP, q: np.ndarray) -> np.ndarray:
     """NLP joints (K, J) -> robot joints (K, 4) (both hands alike: copied)."""
     return np.hstack([q, q]) if nlp.J == 2 else q
 
@@ -489,6 +256,50 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
     return round(good * rate) / rate
 
 
+def _reconcile(problem: Problem, T: float, solve_at):
+    """Solve at ``T``, retime with toppra, and re-solve with tighter limits until toppra keeps
+    the plan's clock (module docstring). Returns the solution, the retimed samples, the rounds
+    (JSON-ready) and the retiming's wall time (s).
+
+    Raises:
+        SolverError: Not reconciled in ``[solver] retime_rounds`` rounds.
+    """
+    lim = problem.robot.limits
+    rate = problem.motion.sample_rate_hz
+    scale, rounds, retime_time = 1.0, [], 0.0
+    for _round in range(problem.solver.retime_rounds):
+        sol = solve_at(T, scale)
+        nlp = build_nlp(problem, T)
+        Q, V, A = nlp.unpack(sol.x)
+        knots = np.linspace(0.0, T, nlp.K)
+        path = PiecewiseQuadraticPath(
+            knots, _full_joints(nlp, Q), _full_joints(nlp, V), _full_joints(nlp, A)
+        )
+        rt = retime(path, lim.velocity, lim.acceleration, rate)
+        retime_time += rt.time_s
+        rounds.append(
+            {
+                "limit_scale": scale,
+                "planned_s": T,
+                "retimed_s": rt.duration_s,
+                "min_path_speed": rt.min_path_speed,
+                "ipopt_status": sol.status,
+                "iterations": sol.iterations,
+                "stages": [
+                    {"objective": n, "status": st, "iterations": it, "model_rms_mm": e}
+                    for n, st, it, e in sol.stages
+                ],
+            }
+        )
+        if rt.duration_s - T <= 0.1 / rate:
+            return sol, rt, rounds, retime_time
+        scale *= T / rt.duration_s
+    raise SolverError(
+        f"{problem.source}: retiming did not reconcile with the plan in "
+        f"{len(rounds)} rounds (retimed {rt.duration_s:.4f} s vs {T:.4f} s)"
+    )
+
+
 def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Plan:
     """Plan with the optimiser (module docstring).
 
@@ -512,7 +323,7 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
 
     def solve_at(T: float, scale: float = 1.0) -> _Solved:
         nonlocal solve_time, iterations
-        nlp = _build(problem, T)
+        nlp = build_nlp(problem, T)
         if warm_start is not None and len(warm_start) == 3 * nlp.J * nlp.K - nlp.J:
             x0 = warm_start
         else:
@@ -541,44 +352,7 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
             round(problem.motion.duration_s * problem.motion.sample_rate_hz)
             / problem.motion.sample_rate_hz
         )
-    lim = problem.robot.limits
-    rate = problem.motion.sample_rate_hz
-    scale = 1.0
-    rounds = []
-    retime_time = 0.0
-    for _round in range(problem.solver.retime_rounds):
-        sol = solve_at(T, scale)
-        nlp = _build(problem, T)
-        Q, V, A = nlp.unpack(sol.x)
-        knots = np.linspace(0.0, T, nlp.K)
-        path = PiecewiseQuadraticPath(
-            knots, _full_joints(nlp, Q), _full_joints(nlp, V), _full_joints(nlp, A)
-        )
-        rt = retime(path, lim.velocity, lim.acceleration, rate)
-        retime_time += rt.time_s
-        mismatch = rt.duration_s - T
-        rounds.append(
-            {
-                "limit_scale": scale,
-                "planned_s": T,
-                "retimed_s": rt.duration_s,
-                "min_path_speed": rt.min_path_speed,
-                "ipopt_status": sol.status,
-                "iterations": sol.iterations,
-                "stages": [
-                    {"objective": n, "status": st, "iterations": it, "model_rms_mm": e}
-                    for n, st, it, e in sol.stages
-                ],
-            }
-        )
-        if mismatch <= 0.1 / rate:
-            break
-        scale *= T / rt.duration_s
-    else:
-        raise SolverError(
-            f"{problem.source}: retiming did not reconcile with the plan in "
-            f"{len(rounds)} rounds (retimed {rt.duration_s:.4f} s vs {T:.4f} s)"
-        )
+    sol, rt, rounds, retime_time = _reconcile(problem, T, solve_at)
     traj = Trajectory(rt.t, rt.q)
     total = time.perf_counter() - t_start
     record = OptimizeRecord(
