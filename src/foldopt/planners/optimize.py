@@ -145,8 +145,12 @@ def _solve_nlp(
     K = nlp.K
     vmax = lim.velocity[js] * scale * LIMIT_MARGIN
     amax = lim.acceleration[js] * scale * LIMIT_MARGIN
-    lbQ = np.tile(lim.lower[js], (K, 1))
-    ubQ = np.tile(lim.upper[js], (K, 1))
+    # positions bounded at the knots, inside the range by the most a quadratic segment can
+    # bulge past its two end values, |A| h^2 / 8, so the whole trajectory keeps the range
+    h = nlp.T / (K - 1)
+    margin = amax * h * h / 8.0
+    lbQ = np.tile(lim.lower[js] + margin, (K, 1))
+    ubQ = np.tile(lim.upper[js] - margin, (K, 1))
     lbQ[0] = ubQ[0] = q0[js]
     lbV, ubV = np.tile(-vmax, (K, 1)), np.tile(vmax, (K, 1))
     lbV[0] = ubV[0] = lbV[-1] = ubV[-1] = 0.0
