@@ -162,3 +162,31 @@ def test_duration_off_the_sample_grid_is_an_error(tmp_path):
     path.write_text("[cloth]\nrows = 5\ncols = 5\nlink = 0.02\n[motion]\nduration = 0.4049\n")
     res = run("solve", str(path), "-o", str(tmp_path / "o"))
     assert res.returncode == 1 and "not a whole number of samples" in res.stderr
+
+
+BINARY = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + bytes(range(256))  # a PNG's start
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["fit-lambda", "{file}", "--problem", str(PROBLEMS / "paper_fold.toml")],
+        [
+            "simulate",
+            str(PROBLEMS / "forward_example.toml"),
+            "--trajectory",
+            "{file}",
+        ],
+    ],
+    ids=["fit-lambda markers", "simulate trajectory"],
+)
+def test_binary_input_file_is_a_one_line_error(tmp_path, command):
+    data = tmp_path / "input.csv"
+    data.write_bytes(BINARY)
+    out = tmp_path / "out"
+    res = run(*[str(data) if a == "{file}" else a for a in command], "-o", str(out))
+    assert res.returncode == 1, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("foldopt: error: "), res.stderr
+    assert str(data) in lines[0] and "not a text file" in lines[0]
+    assert not out.exists()

@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 
 from foldopt import DataError
+from foldopt.api import fit_lambda_to_folder
+from foldopt.bench import synthetic_trial
 from foldopt.identify import (
     LambdaFit,
     MarkerData,
     fit_lambda,
-    fit_lambda_to_folder,
     markers_from_cloth,
     read_markers,
     smooth_trajectory,
-    synthetic_trial,
     well_conditioned,
     write_markers,
 )
@@ -207,12 +207,42 @@ def test_fit_to_folder_writes_json_and_figure(tmp_path):
     fit = fit_lambda_to_folder(tmp_path / "m.csv", problem_path, tmp_path / "out")
     summary = json.loads((tmp_path / "out" / "lambda.json").read_text())
     assert summary["lam"] == pytest.approx(fit.lam) and abs(fit.lam - LAM) < 1e-4
-    assert (tmp_path / "out" / "lambda_fit.png").stat().st_size > 1000
+    assert summary["data"] == str(tmp_path / "m.csv")
+    assert (tmp_path / "out" / "lambda_fit.png").exists()
     # a failing fit leaves no output folder behind
     write_markers(tmp_path / "still.csv", t[:3], cloth[:1].repeat(3, axis=0))
     with pytest.raises(DataError):
         fit_lambda_to_folder(tmp_path / "still.csv", problem_path, tmp_path / "out2")
     assert not (tmp_path / "out2").exists()
+
+
+def test_figure_shows_the_rms_curve_and_the_model_through_the_markers(problem, tmp_path):
+    from foldopt import plots
+
+    t, cloth = trial(problem)
+    data = markers_from_cloth(t, cloth)
+    fit = fit_lambda(problem, data)
+    fig = plots.lambda_fit(fit, data, problem, tmp_path / "fit.png", count=3)
+    curve, *side = fig.axes
+    assert len(side) == 3
+    (grid,) = [ln for ln in curve.get_lines() if ln.get_label() == "grid"]
+    np.testing.assert_allclose(grid.get_xdata(), fit.grid_lam)
+    np.testing.assert_allclose(grid.get_ydata(), 1000 * fit.grid_rms_m)
+    # the lambda marked is the grid's minimum cell: the curve shows where the fit landed
+    (mark,) = [ln for ln in curve.get_lines() if ln.get_label().startswith("lambda =")]
+    assert np.allclose(mark.get_xdata(), fit.lam)
+    for ax in side:
+        lines = {ln.get_label(): ln for ln in ax.get_lines()}
+        joints = ax.get_lines()[0]  # every joint of the model, drawn first
+        model = np.column_stack([joints.get_xdata(), joints.get_ydata()])
+        shown = [lines[k] for k in ("data", "left out") if k in lines]
+        markers = np.concatenate([np.transpose(ln.get_data()) for ln in shown])
+        # noise-free model-made data, the model drawn at the fitted lambda: every marker shown
+        # lies on one of its joints (x-z), up to the smoother's bias (~5 um near the start). A
+        # lambda 10 % off puts them 2-11 mm away (checked by hand), a link is 20 mm
+        gap = np.linalg.norm(markers[:, None] - model[None], axis=2).min(axis=1)
+        assert len(markers) == ROWS * COLS - 2 and gap.max() < 1e-4
+    assert (tmp_path / "fit.png").exists()
 
 
 # ---------------------------------------------------------------------------------- format
@@ -293,6 +323,21 @@ GOOD = "t,i,j,x,y,z\n" + "".join(
 def test_bad_files_fail_loudly(tmp_path, text, match):
     path = tmp_path / "bad.csv"
     path.write_text(text)
+    with pytest.raises(DataError, match=match) as info:
+        read_markers(path, 3, 3)
+    assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        (b"\x89PNG\r\n\x1a\n" + bytes(range(256)), "not a text file .byte 0 is not UTF-8"),
+        (b"t,i,j,x,y,z\n0,1,1,0,0,0\x00\x00\n", "not a text file .it holds NUL bytes"),
+    ],
+)
+def test_binary_file_is_a_one_line_data_error(tmp_path, content, match):
+    path = tmp_path / "markers.bin"
+    path.write_bytes(content)
     with pytest.raises(DataError, match=match) as info:
         read_markers(path, 3, 3)
     assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)

@@ -45,6 +45,14 @@ def test_bad_files_are_clear_errors(tmp_path, text, match):
         read_trajectory(path)
 
 
+def test_binary_file_is_a_one_line_error(tmp_path):
+    path = tmp_path / "trajectory.csv"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    with pytest.raises(TrajectoryError, match="not a text file .byte 0 is not UTF-8") as info:
+        read_trajectory(path)
+    assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
+
+
 def test_joint_beyond_limits_is_an_error(paper_problem):
     tr = _traj()
     q = tr.q.copy()

@@ -10,7 +10,7 @@ import pytest
 from foldopt import PhysicsError, problem_from_string
 from foldopt.api import solve_to_folder, verify_folder
 from foldopt.cli import main
-from foldopt.identify import fit_lambda, read_markers
+from foldopt.identify import fit_lambda, markers_from_cloth, read_markers
 
 SMALL = """
 [cloth]
@@ -87,9 +87,20 @@ def test_exported_markers_feed_fit_lambda(small_plan, tmp_path):
     k, (i, j) = data.k[0], data.ij[0]
     assert np.allclose(data.xyz[0], v.physics.cloth[k, i - 1, j - 1], atol=1e-9)
     problem = problem_from_string(SMALL)
-    fit = fit_lambda(problem, data, window=(0.0, 0.2))
-    assert 0.05 < fit.lam < 5.0 and np.isfinite(fit.rms_m)
-    assert fit.lam_interval[1] - fit.lam_interval[0] > 0
+    fit = fit_lambda(problem, data)  # default window: while the hands move
+    # the round trip loses nothing the fit sees: the same fit on the physics run in memory
+    # (positions written to 10 significant digits, ~1e-10 m, against an interval ~0.6 s/m wide)
+    direct = fit_lambda(problem, markers_from_cloth(v.physics.t, v.physics.cloth))
+    assert fit.lam == pytest.approx(direct.lam, abs=1e-6)
+    assert fit.samples_used == direct.samples_used and fit.samples_skipped == 0
+    # physics has a best lambda, well inside the search range: the RMS over lambda falls from
+    # both ends of the grid (measured: 82 and 38 mm) to a minimum (19 mm) inside it, and the
+    # fit lies within one grid step of that minimum, between the ends' neighbours
+    g = int(np.argmin(fit.grid_rms_m))
+    assert 2 <= g <= len(fit.grid_lam) - 3
+    assert fit.grid_rms_m[[0, -1]].min() > 1.5 * fit.grid_rms_m[g]
+    assert fit.grid_lam[g - 1] <= fit.lam <= fit.grid_lam[g + 1]
+    assert fit.lam_interval[0] < fit.lam < fit.lam_interval[1]
 
 
 def test_verify_without_a_problem_is_a_one_line_error(tmp_path, capsys):

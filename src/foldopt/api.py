@@ -120,3 +120,28 @@ def verify_folder(
         if export_markers is not None:  # inside the block: if it fails, nothing is written
             write_markers(Path(export_markers), result.physics.t, result.physics.cloth)
     return result
+
+
+def fit_lambda_to_folder(
+    data_path, problem_path, out: Path, window: tuple[float, float] | None = None, fit_sag=False
+):
+    """``foldopt fit-lambda``: fit lambda to a marker CSV; ``lambda.json``, ``lambda_fit.png``.
+
+    Both files go into ``out`` only if everything succeeds (staged). ``lambda.json`` is
+    :meth:`~foldopt.identify.LambdaFit.as_dict` with the ``data`` and ``problem`` paths.
+
+    Raises:
+        ProblemError: The problem file is bad.
+        DataError: The marker file is bad or cannot identify lambda.
+    """
+    from .identify import fit_lambda, read_markers
+    from .util import write_json
+
+    problem = load_problem(problem_path)
+    data = read_markers(data_path, problem.cloth.rows, problem.cloth.cols)
+    fit = fit_lambda(problem, data, window=window, fit_sag=fit_sag)
+    summary = {"data": str(data_path), "problem": str(problem_path), **fit.as_dict()}
+    with staged_output(Path(out)) as stage:
+        write_json(stage / "lambda.json", summary)
+        plots.lambda_fit(fit, data, problem, stage / "lambda_fit.png")
+    return fit

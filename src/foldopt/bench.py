@@ -106,10 +106,57 @@ def _solve(results: dict) -> None:
     results["solve_warm_over_cold"] = results["solve_warm_s"] / results["solve_cold_s"]
 
 
+def synthetic_trial(
+    model,
+    noise_m: float = 0.0,
+    duration_s: float = 0.4,
+    rate_hz: float = 1000.0,
+    hold_s: float = 0.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A trial made by the cloth model: hands up 0.3 m and back 0.2 m, min-jerk, then held.
+
+    Args:
+        model: The :class:`~foldopt.cloth.ClothModel` (its lambda and kappa are the truth).
+        noise_m: sd of the Gaussian noise on every coordinate, corners included (m).
+        duration_s: Duration of the motion (s).
+        rate_hz: Sample rate (Hz).
+        hold_s: Time the hands are held still after the motion (s).
+        seed: Seed of the noise.
+
+    Returns:
+        Times (s), shape (K,), and the cloth (m), shape (K, rows, cols, 3).
+    """
+    t = np.arange(round((duration_s + hold_s) * rate_hz) + 1) / rate_hz
+    u = np.clip(t / duration_s, 0.0, 1.0)
+    mj = 10 * u**3 - 15 * u**4 + 6 * u**5
+    hands = np.zeros((len(t), 2, 3))
+    hands[:, 1, 1] = (model.cols - 1) * model.link_m
+    hands[..., 0] -= 0.2 * mj[:, None]
+    hands[..., 2] += 0.3 * mj[:, None]
+    cloth = model.evaluate(t, t, hands)
+    rng = np.random.default_rng(seed)
+    return t, cloth + noise_m * rng.standard_normal(cloth.shape)
+
+
+def bench_fit_lambda(repeat: int = 5) -> float:
+    """Median wall time (s) of :func:`~foldopt.identify.fit_lambda` on a 20 x 20 trial.
+
+    :func:`synthetic_trial` with lambda = 1 s/m, 0.4 s at 1 kHz and a 0.1 s hold after the
+    motion (the default window leaves it out), every joint a marker, 0.5 mm noise on all of
+    them (hands too). The data are built in memory; reading a file is not timed.
+    """
+    from .cloth import ClothModel
+    from .identify import fit_lambda, markers_from_cloth
+
+    model = ClothModel(rows=20, cols=20, link_m=0.02, lam_s_per_m=1.0)
+    t, cloth = synthetic_trial(model, noise_m=5e-4, hold_s=0.1)
+    data = markers_from_cloth(t, cloth, source="<bench>")
+    return median_time(lambda: fit_lambda(model, data), repeat=repeat, warmup=0)
+
+
 @bench("fit_lambda")
 def _fit_lambda(results: dict) -> None:
-    from .identify import bench_fit_lambda
-
     results["fit_lambda_s"] = bench_fit_lambda()
 
 

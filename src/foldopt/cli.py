@@ -45,9 +45,9 @@ def _cmd_solve(args) -> None:
 
 
 def _cmd_fit_lambda(args) -> None:
-    from .identify import fit_lambda_to_folder
+    from . import api
 
-    fit = fit_lambda_to_folder(
+    fit = api.fit_lambda_to_folder(
         args.data,
         args.problem,
         Path(args.out),

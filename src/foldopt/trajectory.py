@@ -140,13 +140,18 @@ def read_trajectory(path: str | Path) -> Trajectory:
     """Read a trajectory CSV (see the module docstring).
 
     Raises:
-        TrajectoryError: Missing file or column, unparsable or NaN value, non-increasing t.
+        TrajectoryError: Missing or binary file, missing column, unparsable or NaN value,
+            non-increasing t.
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise TrajectoryError(f"{path}: cannot read trajectory ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise TrajectoryError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); a trajectory is a CSV"
+        ) from None
     rows = list(csv.reader(io.StringIO(text)))
     if not rows:
         raise TrajectoryError(f"{path}: empty trajectory file")
