@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import plots
 from .errors import ProblemError
@@ -13,6 +14,9 @@ from .problem import load_problem
 from .simulate import Simulation, simulate
 from .trajectory import read_trajectory, write_trajectory
 from .util import staged_output, write_json, write_npz
+
+if TYPE_CHECKING:
+    from .identify import LambdaFit
 
 
 def write_simulation(sim: Simulation, out: Path, title: str, target=None) -> None:
@@ -136,7 +140,7 @@ def verify_folder(
 
 def fit_lambda_to_folder(
     data_path, problem_path, out: Path, window: tuple[float, float] | None = None, fit_sag=False
-):
+) -> LambdaFit:
     """``foldopt fit-lambda``: fit lambda to a marker CSV; ``lambda.json``, ``lambda_fit.png``.
 
     Both files go into ``out`` only if everything succeeds (staged). ``lambda.json`` is
@@ -147,7 +151,6 @@ def fit_lambda_to_folder(
         DataError: The marker file is bad or cannot identify lambda.
     """
     from .identify import fit_lambda, read_markers
-    from .util import write_json
 
     problem = load_problem(problem_path)
     data = read_markers(data_path, problem.cloth.rows, problem.cloth.cols)

@@ -39,7 +39,9 @@ MAX_TIMES = 150  #: default most time samples the fit evaluates
 GRID_POINTS = 17  #: points of the coarse lambda grid
 SAG_GRID = (0.0, 0.02, 0.05, 0.13, 0.32, 0.8, 2.0)  #: kappa of the coarse table (fit_sag)
 MASK_ROUNDS = 3  #: most rounds of refit and re-selection of the well-conditioned samples
-#: absolute part of the bounded Brent tolerance (s/m); SciPy adds 1.5e-8 |lambda|, which rules
+#: absolute part of the bounded Brent tolerance (s/m): SciPy stops when lambda is known to
+#: ``1.5e-8 |lambda| + XATOL / 3``, so the relative part dominates (as in the hand-written
+#: Brent it replaces, ``1.5e-8 |lambda| + 1e-12``)
 XATOL = 3e-12
 #: relative finite-difference step of least_squares: steps over the kinks the hands' linear
 #: interpolation puts into the model (one per hand sample)
