@@ -78,9 +78,8 @@ def test_verify_writes_the_comparison(small_plan):
 def test_exported_markers_feed_fit_lambda(small_plan, tmp_path):
     problem_path, out = small_plan
     markers = tmp_path / "markers.csv"
-    verify_folder(out, problem_path, export_markers=markers)
+    v = verify_folder(out, problem_path, export_markers=markers)  # one physics run
     data = read_markers(markers, 6, 6)
-    v = verify_folder(out, problem_path)
     # the file holds the physics run: corners are the hands, other joints as simulated
     assert np.allclose(data.t, v.physics.t, atol=1e-9)
     assert np.allclose(data.hands[:, 0], v.physics.cloth[:, 0, 0], atol=1e-9)
