@@ -7,7 +7,7 @@ The figure of a fit is :func:`foldopt.plots.lambda_fit`, the ``foldopt fit-lambd
 :mod:`foldopt.bench`.
 
 Time base: the model needs ``t = 0`` at the start of the motion (its history before ``t = 0``
-is the cloth hanging at rest, model notes), so the model sees ``t - t_first``, the first used
+is the cloth hanging at rest, ``docs/model.md``), so the model sees ``t - t_first``, the first used
 sample at 0. A recording should therefore start when the hands start; a rest before it makes
 the model's raw points coincide (they are then left out, step 4). Windows and reported times
 are in the file's own time base.
@@ -34,7 +34,7 @@ Method (:func:`fit_lambda`):
    correction is singular where a raw point meets its predecessor (a slow or resting hand,
    the cloth's history meeting the hand's path at the start), and there the model's joints
    swing within a sample or two, at instants that move with lambda. Those samples make the
-   RMS jump with lambda and amplify the hands' noise (model notes: 0.5 mm of hand noise, up
+   RMS jump with lambda and amplify the hands' noise (``docs/model.md``: 0.5 mm of hand noise, up
    to 32 mm of chain), so a sample is left out when, on its joint's chain from the hand, a raw
    point lies within ``WELL_CONDITIONED`` (0.5) link lengths of its predecessor. The selection
    is made at the current estimate and the fit repeated until it no longer changes (at most
