@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import plots
 from .errors import ProblemError
@@ -13,6 +14,9 @@ from .problem import load_problem
 from .simulate import Simulation, simulate
 from .trajectory import read_trajectory, write_trajectory
 from .util import staged_output, write_json, write_npz
+
+if TYPE_CHECKING:
+    from .identify import LambdaFit
 
 
 def write_simulation(sim: Simulation, out: Path, title: str, target=None) -> None:
@@ -132,3 +136,27 @@ def verify_folder(
         if export_markers is not None:  # inside the block: if it fails, nothing is written
             write_markers(Path(export_markers), result.physics.t, result.physics.cloth)
     return result
+
+
+def fit_lambda_to_folder(
+    data_path, problem_path, out: Path, window: tuple[float, float] | None = None, fit_sag=False
+) -> LambdaFit:
+    """``foldopt fit-lambda``: fit lambda to a marker CSV; ``lambda.json``, ``lambda_fit.png``.
+
+    Both files go into ``out`` only if everything succeeds (staged). ``lambda.json`` is
+    :meth:`~foldopt.identify.LambdaFit.as_dict` with the ``data`` and ``problem`` paths.
+
+    Raises:
+        ProblemError: The problem file is bad.
+        DataError: The marker file is bad or cannot identify lambda.
+    """
+    from .identify import fit_lambda, read_markers
+
+    problem = load_problem(problem_path)
+    data = read_markers(data_path, problem.cloth.rows, problem.cloth.cols)
+    fit = fit_lambda(problem, data, window=window, fit_sag=fit_sag)
+    summary = {"data": str(data_path), "problem": str(problem_path), **fit.as_dict()}
+    with staged_output(Path(out)) as stage:
+        write_json(stage / "lambda.json", summary)
+        plots.lambda_fit(fit, data, problem, stage / "lambda_fit.png")
+    return fit
