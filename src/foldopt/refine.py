@@ -27,6 +27,13 @@ given plan beyond the limits (the paper method's) is executed and measured but n
 The loop stops at the tolerance, after ``iterations`` executions, or when the gain has halved
 below ``min_gain`` without improvement.
 
+**Laws.** ``shift`` (above, the planning model as the problem gives it); ``identify`` (the
+same, lambda and kappa of the planning model re-fitted to the best execution by ``fit-lambda``
+so that the aim corrects only what the re-fitted model does not explain); ``ilc`` (a step of the
+model's own profile by the measured error, solved near the base trajectory: the optimiser's
+profile stage with ``rho |x - x_b|^2`` added, a norm-optimal ILC step through the model's
+sensitivity). Their measured behaviour is in the README ("Refinement").
+
 **Executors.** Anything with ``execute(problem, trajectory)`` returning the executed cloth
 (``t``, ``cloth``, ``hands``, ``stop_index``): the physics, a recorded trial, or the model with
 other parameters standing in for reality (:mod:`foldopt.executor`).
@@ -115,13 +122,6 @@ def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:
     return out
 
 
-def next_aim(
-    best_aim: np.ndarray, best_profile: np.ndarray, target: np.ndarray, gain: float, link_m: float
-) -> np.ndarray:
-    """The update law (module docstring): the best aim corrected by ``gain`` x its error."""
-    return correct_links(best_aim - gain * (best_profile - target), link_m)
-
-
 @dataclass(frozen=True)
 class Iteration:
     """One execution of the loop.
@@ -131,10 +131,11 @@ class Iteration:
         plan: The plan executed (its ``target`` is the aim it was made for).
         aim: The profile the optimiser aimed at (N, 2) (m).
         measured: The execution measured against the target.
-        model_error: The model's own profile at the stop against the target.
+        model_error: The problem's model's own profile at the stop against the target.
         gain: The gain of the update that made this aim (0 for the given plan).
         update_norm_m: RMS over joints of the aim's change from the best before it (m).
-        eligible: Whether the plan may be returned (every limit met on its samples).
+        lam: lambda (s/m) of the planning model after this execution (``identify`` re-fits).
+        sag: kappa of the planning model after this execution.
         wall_time_s: Wall time of the execution and the re-plan before it (s).
     """
 
@@ -145,13 +146,19 @@ class Iteration:
     model_error: ProfileError
     gain: float
     update_norm_m: float
-    eligible: bool
+    lam: float
+    sag: float
     wall_time_s: float
 
     @property
     def rms_m(self) -> float:
-        """Physics (executed) hand 1 profile error at the stop (m RMS)."""
+        """Executed hand 1 profile error at the stop (m RMS)."""
         return self.measured.hand1.rms_m
+
+    @property
+    def eligible(self) -> bool:
+        """Whether the plan may be returned: every limit met on its samples."""
+        return self.plan.limits.ok
 
     def as_dict(self) -> dict:
         """The iteration's entry in ``refine.json`` (SI units)."""
@@ -170,6 +177,8 @@ class Iteration:
             "update_norm_m": self.update_norm_m,
             "fold_closest_m": None if fold is None else fold.min_distance_m,
             "fold_grasp_time_s": None if fold is None else fold.grasp_time_s,
+            "lam": self.lam,
+            "sag": self.sag,
             "wall_time_s": self.wall_time_s,
             "aim": self.aim,
             "measured_profile": self.measured.profile,
@@ -182,19 +191,26 @@ class Refinement:
 
     Attributes:
         iterations: Every execution, in order.
-        best_index: Index into ``iterations`` of the best eligible execution.
+        best_index: Index into ``iterations`` of the best eligible execution, or None when
+            none was eligible (a given plan beyond the limits, executed once).
         stop_reason: ``"tolerance"``, ``"iterations"`` or ``"no improvement"``.
         target: The target profile (N, 2) (m).
+        law: The update law.
+        next_gain: The gain the next update would use (for the markers workflow).
     """
 
     iterations: list[Iteration]
-    best_index: int
+    best_index: int | None
     stop_reason: str
     target: np.ndarray = field(repr=False)
+    law: str = "shift"
+    next_gain: float = 1.0
 
     @property
     def best(self) -> Iteration:
         """The best eligible execution."""
+        if self.best_index is None:
+            raise SolverError("refine: no execution within the limits yet")
         return self.iterations[self.best_index]
 
     @property
@@ -206,16 +222,29 @@ class Refinement:
         """The JSON-ready content of ``refine.json``."""
         return {
             "iterations": [it.as_dict() for it in self.iterations],
-            "best_iteration": self.best.index,
+            "best_iteration": None if self.best_index is None else self.best.index,
             "stop_reason": self.stop_reason,
+            "law": self.law,
+            "next_gain": self.next_gain,
             "target": self.target,
-            "law": "aim shift (modifier adaptation), gain halved on a worse execution",
         }
+
+
+LAWS = ("shift", "identify", "ilc")
+#: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
+ILC_PROXIMITY = 100.0
 
 
 def _aimed_problem(problem: Problem, aim: np.ndarray, start_xz: np.ndarray) -> Problem:
     """``problem`` with the optimiser aimed at ``aim`` from a fixed start grasp point."""
     return replace(problem, target=aim, start_grasp=(float(start_xz[0]), float(start_xz[1])))
+
+
+def planning_model(problem: Problem, duration_s: float, lam: float, sag: float) -> Problem:
+    """The model refine plans with: ``problem`` at a fixed T (refine keeps it), lambda, kappa."""
+    motion = replace(problem.motion, duration_s=float(duration_s), min_s=None, max_s=None)
+    fitted = replace(problem, motion=motion).with_lam(lam)
+    return replace(fitted, cloth=replace(fitted.cloth, sag=float(sag)))
 
 
 def _model_profile(problem: Problem, trajectory: Trajectory) -> np.ndarray:
@@ -226,8 +255,8 @@ def _model_profile(problem: Problem, trajectory: Trajectory) -> np.ndarray:
     return 0.5 * (stop[:, 0][:, [0, 2]] + stop[:, -1][:, [0, 2]])
 
 
-def identify_model(problem: Problem, executed: ExecutedCloth) -> Problem:
-    """``problem`` with lambda and kappa fitted to an execution's motion (``fit-lambda``).
+def identify_model(model: Problem, executed: ExecutedCloth) -> Problem:
+    """``model`` with lambda and kappa fitted to an execution's motion (``fit-lambda``).
 
     An execution that cannot identify them (:class:`~foldopt.errors.DataError`) leaves the
     model as it is.
@@ -238,15 +267,75 @@ def identify_model(problem: Problem, executed: ExecutedCloth) -> Problem:
     k = int(executed.stop_index)
     data = markers_from_cloth(executed.t[: k + 1], executed.cloth[: k + 1], source="execution")
     try:
-        fit = fit_lambda(problem, data, fit_sag=True)
+        fit = fit_lambda(model, data, fit_sag=True)
     except DataError:
-        return problem
-    sag = problem.cloth.sag if fit.sag is None else fit.sag
-    fitted = problem.with_lam(fit.lam)
-    return replace(fitted, cloth=replace(fitted.cloth, sag=float(sag)))
+        return model
+    sag = model.cloth.sag if fit.sag is None else fit.sag
+    return planning_model(model, model.motion.duration_s, fit.lam, sag)
 
 
-LAWS = ("shift", "identify")
+def propose(
+    model: Problem,
+    target: np.ndarray,
+    base: Iteration,
+    gain: float,
+    law: str,
+    start_xz: np.ndarray,
+) -> tuple[np.ndarray, Plan]:
+    """The next aim and plan from the ``base`` execution (module docstring).
+
+    Raises:
+        SolverError: The optimiser failed on the aim.
+    """
+    from .planners import plan_optimize
+
+    predicted = _model_profile(model, base.plan.trajectory)
+    error = base.measured.profile - target
+    link = model.cloth.link_m
+    if law == "ilc" and base.plan.solution is not None:
+        aim = predicted - gain * error
+        proximity = ILC_PROXIMITY
+    else:
+        # what the planning model does not explain of the base execution, taken off the target
+        full = correct_links(target - (base.measured.profile - predicted), link)
+        aim = correct_links((1 - gain) * base.aim + gain * full, link)
+        proximity = None
+    plan = plan_optimize(
+        _aimed_problem(model, aim, start_xz), warm_start=base.plan.solution, proximity=proximity
+    )
+    return aim, plan
+
+
+def record(
+    problem: Problem,
+    index: int,
+    plan: Plan,
+    aim: np.ndarray,
+    executed: ExecutedCloth,
+    target: np.ndarray,
+    gain: float,
+    base_aim: np.ndarray,
+    model: Problem,
+    started: float,
+) -> Iteration:
+    """An execution measured: one :class:`Iteration`."""
+    return Iteration(
+        index=index,
+        plan=plan,
+        aim=aim,
+        measured=measure(problem, executed, target),
+        model_error=compare_profile(plan.simulation.cloth[-1], target, 0),
+        gain=gain,
+        update_norm_m=float(np.sqrt(np.mean(np.sum((aim - base_aim) ** 2, axis=1)))),
+        lam=model.cloth.lam_s_per_m,
+        sag=model.cloth.sag,
+        wall_time_s=time.perf_counter() - started,
+    )
+
+
+def next_gain(gain: float, first_gain: float, improved: bool) -> float:
+    """The gain after an execution: the first gain after an improvement, else halved."""
+    return first_gain if improved else 0.5 * gain
 
 
 def refine(
@@ -270,8 +359,7 @@ def refine(
         tol_m: Stop when the executed profile is within this RMS of the target (m).
         gain: First learning gain (> 0).
         min_gain: Stop when the gain would fall below this without improvement.
-        law: ``"shift"`` (the model as the problem gives it) or ``"identify"`` (lambda and
-            kappa re-fitted to every execution, the aim correcting what they do not explain).
+        law: ``"shift"``, ``"identify"`` or ``"ilc"`` (module docstring).
         progress: Show a progress bar over the executions.
 
     Returns:
@@ -279,90 +367,83 @@ def refine(
 
     Raises:
         SolverError: No plan within the limits was executed (a given plan beyond the limits and
-            every re-plan failed), or a bad argument.
+            no re-plan succeeded), or a bad argument.
         FoldoptError: The executor's, as it raised it (a diverging physics run is a
             :class:`~foldopt.errors.PhysicsError`).
     """
-    if (
-        iterations < 1
-        or not gain > 0
-        or not 0 < min_gain <= gain
-        or not tol_m >= 0
-        or law not in LAWS
-    ):
-        raise SolverError(
-            f"refine: need iterations >= 1, gain > 0, 0 < min_gain <= gain, tol >= 0, law in "
-            f"{LAWS}; got {iterations}, {gain}, {min_gain}, {tol_m}, {law!r}"
-        )
+    check_settings(iterations, tol_m, gain, min_gain, law)
     target = np.asarray(plan.target if problem.target is None else problem.target, float)
     start_xz = np.asarray(plan.trajectory.grasp[0, 0][[0, 2]], float)
-    link = problem.cloth.link_m
+    model = planning_model(problem, plan.duration_s, plan.lam, problem.cloth.sag)
     bar = _bar(iterations, progress)
     history: list[Iteration] = []
     best: Iteration | None = None
-    model = problem  # the model the optimiser plans with
-    aim, g, current, stop_reason = target.copy(), 0.0, plan, "iterations"
+    g, stop_reason = gain, "iterations"
     try:
-        for k in range(iterations):
+        t0 = time.perf_counter()
+        first = executor.execute(problem, plan.trajectory)
+        step = record(problem, 0, plan, target, first, target, 0.0, target, model, t0)
+        history.append(step)
+        if step.eligible:
+            best = step
+            if law == "identify":
+                model = identify_model(model, first)
+        _tick(bar, history, best)
+        while len(history) < iterations:
+            if best is not None and best.rms_m <= tol_m:
+                stop_reason = "tolerance"
+                break
+            if g < min_gain:
+                stop_reason = "no improvement"
+                break
             t0 = time.perf_counter()
-            if k > 0:
-                base = best if best is not None else history[-1]
-                # what the planning model does not explain of the base execution
-                residual = base.measured.profile - _model_profile(model, base.plan.trajectory)
-                full = correct_links(target - residual, link)
-                aim = correct_links((1 - g) * base.aim + g * full, link)
-                current = _replan(model, aim, start_xz, base.plan)
+            base = best if best is not None else history[-1]
+            try:
+                aim, current = propose(model, target, base, g, law, start_xz)
+            except SolverError:
+                g = 0.5 * g  # the optimiser could not take that step: a shorter one
+                continue
             executed = executor.execute(problem, current.trajectory)
-            measured = measure(problem, executed, target)
-            base_aim = target if best is None else best.aim
-            step = Iteration(
-                index=k,
-                plan=current,
-                aim=aim,
-                measured=measured,
-                model_error=_model_error(problem, current, target),
-                gain=g,
-                update_norm_m=float(np.sqrt(np.mean(np.sum((aim - base_aim) ** 2, axis=1)))),
-                eligible=current.limits.ok,
-                wall_time_s=time.perf_counter() - t0,
+            step = record(
+                problem, len(history), current, aim, executed, target, g, base.aim, model, t0
             )
             history.append(step)
             improved = step.eligible and (best is None or step.rms_m < best.rms_m)
             if improved:
                 best = step
                 if law == "identify":
-                    model = identify_model(problem, executed)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(f"best {1e3 * (best or step).rms_m:.1f} mm")
+                    model = identify_model(model, executed)
+            g = next_gain(g, gain, improved)
+            _tick(bar, history, best)
+        else:
             if best is not None and best.rms_m <= tol_m:
                 stop_reason = "tolerance"
-                break
-            # the next gain: the first step full, then halved after a worse execution
-            g = gain if k == 0 or improved else 0.5 * (g or gain)
-            if g < min_gain:
-                stop_reason = "no improvement"
-                break
     finally:
         if bar is not None:
             bar.close()
     if best is None:
         raise SolverError(
             f"{problem.source}: refine executed no plan within the limits (the given plan breaks "
-            "them and no re-plan was executed; run more iterations)"
+            "them and no re-plan succeeded)"
         )
-    return Refinement(history, history.index(best), stop_reason, target)
+    return Refinement(history, history.index(best), stop_reason, target, law, g)
 
 
-def _replan(model: Problem, aim: np.ndarray, start_xz, warm: Plan) -> Plan:
-    from .planners import plan_optimize
+def check_settings(iterations: int, tol_m: float, gain: float, min_gain: float, law: str):
+    """Raise a one-line :class:`SolverError` for settings the loop cannot run with."""
+    ok = iterations >= 1 and gain > 0 and 0 < min_gain <= gain and tol_m >= 0 and law in LAWS
+    if not ok:
+        raise SolverError(
+            f"refine: need iterations >= 1, gain > 0, 0 < min_gain <= gain, tol >= 0 and a law "
+            f"in {', '.join(LAWS)}; got {iterations}, {gain}, {min_gain}, {tol_m}, {law!r}"
+        )
 
-    return plan_optimize(_aimed_problem(model, aim, start_xz), warm_start=warm.solution)
 
-
-def _model_error(problem: Problem, plan: Plan, target: np.ndarray) -> ProfileError:
-    """The problem's model's own profile at the stop of ``plan`` against the target."""
-    return compare_profile(plan.simulation.cloth[-1], target, 0)
+def _tick(bar, history: list[Iteration], best: Iteration | None) -> None:
+    if bar is not None:
+        bar.update(1)
+        shown = best if best is not None else history[-1]
+        bar.set_postfix_str(f"best {1e3 * shown.rms_m:.1f} mm")
 
 
 def _bar(total: int, progress: bool):
@@ -374,6 +455,7 @@ def _bar(total: int, progress: bool):
 
 
 __all__ = [
+    "LAWS",
     "ExecutedCloth",
     "Executor",
     "Iteration",
@@ -381,6 +463,6 @@ __all__ = [
     "Refinement",
     "correct_links",
     "measure",
-    "next_aim",
+    "propose",
     "refine",
 ]

@@ -27,8 +27,8 @@ def clear_cache() -> None:
 class NLP:
     """A built NLP for one (problem, T): solver, sizes and index layout."""
 
-    lines: ca.Function  # stage 1: teacher-forced line residuals, raw points ahead
-    polish: ca.Function  # stage 2: the model's profile error itself
+    lines: ca.Function  # stage 1: teacher-forced line residuals, raw points ahead; p = target
+    polish: ca.Function  # stage 2: the model's profile error itself; p = (target, x_ref, sqrt rho)
     profile_error: ca.Function  # (x, target) -> per-coordinate profile error (mm)
     dynamics_error: ca.Function  # x -> double-integrator residuals (m, m/s)
     n_dyn: int
@@ -226,11 +226,22 @@ def build_nlp(problem: Problem, T: float) -> NLP:
     profile_res, line_res, ahead, smooth = _residuals(problem, raw, target, var)
     dynamics = var.dynamics()
     x, p, g = var.x, ca.vec(target), ca.vertcat(dynamics, ahead)
+    # the profile stage may be held near a reference solution (refine's proximal step):
+    # rho |x - x_ref|^2 on top, as the residual w (x - x_ref) with w = sqrt(rho) the parameter;
+    # w = 0 for an ordinary plan
+    x_ref, w = ca.SX.sym("x_ref", x.shape[0]), ca.SX.sym("w")
+    proximal = w * (x - x_ref)
     sv = problem.solver
     nlp = NLP(
         lines=_least_squares("foldopt_lines", x, p, ca.vertcat(line_res, smooth), g, GN_LINES, sv),
         polish=_least_squares(
-            "foldopt_profile", x, p, ca.vertcat(profile_res, smooth), g, True, sv
+            "foldopt_profile",
+            x,
+            ca.vertcat(p, x_ref, w),
+            ca.vertcat(profile_res, smooth, proximal),
+            g,
+            True,
+            sv,
         ),
         profile_error=ca.Function("profile_error", [x, p], [profile_res]),
         dynamics_error=ca.Function("dynamics_error", [x], [dynamics]),

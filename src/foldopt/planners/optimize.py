@@ -138,8 +138,17 @@ class _Solved:
 
 
 def _solve_nlp(
-    problem: Problem, nlp: NLP, target: np.ndarray, q0: np.ndarray, x0: np.ndarray, scale: float
+    problem: Problem,
+    nlp: NLP,
+    target: np.ndarray,
+    q0: np.ndarray,
+    x0: np.ndarray,
+    scale: float,
+    proximal: tuple[np.ndarray, float] | None = None,
 ) -> _Solved:
+    """Both stages at one duration (module docstring); with ``proximal = (x_ref, rho)`` only
+    the profile stage, from ``x_ref``, with ``rho |x - x_ref|^2`` added (a step that stays near
+    a known solution: :mod:`foldopt.refine`)."""
     lim = problem.robot.limits
     js = nlp.joints
     K = nlp.K
@@ -160,11 +169,11 @@ def _solve_nlp(
     p = target.ravel()  # column-major (x_1, z_1, x_2, ...), as the NLP's target parameter
     zeros = np.zeros(nlp.n_dyn)
 
-    def run(solver: ca.Function, start: np.ndarray, ahead_lo: float):
+    def run(solver: ca.Function, start: np.ndarray, ahead_lo: float, params=None):
         """One stage: its solution, IPOPT's stats and the model's profile error (mm)."""
         sol = solver(
             x0=start,
-            p=p,
+            p=p if params is None else params,
             lbx=lbx,
             ubx=ubx,
             lbg=np.r_[zeros, np.full(nlp.n_ahead, ahead_lo)],
@@ -173,6 +182,22 @@ def _solve_nlp(
         xs = np.asarray(sol["x"]).ravel()
         return xs, solver.stats(), np.asarray(nlp.profile_error(xs, p)).ravel()
 
+    no_proximity = np.r_[np.zeros_like(x0), 0.0]
+    if proximal is not None:
+        x_ref, rho = np.clip(proximal[0], lbx, ubx), float(proximal[1])
+        x, stats, err = run(nlp.polish, x_ref, AHEAD, np.r_[p, x_ref, np.sqrt(rho)])
+        status, success = stats["return_status"], stats["success"]
+        if not success and status in UNCONVERGED_BUT_USABLE and _feasible(nlp, x, lbx, ubx):
+            success = True  # kept, and flagged by its status
+        return _Solved(
+            x=x,
+            f=float(err @ err),
+            status=str(status),
+            success=bool(success),
+            iterations=int(stats["iter_count"]),
+            time_s=time.perf_counter() - t0,
+            stages=[("proximal", status, int(stats["iter_count"]), _joint_rms(err))],
+        )
     x, stats, err = run(nlp.lines, np.clip(x0, lbx, ubx), AHEAD)
     status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
     stages = [("lines", status, int(iterations), _joint_rms(err))]
@@ -181,16 +206,13 @@ def _solve_nlp(
         # their predecessors (out of the correction's folding regime). Where stage 1 failed its
         # rays cannot all be followed (a target moved into reach): then without that bound,
         # from stage 1's iterate as a start nonetheless.
-        x2, stats2, err2 = run(nlp.polish, x, AHEAD if success else -np.inf)
+        x2, stats2, err2 = run(nlp.polish, x, AHEAD if success else -np.inf, np.r_[p, no_proximity])
         iterations += stats2["iter_count"]
         stages.append(
             ("profile", stats2["return_status"], int(stats2["iter_count"]), _joint_rms(err2))
         )
         usable = stats2["success"] or (
-            stats2["return_status"] in UNCONVERGED_BUT_USABLE
-            and np.abs(np.asarray(nlp.dynamics_error(x2))).max() < 1e-8
-            and np.all(x2 >= lbx - 1e-9)
-            and np.all(x2 <= ubx + 1e-9)
+            stats2["return_status"] in UNCONVERGED_BUT_USABLE and _feasible(nlp, x2, lbx, ubx)
         )
         # a converged stage 1 gives way only to a converged, better stage 2
         better = stats2["success"] and err2 @ err2 < err @ err
@@ -204,6 +226,15 @@ def _solve_nlp(
         iterations=int(iterations),
         time_s=time.perf_counter() - t0,
         stages=stages,
+    )
+
+
+def _feasible(nlp: NLP, x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> bool:
+    """The dynamics hold and every bound is kept (an unconverged iterate may be used)."""
+    return bool(
+        np.abs(np.asarray(nlp.dynamics_error(x))).max() < 1e-8
+        and np.all(x >= lbx - 1e-9)
+        and np.all(x <= ubx + 1e-9)
     )
 
 
@@ -304,13 +335,18 @@ def _reconcile(problem: Problem, T: float, solve_at):
     )
 
 
-def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Plan:
+def plan_optimize(
+    problem: Problem, warm_start: np.ndarray | None = None, proximity: float | None = None
+) -> Plan:
     """Plan with the optimiser (module docstring).
 
     Args:
         problem: The problem; its ``[solver]`` section sets knots, weights and tolerances.
         warm_start: A previous plan's ``solution`` for the same structure (a re-solve after a
             small change of the target starts from it).
+        proximity: With ``warm_start``, solve only the profile stage from it, penalised by
+            ``proximity |x - warm_start|^2`` (mm^2 per unit of the scaled variables): a step
+            that stays near a known solution (:mod:`foldopt.refine`).
 
     Raises:
         SolverError: IPOPT fails, or toppra cannot retime the result.
@@ -337,7 +373,10 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
                 x0 = guesses[min(guesses, key=lambda known: abs(known - T))]
             if x0 is None:
                 x0 = _initial_guess(problem, nlp, profile, q0)
-        s = _solve_nlp(problem, nlp, profile, q0, x0, scale)
+        near = None
+        if proximity is not None and x0 is warm_start:
+            near = (warm_start, proximity)
+        s = _solve_nlp(problem, nlp, profile, q0, x0, scale, near)
         solve_time += s.time_s
         iterations += s.iterations
         if not s.success:
