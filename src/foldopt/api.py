@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from . import plots
 from .errors import ProblemError
@@ -160,3 +163,147 @@ def fit_lambda_to_folder(
         write_json(stage / "lambda.json", summary)
         plots.lambda_fit(fit, data, problem, stage / "lambda_fit.png")
     return fit
+
+
+class _NoRecord:
+    """A plan read back from a folder: its planner's record is in its ``plan.json``."""
+
+    def as_dict(self) -> dict:
+        return {}
+
+
+def folder_plan(problem, plan_dir: Path) -> Plan:
+    """The plan a folder holds, measured again; an optimiser plan with its NLP solution (the
+    problem re-solved, and used only if it gives the folder's trajectory again).
+
+    Raises:
+        ProblemError: No readable ``plan.json``.
+    """
+    from .plan import finish_plan
+    from .planners import solve
+
+    plan_dir = Path(plan_dir)
+    try:
+        saved = json.loads((plan_dir / "plan.json").read_text())
+        method, status = str(saved["method"]), str(saved["status"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ProblemError(f"{plan_dir}: no readable plan.json") from None
+    traj = read_trajectory(plan_dir / "trajectory.csv")
+    if method == "optimize" and problem.target is not None:
+        again = solve(problem, "optimize", fold=False)
+        q = again.trajectory.q
+        if q.shape == traj.q.shape and float(abs(q - traj.q).max()) < 1e-9:
+            return again
+    target = problem.target
+    return finish_plan(problem, method, status, traj, target, 0.0, 0.0, 0, _NoRecord())
+
+
+def refine_to_folder(
+    plan_dir: Path,
+    iterations: int = 10,
+    tol_m: float = 0.005,
+    markers: Path | None = None,
+    law: str = "ilc",
+    gain: float = 1.0,
+    problem_path=None,
+    executor=None,
+    progress: bool = False,
+):
+    """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
+
+    Without ``markers`` the executor (default: the physics with the problem's ``[physics]``)
+    runs up to ``iterations`` executions and the folder gets the best plan. With ``markers``
+    (a recorded execution of the folder's current plan) the trial is added to the history kept
+    in ``refine.json`` and the folder gets the next plan to execute. The folder is replaced
+    whole, only when the command succeeds.
+
+    Raises:
+        ProblemError: No such folder, no plan in it, or a problem without a target.
+        DataError: A trial that does not match the plan, or a malformed history.
+    """
+    from . import plots
+    from .errors import DataError
+    from .refine import (
+        RefineRecord,
+        as_refined,
+        check_settings,
+        refine,
+        restore_loop,
+        start_loop,
+        trajectory_file,
+    )
+
+    plan_dir = Path(plan_dir)
+    if not plan_dir.is_dir():
+        raise ProblemError(f"{plan_dir}: no such plan folder")
+    problem_path = problem_path or plan_problem_path(plan_dir)
+    problem = load_problem(problem_path)
+    if problem.target is None:
+        raise ProblemError(f"{problem_path}: refine needs a [target] profile")
+    check_settings(iterations, tol_m, gain, min(0.1, gain), law)
+    plan = folder_plan(problem, plan_dir)
+    history_path = plan_dir / "refine.json"
+    pending = None
+    if markers is None:
+        if executor is None:
+            from .executor import PhysicsExecutor
+
+            executor = PhysicsExecutor()
+        result = refine(
+            problem, plan, executor, iterations, tol_m, gain, law=law, progress=progress
+        )
+        best = result.best
+        out_plan = as_refined(
+            problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
+        )
+    else:
+        from .executor import RecordedExecutor
+
+        if history_path.exists():
+            try:
+                state = json.loads(history_path.read_text())
+                nxt = state["next"]
+            except (OSError, ValueError, KeyError, TypeError):
+                raise DataError(f"{history_path}: not a refine history") from None
+            loop = restore_loop(problem, plan, state, plan_dir)
+            aim, g = np.asarray(nxt["aim"], float), float(nxt["gain"])
+            if nxt["solution"] is not None:
+                plan = replace(plan, solution=np.asarray(nxt["solution"], float))
+        else:
+            loop = start_loop(problem, plan, law, gain, min(0.1, gain))
+            aim, g = problem.target, 0.0
+        executed = RecordedExecutor(markers).execute(problem, plan.trajectory)
+        columns = executed.cloth[executed.stop_index][:, [0, -1]]
+        if not np.isfinite(columns).all():
+            raise DataError(f"{markers}: the hand columns have missing markers at the stop")
+        loop.add(plan, aim, g, executed)
+        reason = loop.stop_reason(len(loop.history) + 1, tol_m)
+        best = loop.best
+        if reason is None or best is None:  # go on: the next plan to execute
+            aim, next_plan, g = loop.propose()
+            pending = {"aim": aim, "gain": g, "solution": next_plan.solution}
+            record = RefineRecord(len(loop.history), False, loop.law, aim, None)
+            out_plan = as_refined(problem, next_plan, record)
+        else:
+            record = RefineRecord(best.index, True, loop.law, best.aim, best.rms_m)
+            out_plan = as_refined(problem, best.plan, record)
+        result = loop.result(reason or "next plan written")
+    summary = result.summary()
+    summary["next"] = pending
+    with staged_output(plan_dir) as stage:
+        write_plan(
+            with_fold_of(problem, out_plan), stage, problem_reference(problem_path, plan_dir)
+        )
+        (stage / "refine").mkdir()
+        for it in result.iterations:
+            write_trajectory(it.plan.trajectory, stage / trajectory_file(it.index))
+        write_json(stage / "refine.json", summary)
+        plots.refinement(result, stage / "refine.png")
+    return result
+
+
+def with_fold_of(problem, plan: Plan) -> Plan:
+    """``plan`` with the model's fold phase (for its outputs)."""
+    from .plan import with_fold
+
+    return with_fold(problem, plan)

@@ -85,6 +85,35 @@ def _cmd_verify(args) -> None:
     )
 
 
+def _cmd_refine(args) -> None:
+    from . import api
+
+    r = api.refine_to_folder(
+        Path(args.plan),
+        iterations=args.iterations,
+        tol_m=args.tol * 1e-3,
+        markers=Path(args.markers) if args.markers else None,
+        law=args.law,
+        gain=args.gain,
+        problem_path=args.problem,
+        progress=not args.quiet,
+    )
+    first, best = r.iterations[0], r.best
+    if args.markers:
+        nxt = "next plan written" if r.stop_reason == "next plan written" else r.stop_reason
+        print(
+            f"trial {len(r.iterations) - 1}: {1e3 * r.iterations[-1].rms_m:.1f} mm RMS at the "
+            f"stop; best {1e3 * best.rms_m:.1f} mm (iteration {best.index}); {nxt}; wrote "
+            f"{args.plan}/"
+        )
+        return
+    print(
+        f"refine ({r.law}): {1e3 * first.rms_m:.1f} -> {1e3 * best.rms_m:.1f} mm RMS at the stop "
+        f"in {len(r.iterations)} executions (best: {best.index}, {r.stop_reason}); limits met; "
+        f"wrote {args.plan}/"
+    )
+
+
 def _cmd_schema(args) -> None:
     from .problem import schema_text
 
@@ -133,6 +162,20 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_verify)
+    s = sub.add_parser("refine", help="learn from the executed cloth: physics, or a trial")
+    s.add_argument("plan", help="plan folder (from foldopt solve); the refined plan replaces it")
+    s.add_argument("--iterations", type=int, default=10, help="most executions (default 10)")
+    s.add_argument("--tol", type=float, default=5.0, help="stop within this RMS of the target (mm)")
+    s.add_argument(
+        "--markers",
+        metavar="DATA.csv",
+        help="a recorded execution of the folder's plan: one update, the next plan written",
+    )
+    s.add_argument("--law", choices=["ilc", "identify", "shift"], default="ilc")
+    s.add_argument("--gain", type=float, default=1.0, help="learning gain (default 1)")
+    s.add_argument("--problem", help="problem file (default: the one plan.json names)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_refine)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)
     return p

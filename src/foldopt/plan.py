@@ -158,8 +158,10 @@ def finish_plan(
     iterations: int,
     record: PlannerRecord,
     solution: np.ndarray | None = None,
+    warn_target: bool = True,
 ) -> Plan:
-    """Simulate the final trajectory, measure it, warn where the target is missed."""
+    """Simulate the final trajectory, measure it, warn where the target is missed (unless
+    ``warn_target`` is False: a refined plan misses the model's target on purpose)."""
     traj = traj.with_grasp(problem.robot)
     # the limits are measured and reported in the plan: the simulation need not warn of them
     sim = simulate(problem, traj, where=f"{method} plan", fold=False, warn_limits=False)
@@ -174,7 +176,7 @@ def finish_plan(
             stacklevel=2,
         )
     worst = np.argsort(err.per_joint_m)[::-1][:3]
-    if err.max_m > 5e-3:
+    if warn_target and err.max_m > 5e-3:
         names = ", ".join(f"c_{i + 1} ({err.per_joint_m[i] * 1000:.1f} mm)" for i in worst)
         warnings.warn(
             f"{problem.source}: {method} reaches the target only in part; worst joints {names}",

@@ -27,12 +27,12 @@ given plan beyond the limits (the paper method's) is executed and measured but n
 The loop stops at the tolerance, after ``iterations`` executions, or when the gain has halved
 below ``min_gain`` without improvement.
 
-**Laws.** ``shift`` (above, the planning model as the problem gives it); ``identify`` (the
-same, lambda and kappa of the planning model re-fitted to the best execution by ``fit-lambda``
-so that the aim corrects only what the re-fitted model does not explain); ``ilc`` (a step of the
+**Laws.** ``shift`` (above, the planning model as the problem gives it); ``ilc`` (a step of the
 model's own profile by the measured error, solved near the base trajectory: the optimiser's
 profile stage with ``rho |x - x_b|^2`` added, a norm-optimal ILC step through the model's
-sensitivity). Their measured behaviour is in the README ("Refinement").
+sensitivity); ``identify`` (the ``ilc`` step on a planning model whose lambda and kappa are
+re-fitted to the best execution by ``fit-lambda``, so that the step corrects only what the
+re-fitted model does not explain). Their measured behaviour is in the README ("Refinement").
 
 **Executors.** Anything with ``execute(problem, trajectory)`` returning the executed cloth
 (``t``, ``cloth``, ``hands``, ``stop_index``): the physics, a recorded trial, or the model with
@@ -182,6 +182,12 @@ class Iteration:
             "wall_time_s": self.wall_time_s,
             "aim": self.aim,
             "measured_profile": self.measured.profile,
+            "measured_hand1": self.measured.hand1.achieved,
+            "measured_hand2": self.measured.hand2.achieved,
+            "status": self.plan.status,
+            "plan_lam": self.plan.lam,
+            "solution": self.plan.solution,
+            "trajectory_file": trajectory_file(self.index),
         }
 
 
@@ -193,7 +199,9 @@ class Refinement:
         iterations: Every execution, in order.
         best_index: Index into ``iterations`` of the best eligible execution, or None when
             none was eligible (a given plan beyond the limits, executed once).
-        stop_reason: ``"tolerance"``, ``"iterations"`` or ``"no improvement"``.
+        stop_reason: ``"tolerance"``, ``"iterations"``, ``"no improvement"`` (the gain fell
+            below ``min_gain``, or no step could be planned) or ``"converged"`` (the update no
+            longer changes the motion).
         target: The target profile (N, 2) (m).
         law: The update law.
         next_gain: The gain the next update would use (for the markers workflow).
@@ -203,8 +211,9 @@ class Refinement:
     best_index: int | None
     stop_reason: str
     target: np.ndarray = field(repr=False)
-    law: str = "shift"
+    law: str = "ilc"
     next_gain: float = 1.0
+    settings: dict = field(default_factory=dict)
 
     @property
     def best(self) -> Iteration:
@@ -227,10 +236,140 @@ class Refinement:
             "law": self.law,
             "next_gain": self.next_gain,
             "target": self.target,
+            **self.settings,
         }
 
 
-LAWS = ("shift", "identify", "ilc")
+LAWS = ("ilc", "identify", "shift")
+
+
+def trajectory_file(index: int) -> str:
+    """Where a plan folder keeps the trajectory of execution ``index``."""
+    return f"refine/trajectory_{index:03d}.csv"
+
+
+@dataclass(frozen=True)
+class RefineRecord:
+    """What refine adds to a plan's ``plan.json``.
+
+    Attributes:
+        iteration: The execution this plan is (or, not yet executed, will be).
+        executed: Whether it was executed (the markers workflow writes the next plan to run).
+        law: The update law.
+        aim: The profile the optimiser aimed at (N, 2) (m).
+        physics_profile_rms_m: Its executed profile error at the stop (m), if executed.
+    """
+
+    iteration: int
+    executed: bool
+    law: str
+    aim: np.ndarray
+    physics_profile_rms_m: float | None
+
+    def as_dict(self) -> dict:
+        """JSON-ready values, under ``refine`` in ``plan.json``."""
+        return {
+            "refine": {
+                "iteration": self.iteration,
+                "executed": self.executed,
+                "law": self.law,
+                "aim": self.aim,
+                "physics_profile_rms_m": self.physics_profile_rms_m,
+            }
+        }
+
+
+def as_refined(problem: Problem, plan: Plan, record_: RefineRecord) -> Plan:
+    """``plan`` measured against the problem's true target, with refine's record (what
+    ``plan.json`` says of a refined plan: its model profile is off the target on purpose)."""
+    from .plan import finish_plan
+
+    return finish_plan(
+        problem,
+        plan.method,
+        plan.status,
+        plan.trajectory,
+        problem.target,
+        plan.solve_time_s,
+        plan.retime_time_s,
+        plan.iterations,
+        record_,
+        solution=plan.solution,
+        warn_target=False,
+    )
+
+
+def _profile(achieved, target: np.ndarray) -> ProfileError:
+    achieved = np.asarray(achieved, float)
+    d = np.linalg.norm(achieved - target, axis=1)
+    return ProfileError(achieved, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
+
+
+def restore_loop(problem: Problem, plan: Plan, summary: dict, folder) -> Loop:
+    """The :class:`Loop` a plan folder's ``refine.json`` describes (the markers workflow).
+
+    Raises:
+        DataError: ``refine.json`` or a trajectory it names is malformed.
+    """
+    from pathlib import Path
+
+    from .errors import DataError
+    from .plan import finish_plan
+    from .trajectory import read_trajectory
+
+    folder = Path(folder)
+    where = folder / "refine.json"
+    try:
+        loop = start_loop(problem, plan, summary["law"], summary["gain"], summary["min_gain"])
+        loop.start_xz = np.asarray(summary["start_xz"], float)
+        loop.duration_s, loop.lam, loop.sag = (
+            float(summary["duration_s"]),
+            float(summary["lam"]),
+            float(summary["sag"]),
+        )
+        target = np.asarray(summary["target"], float)
+        if target.shape != problem.target.shape or np.abs(target - problem.target).max() > 1e-9:
+            raise DataError(f"{where}: its target is not the problem's")
+        for e in summary["iterations"]:
+            traj = read_trajectory(folder / e["trajectory_file"])
+            model = planning_model(problem, loop.duration_s, e["plan_lam"], e["sag"])
+            aim = np.asarray(e["aim"], float)
+            sol = None if e["solution"] is None else np.asarray(e["solution"], float)
+            rec = RefineRecord(e["iteration"], True, loop.law, aim, e["physics_profile_rms_m"])
+            made = finish_plan(
+                _aimed_problem(model, aim, loop.start_xz),
+                "optimize" if e["iteration"] else plan.method,
+                e["status"],
+                traj,
+                aim,
+                0.0,
+                0.0,
+                0,
+                rec,
+                solution=sol,
+                warn_target=False,
+            )
+            h1, h2 = _profile(e["measured_hand1"], target), _profile(e["measured_hand2"], target)
+            loop.history.append(
+                Iteration(
+                    index=int(e["iteration"]),
+                    plan=made,
+                    aim=aim,
+                    measured=Measured(h1, h2, 0.5 * (h1.achieved + h2.achieved), None),
+                    model_error=compare_profile(made.simulation.cloth[-1], target, 0),
+                    gain=float(e["gain"]),
+                    update_norm_m=float(e["update_norm_m"]),
+                    lam=float(e["lam"]),
+                    sag=float(e["sag"]),
+                    wall_time_s=float(e["wall_time_s"]),
+                )
+            )
+        loop.next_gain = float(summary["next_gain"])
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise DataError(f"{where}: malformed ({type(exc).__name__}: {exc})") from None
+    return loop
+
+
 #: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
 ILC_PROXIMITY = 100.0
 
@@ -292,7 +431,7 @@ def propose(
     predicted = _model_profile(model, base.plan.trajectory)
     error = base.measured.profile - target
     link = model.cloth.link_m
-    if law == "ilc" and base.plan.solution is not None:
+    if law in ("ilc", "identify") and base.plan.solution is not None:
         aim = predicted - gain * error
         proximity = ILC_PROXIMITY
     else:
@@ -312,13 +451,13 @@ def record(
     plan: Plan,
     aim: np.ndarray,
     executed: ExecutedCloth,
-    target: np.ndarray,
     gain: float,
     base_aim: np.ndarray,
     model: Problem,
     started: float,
 ) -> Iteration:
-    """An execution measured: one :class:`Iteration`."""
+    """An execution measured against the problem's target: one :class:`Iteration`."""
+    target = problem.target
     return Iteration(
         index=index,
         plan=plan,
@@ -333,9 +472,122 @@ def record(
     )
 
 
-def next_gain(gain: float, first_gain: float, improved: bool) -> float:
-    """The gain after an execution: the first gain after an improvement, else halved."""
-    return first_gain if improved else 0.5 * gain
+def best_of(history: list[Iteration]) -> Iteration | None:
+    """The eligible execution with the smallest profile error (the earliest of equals)."""
+    eligible = [it for it in history if it.eligible]
+    return min(eligible, key=lambda it: it.rms_m) if eligible else None
+
+
+@dataclass
+class Loop:
+    """The loop's state between executions; the markers workflow keeps it in ``refine.json``.
+
+    Attributes:
+        problem: The problem (its target is the goal).
+        law: The update law.
+        gain: The first gain.
+        min_gain: The smallest gain tried.
+        start_xz: The start grasp point (x, z) (m), kept fixed.
+        duration_s: T (s), kept fixed.
+        lam: lambda (s/m) of the planning model before any execution.
+        sag: kappa of the planning model before any execution.
+        history: Every execution so far.
+        next_gain: The gain of the next update.
+    """
+
+    problem: Problem
+    law: str
+    gain: float
+    min_gain: float
+    start_xz: np.ndarray
+    duration_s: float
+    lam: float
+    sag: float
+    history: list[Iteration] = field(default_factory=list)
+    next_gain: float = 1.0
+
+    @property
+    def best(self) -> Iteration | None:
+        """The best eligible execution so far."""
+        return best_of(self.history)
+
+    def model(self) -> Problem:
+        """The planning model: the best execution's lambda and kappa (``identify`` re-fits)."""
+        best = self.best
+        lam, sag = (self.lam, self.sag) if best is None else (best.lam, best.sag)
+        return planning_model(self.problem, self.duration_s, lam, sag)
+
+    def add(self, plan: Plan, aim: np.ndarray, gain: float, executed: ExecutedCloth) -> Iteration:
+        """Record an execution of ``plan`` (made for ``aim`` with ``gain``); update the gain."""
+        t0 = time.perf_counter()
+        before = self.best
+        model = self.model()
+        base_aim = self.problem.target if before is None else before.aim
+        step = record(
+            self.problem, len(self.history), plan, aim, executed, gain, base_aim, model, t0
+        )
+        improved = step.eligible and (before is None or step.rms_m < before.rms_m)
+        if improved and self.law == "identify":
+            fitted = identify_model(model, executed)
+            step = replace(step, lam=fitted.cloth.lam_s_per_m, sag=fitted.cloth.sag)
+        self.history.append(step)
+        self.next_gain = self.gain if (improved or len(self.history) == 1) else 0.5 * gain
+        return step
+
+    def propose(self) -> tuple[np.ndarray, Plan, float]:
+        """The next aim, plan and gain, from the best execution (or the last, if none was
+        eligible); a step the optimiser cannot take is halved.
+
+        Raises:
+            SolverError: No step down to ``min_gain`` could be planned.
+        """
+        base = self.best if self.best is not None else self.history[-1]
+        g = self.next_gain
+        while g >= self.min_gain:
+            try:
+                aim, plan = propose(
+                    self.model(), self.problem.target, base, g, self.law, self.start_xz
+                )
+                return aim, plan, g
+            except SolverError:
+                g *= 0.5
+        raise SolverError(
+            f"{self.problem.source}: refine could not plan a step from iteration {base.index} "
+            f"(the optimiser failed down to gain {self.min_gain})"
+        )
+
+    def stop_reason(self, iterations: int, tol_m: float) -> str | None:
+        """Why the loop should stop now, or None to go on."""
+        best = self.best
+        if best is not None and best.rms_m <= tol_m:
+            return "tolerance"
+        if len(self.history) >= iterations:
+            return "iterations"
+        if self.next_gain < self.min_gain:
+            return "no improvement"
+        return None
+
+    def result(self, stop_reason: str) -> Refinement:
+        """The :class:`Refinement` so far."""
+        best = self.best
+        index = None if best is None else self.history.index(best)
+        settings = {
+            "gain": self.gain,
+            "min_gain": self.min_gain,
+            "start_xz": self.start_xz,
+            "duration_s": self.duration_s,
+            "lam": self.lam,
+            "sag": self.sag,
+        }
+        return Refinement(
+            list(self.history),
+            index,
+            stop_reason,
+            self.problem.target,
+            self.law,
+            self.next_gain,
+            settings,
+        )
 
 
 def refine(
@@ -346,7 +598,7 @@ def refine(
     tol_m: float = 0.005,
     gain: float = 1.0,
     min_gain: float = 0.1,
-    law: str = "shift",
+    law: str = "ilc",
     progress: bool = False,
 ) -> Refinement:
     """Refine ``plan`` by executing it and correcting the optimiser's aim (module docstring).
@@ -359,7 +611,7 @@ def refine(
         tol_m: Stop when the executed profile is within this RMS of the target (m).
         gain: First learning gain (> 0).
         min_gain: Stop when the gain would fall below this without improvement.
-        law: ``"shift"``, ``"identify"`` or ``"ilc"`` (module docstring).
+        law: ``"ilc"``, ``"shift"`` or ``"identify"`` (module docstring).
         progress: Show a progress bar over the executions.
 
     Returns:
@@ -372,61 +624,58 @@ def refine(
             :class:`~foldopt.errors.PhysicsError`).
     """
     check_settings(iterations, tol_m, gain, min_gain, law)
-    target = np.asarray(plan.target if problem.target is None else problem.target, float)
-    start_xz = np.asarray(plan.trajectory.grasp[0, 0][[0, 2]], float)
-    model = planning_model(problem, plan.duration_s, plan.lam, problem.cloth.sag)
+    loop = start_loop(problem, plan, law, gain, min_gain)
     bar = _bar(iterations, progress)
-    history: list[Iteration] = []
-    best: Iteration | None = None
-    g, stop_reason = gain, "iterations"
+    aim, current, g = problem.target, plan, 0.0
     try:
-        t0 = time.perf_counter()
-        first = executor.execute(problem, plan.trajectory)
-        step = record(problem, 0, plan, target, first, target, 0.0, target, model, t0)
-        history.append(step)
-        if step.eligible:
-            best = step
-            if law == "identify":
-                model = identify_model(model, first)
-        _tick(bar, history, best)
-        while len(history) < iterations:
-            if best is not None and best.rms_m <= tol_m:
-                stop_reason = "tolerance"
+        while True:
+            loop.add(current, aim, g, executor.execute(problem, current.trajectory))
+            _tick(bar, loop)
+            reason = loop.stop_reason(iterations, tol_m)
+            if reason is not None:
                 break
-            if g < min_gain:
-                stop_reason = "no improvement"
-                break
-            t0 = time.perf_counter()
-            base = best if best is not None else history[-1]
             try:
-                aim, current = propose(model, target, base, g, law, start_xz)
+                aim, current, g = loop.propose()
             except SolverError:
-                g = 0.5 * g  # the optimiser could not take that step: a shorter one
-                continue
-            executed = executor.execute(problem, current.trajectory)
-            step = record(
-                problem, len(history), current, aim, executed, target, g, base.aim, model, t0
-            )
-            history.append(step)
-            improved = step.eligible and (best is None or step.rms_m < best.rms_m)
-            if improved:
-                best = step
-                if law == "identify":
-                    model = identify_model(model, executed)
-            g = next_gain(g, gain, improved)
-            _tick(bar, history, best)
-        else:
-            if best is not None and best.rms_m <= tol_m:
-                stop_reason = "tolerance"
+                if loop.best is None:
+                    raise
+                reason = "no improvement"
+                break
+            if _same_motion(current.trajectory, loop.best or loop.history[-1]):
+                reason = "converged"  # the update no longer changes the motion
+                break
     finally:
         if bar is not None:
             bar.close()
-    if best is None:
+    if loop.best is None:
         raise SolverError(
             f"{problem.source}: refine executed no plan within the limits (the given plan breaks "
             "them and no re-plan succeeded)"
         )
-    return Refinement(history, history.index(best), stop_reason, target, law, g)
+    return loop.result(reason)
+
+
+def _same_motion(trajectory: Trajectory, base: Iteration) -> bool:
+    """Whether ``trajectory`` is the base execution's, to 1 nm / 1 nrad on every sample."""
+    q = base.plan.trajectory.q
+    return trajectory.q.shape == q.shape and float(np.abs(trajectory.q - q).max()) < 1e-9
+
+
+def start_loop(problem: Problem, plan: Plan, law: str, gain: float, min_gain: float) -> Loop:
+    """A new :class:`Loop` for ``plan`` (its T and start grasp point are kept)."""
+    if problem.target is None:
+        problem = replace(problem, target=np.asarray(plan.target, float))
+    return Loop(
+        problem=problem,
+        law=law,
+        gain=gain,
+        min_gain=min_gain,
+        start_xz=np.asarray(plan.trajectory.grasp[0, 0][[0, 2]], float),
+        duration_s=plan.duration_s,
+        lam=plan.lam,
+        sag=problem.cloth.sag,
+        next_gain=gain,
+    )
 
 
 def check_settings(iterations: int, tol_m: float, gain: float, min_gain: float, law: str):
@@ -439,10 +688,10 @@ def check_settings(iterations: int, tol_m: float, gain: float, min_gain: float, 
         )
 
 
-def _tick(bar, history: list[Iteration], best: Iteration | None) -> None:
+def _tick(bar, loop: Loop) -> None:
     if bar is not None:
         bar.update(1)
-        shown = best if best is not None else history[-1]
+        shown = loop.best if loop.best is not None else loop.history[-1]
         bar.set_postfix_str(f"best {1e3 * shown.rms_m:.1f} mm")
 
 
@@ -459,9 +708,13 @@ __all__ = [
     "ExecutedCloth",
     "Executor",
     "Iteration",
+    "Loop",
     "Measured",
+    "RefineRecord",
     "Refinement",
+    "as_refined",
     "correct_links",
+    "restore_loop",
     "measure",
     "propose",
     "refine",
