@@ -242,6 +242,8 @@ def simulate_cloth(
     horizon_s: float = 0.0,
     sample_dt_s: float = 0.001,
     progress: bool = False,
+    perturb_m: float = 0.0,
+    seed: int | None = None,
 ) -> PhysicsRun:
     """Simulate a hanging cloth whose two grasped corners follow a hand trajectory.
 
@@ -264,6 +266,10 @@ def simulate_cloth(
             time ``hand_t[-1] + horizon_s``; each sample interval is split into equal steps no
             longer than ``settings.timestep_s``.
         progress: Show a tqdm progress bar over simulated time, if tqdm is importable.
+        perturb_m: After the settle, every free joint is displaced by an independent Gaussian
+            vector of RMS length ``perturb_m`` (m; each component sd ``perturb_m / sqrt(3)``),
+            velocities unchanged: a tiny perturbation of the settled state, for ensembles.
+        seed: Seed of that perturbation (``numpy.random.default_rng``); None draws a fresh one.
 
     Returns:
         The sampled cloth and hand positions, with timing and provenance.
@@ -278,6 +284,13 @@ def simulate_cloth(
     if not isinstance(settings, PhysicsSettings):
         raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
     hand_t, hand_pos = _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
+    if (
+        isinstance(perturb_m, bool)
+        or not isinstance(perturb_m, (int, float, np.integer, np.floating))
+        or not math.isfinite(perturb_m)
+        or perturb_m < 0
+    ):
+        raise PhysicsError(f"perturb_m must be a finite number >= 0, got {perturb_m!r}")
     import mujoco
 
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)
@@ -330,6 +343,9 @@ def simulate_cloth(
             advance_bar(settings.settle_s)
         else:
             cloth.data.qpos[cloth.corner_adr] = hand_pos[0] - cloth.corner_base
+        if perturb_m > 0:
+            noise = np.random.default_rng(seed).normal(size=cloth.free_adr.size)
+            cloth.data.qpos[cloth.free_adr] += noise * (perturb_m / math.sqrt(3.0))
         sample(0, "while settling, at")
         for k in range(1, t.size):
             h = _steps(t[k - 1], t[k], settings.timestep_s)

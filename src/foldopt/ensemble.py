@@ -1,0 +1,237 @@
+"""Ensembles of physics runs: the fold figures as a median and a range (issue #15.3).
+
+The fold phase is chaotic: a free edge flung over the hands, swinging face-on through the air,
+amplifies a tiny difference of its start into a different path. On a paper-like fold motion,
+perturbing the settled cloth by 1e-9 m moves the free edge's closest approach to the hands
+between 2.2 and 3.7 cm over seven runs. One run's fold figures are one sample, not a result.
+
+:func:`run_ensemble` runs ``n`` copies of the same trajectory in physics, on Dask
+(:func:`foldopt.batch.run_batch`), each with its settled state perturbed by a different tiny
+displacement: after the settle, member k (k = 0 .. n-1) moves every free joint by an
+independent Gaussian vector of RMS length ``perturb_m`` drawn with seed ``seed + k``
+(the engine's ``perturb_m``/``seed``); velocities are left alone. Default ``perturb_m`` = 1e-6
+m: a thousandth of a millimetre, far below any cloth's manufacturing or hanging tolerance, so
+every member is an equally valid "same" experiment, yet far above round-off (1e-16 m), so the
+members' spread is the motion's sensitivity, not the arithmetic's. ``perturb_m = 0`` gives n
+identical members (the engine is deterministic).
+
+Per member: the grasp timing after the stop (:func:`foldopt.fold.grasp_timing` on the samples
+from the stop) and the physics profile at the stop against the target
+(:func:`foldopt.plan.compare_profile`). :meth:`Ensemble.summary` gives each figure's median,
+min and max over the members that completed, and how many failed (diverged).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .batch import RunOutcome, run_batch
+from .errors import PhysicsError
+from .executor import physics_job
+from .fold import FoldResult, grasp_timing
+from .plan import ProfileError, compare_profile
+from .problem import Problem
+from .trajectory import Trajectory
+
+__all__ = ["DEFAULT_PERTURB_M", "Ensemble", "Member", "run_ensemble", "spread"]
+
+#: Default RMS perturbation (m) of the settled state of each member.
+DEFAULT_PERTURB_M = 1e-6
+
+
+def spread(values: Sequence[float]) -> dict:
+    """``{"median", "min", "max", "count"}`` of the finite-or-not values given (None if empty).
+
+    The median of an even count is the mean of the two middle values (``numpy.median``).
+    """
+    v = np.asarray([float(x) for x in values], dtype=float)
+    if v.size == 0:
+        return {"median": None, "min": None, "max": None, "count": 0}
+    return {
+        "median": float(np.median(v)),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "count": int(v.size),
+    }
+
+
+@dataclass(frozen=True)
+class Member:
+    """One member of an ensemble.
+
+    Attributes:
+        index: k, 0 .. n-1.
+        seed: Seed of its perturbation.
+        fold: Its grasp timing after the stop, None if the run failed.
+        profile: Its physics profile at the stop against the target, None if the run failed
+            or the problem has no target.
+        error: ``"<ErrorType>: <message>"`` of a failed run, else None.
+        outcome: The batch outcome (with the run from the stop on).
+    """
+
+    index: int
+    seed: int
+    fold: FoldResult | None = field(repr=False)
+    profile: ProfileError | None = field(repr=False)
+    error: str | None
+    outcome: RunOutcome = field(repr=False)
+
+    @property
+    def ok(self) -> bool:
+        """The run completed."""
+        return self.error is None
+
+    def figures(self) -> dict:
+        """This member's fold and stop-profile figures (JSON-ready; empty if it failed)."""
+        if self.fold is None:
+            return {}
+        out = self.fold.as_dict()
+        if self.profile is not None:
+            out["profile_rms_m"] = self.profile.rms_m
+            out["profile_max_m"] = self.profile.max_m
+        return out
+
+
+@dataclass(frozen=True)
+class Ensemble:
+    """n physics runs of one trajectory from perturbed settled states.
+
+    Attributes:
+        members: The members, by index.
+        perturb_m: RMS perturbation (m) of each member's settled state.
+        seed: Seed of member 0 (member k: ``seed + k``).
+        stop_time_s: T (s).
+        wall_time_s: Wall time (s) of the whole ensemble, cluster start-up included.
+    """
+
+    members: tuple[Member, ...]
+    perturb_m: float
+    seed: int
+    stop_time_s: float
+    wall_time_s: float
+
+    @property
+    def completed(self) -> list[Member]:
+        """The members whose run completed."""
+        return [m for m in self.members if m.ok]
+
+    def values(self, name: str) -> np.ndarray:
+        """A figure (a key of :meth:`Member.figures`) over the completed members that have it."""
+        vals = [m.figures().get(name) for m in self.completed]
+        return np.asarray([v for v in vals if v is not None], dtype=float)
+
+    def summary(self) -> dict:
+        """The JSON-ready ``ensemble`` section: median/min/max of each figure, and counts."""
+        done = self.completed
+        fold = {
+            name: spread(self.values(name))
+            for name in ("min_distance_m", "grasp_time_s", "capture_time_s")
+        }
+        fold["captured"] = sum(bool(m.fold.captured) for m in done)
+        out = {
+            "members": len(self.members),
+            "completed": len(done),
+            "failed": len(self.members) - len(done),
+            "perturb_m": self.perturb_m,
+            "seeds": [m.seed for m in self.members],
+            "fold": fold,
+            "stop_profile": None,
+            "errors": [
+                f"member {m.index} (seed {m.seed}): {m.error}" for m in self.members if not m.ok
+            ],
+            "wall_time_s": self.wall_time_s,
+        }
+        profiles = [m.profile for m in done if m.profile is not None]
+        if profiles:
+            per_joint = np.stack([p.per_joint_m for p in profiles])
+            out["stop_profile"] = {
+                "rms_m": spread([p.rms_m for p in profiles]),
+                "max_m": spread([p.max_m for p in profiles]),
+                "per_joint_m": {
+                    "median": np.median(per_joint, axis=0).tolist(),
+                    "min": per_joint.min(axis=0).tolist(),
+                    "max": per_joint.max(axis=0).tolist(),
+                },
+            }
+        return out
+
+
+def _member(k: int, seed: int, outcome: RunOutcome, stop_time: float, radius: float, target):
+    if not outcome.ok:
+        return Member(k, seed, None, None, outcome.describe(), outcome)
+    run = outcome.run  # the job kept the samples from the stop on: run.t[0] is T
+    if abs(run.t[0] - stop_time) > 1e-9:
+        raise PhysicsError(f"ensemble member {k}: run starts at {run.t[0]} s, not the stop")
+    fold = grasp_timing(run.t, run.cloth, run.hands, radius)
+    profile = None if target is None else compare_profile(run.cloth[0], target)
+    return Member(k, seed, fold, profile, None, outcome)
+
+
+def run_ensemble(
+    problem: Problem,
+    trajectory: Trajectory,
+    n: int,
+    perturb_m: float = DEFAULT_PERTURB_M,
+    seed: int = 0,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    progress: bool = False,
+    engine: str = "mujoco",
+    target: np.ndarray | None = None,
+) -> Ensemble:
+    """Run ``n`` perturbed copies of ``trajectory`` in physics and read each one's fold.
+
+    Args:
+        problem: The problem (cloth, robot, ``[fold]`` horizon and capture radius,
+            ``[physics]``).
+        trajectory: A uniformly sampled joint trajectory (a plan's ``trajectory.csv``).
+        n: Members (>= 1).
+        perturb_m: RMS perturbation (m) of each member's settled state (>= 0).
+        seed: Member k's perturbation seed is ``seed + k``.
+        workers, scheduler, client: Where the runs go (:func:`foldopt.batch.run_batch`).
+        progress: A progress bar over the members.
+        engine: The physics engine (:data:`foldopt.batch.ENGINES`).
+        target: The target profile (N, 2) (m); default the problem's.
+
+    Raises:
+        PhysicsError: Bad arguments, a trajectory physics cannot run (see
+            :func:`foldopt.executor.physics_job`); a diverging member is not an error, it is
+            counted in the summary.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise PhysicsError(f"ensemble: the member count must be an integer >= 1, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise PhysicsError(f"ensemble: seed must be an integer >= 0, got {seed!r}")
+    if not (isinstance(perturb_m, (int, float)) and math.isfinite(perturb_m) and perturb_m >= 0):
+        raise PhysicsError(
+            f"ensemble: perturb_m must be a finite number >= 0 (m), got {perturb_m!r}"
+        )
+    start = time.perf_counter()
+    stop_time = float(np.asarray(trajectory.t, float)[-1])
+    jobs = [
+        physics_job(
+            problem,
+            trajectory,
+            engine=engine,
+            perturb_m=float(perturb_m),
+            seed=int(seed) + k,
+            keep_from_s=stop_time,  # only the stop and the fold phase travel back
+            label=f"ensemble member {k}",
+        )
+        for k in range(int(n))
+    ]
+    outcomes = run_batch(
+        jobs, workers=workers, scheduler=scheduler, client=client, progress=progress
+    )
+    radius = float(problem.fold["capture_radius"])
+    target = problem.target if target is None else target
+    members = tuple(
+        _member(k, int(seed) + k, o, stop_time, radius, target) for k, o in enumerate(outcomes)
+    )
+    return Ensemble(members, float(perturb_m), int(seed), stop_time, time.perf_counter() - start)
