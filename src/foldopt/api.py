@@ -80,12 +80,21 @@ def solve_to_folder(problem_path, out: Path, method: str | None = None):
 
 
 def verify_folder(
-    plan_dir: Path, problem_path=None, export_markers: Path | None = None, progress: bool = False
+    plan_dir: Path,
+    problem_path=None,
+    export_markers: Path | None = None,
+    progress: bool = False,
+    ensemble: int = 0,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ):
     """``foldopt verify``: a plan folder's trajectory in physics; ``verify.json``, ``verify.png``.
 
     The problem is ``problem_path``, or the one ``plan.json`` names. With ``export_markers`` the
-    physics run is also written in ``fit-lambda``'s marker format (every joint).
+    physics run is also written in ``fit-lambda``'s marker format (every joint). With
+    ``ensemble`` = N > 0, N perturbed copies run too (:func:`foldopt.ensemble.run_ensemble`, on
+    ``workers`` local processes or the Dask ``scheduler``) and ``verify.json`` gets their
+    ``ensemble`` section.
     """
     import json
 
@@ -107,6 +116,13 @@ def verify_folder(
     traj = read_trajectory(traj_path)
     result = verify(problem, traj, progress=progress)
     summary = {"problem": str(problem_path), "trajectory": str(traj_path), **result.summary()}
+    if ensemble:  # issue #15.3: the fold figures as median and range over perturbed copies
+        from .ensemble import run_ensemble
+
+        ens = run_ensemble(
+            problem, traj, ensemble, workers=workers, scheduler=scheduler, progress=progress
+        )
+        summary["ensemble"] = ens.summary()
     with staged_output(plan_dir, replace=False) as stage:
         write_json(stage / "verify.json", summary)
         plot_verification(result, stage / "verify.png")

@@ -8,6 +8,7 @@ command succeeds, so a failure leaves nothing half-written.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import warnings
 from pathlib import Path
@@ -67,7 +68,13 @@ def _cmd_verify(args) -> None:
     from . import api
 
     v = api.verify_folder(
-        Path(args.plan), args.problem, args.export_markers, progress=not args.quiet
+        Path(args.plan),
+        args.problem,
+        args.export_markers,
+        progress=not args.quiet,
+        ensemble=args.ensemble,
+        workers=args.workers,
+        scheduler=args.scheduler,
     )
     prof = (
         ""
@@ -83,6 +90,10 @@ def _cmd_verify(args) -> None:
         f"{v.physics.wall_time_s:.1f} s; wrote {args.plan}/verify.json, verify.png"
         + (f", {args.export_markers}" if args.export_markers else "")
     )
+    if args.ensemble:  # the ensemble section just written (foldopt.ensemble)
+        from .ensemble import summary_line
+
+        print(summary_line(json.loads((Path(args.plan) / "verify.json").read_text())["ensemble"]))
 
 
 def _cmd_schema(args) -> None:
@@ -132,6 +143,18 @@ def _parser() -> argparse.ArgumentParser:
         help="also write the physics run in fit-lambda's marker format",
     )
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.add_argument(
+        "--ensemble",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run N copies from perturbed settled states (1e-6 m RMS): fold figures as "
+        "median and range in verify.json's ensemble section",
+    )
+    s.add_argument(
+        "--workers", type=int, metavar="N", help="ensemble: local worker processes (0: serial)"
+    )
+    s.add_argument("--scheduler", metavar="ADDR", help="ensemble: a Dask scheduler's address")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)

@@ -235,3 +235,17 @@ def run_ensemble(
         _member(k, int(seed) + k, o, stop_time, radius, target) for k, o in enumerate(outcomes)
     )
     return Ensemble(members, float(perturb_m), int(seed), stop_time, time.perf_counter() - start)
+
+
+def summary_line(summary: dict) -> str:
+    """One line of an ensemble summary (:meth:`Ensemble.summary`), for the command line."""
+    d = summary["fold"]["min_distance_m"]
+    g = summary["fold"]["grasp_time_s"]
+    head = f"ensemble of {summary['members']} (perturbed {summary['perturb_m']:g} m): "
+    if not d["count"]:
+        return head + f"all {summary['failed']} failed"
+    return head + (
+        f"closest approach {d['median'] * 1e3:.1f} mm [{d['min'] * 1e3:.1f}, {d['max'] * 1e3:.1f}]"
+        f", at {g['median']:.3f} s [{g['min']:.3f}, {g['max']:.3f}]; captured "
+        f"{summary['fold']['captured']}/{summary['completed']}; {summary['failed']} failed"
+    )

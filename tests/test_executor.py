@@ -1,0 +1,163 @@
+"""Executors: physics, the model as a stand-in, and recorded trials behind one interface."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from foldopt import DataError, PhysicsError, ProblemError, Trajectory, problem_from_string
+from foldopt import simulate as model_simulate
+from foldopt.executor import (
+    Execution,
+    Executor,
+    ModelExecutor,
+    PhysicsExecutor,
+    RecordedExecutor,
+)
+from foldopt.identify import write_markers
+from foldopt.physics import simulate_cloth
+from foldopt.simulate import grasp_trajectory
+from foldopt.verify import physics_settings
+
+from .test_ensemble import SMALL, swing
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return problem_from_string(SMALL)
+
+
+def shifted(traj: Trajectory, slider_m: float) -> Trajectory:
+    """The same motion with both sliders moved by ``slider_m`` (m) throughout."""
+    q = traj.q.copy()
+    q[:, [0, 2]] += slider_m
+    return Trajectory(traj.t, q)
+
+
+def test_every_executor_is_an_executor(tmp_path):
+    for ex in (PhysicsExecutor(), ModelExecutor(), RecordedExecutor(tmp_path / "x.csv")):
+        assert isinstance(ex, Executor)
+
+
+def test_physics_executor_is_the_engine_run(problem):
+    traj = swing()
+    ex = PhysicsExecutor(workers=0)
+    run = ex.execute(problem, traj)
+    hands = grasp_trajectory(problem, traj)
+    dt = float(np.median(np.diff(traj.t)))  # verify's sample step, 1 ms to rounding
+    direct = simulate_cloth(
+        6,
+        6,
+        0.03,
+        traj.t,
+        hands,
+        settings=physics_settings(problem),
+        horizon_s=0.05,
+        sample_dt_s=dt,
+    )
+    assert isinstance(run, Execution) and run.engine == "mujoco" and run.source == "physics"
+    assert np.array_equal(run.cloth, direct.cloth) and np.array_equal(run.t, direct.t)
+    assert run.stop_index == 100 and run.stop_time_s == pytest.approx(0.1, abs=1e-12)
+    assert run.t[-1] == pytest.approx(0.15, abs=1e-12)  # the fold horizon after the stop
+    # the grasp timing of the execution is the one read off the run after the stop
+    assert run.fold(0.03).min_distance_m == pytest.approx(
+        np.linalg.norm(run.cloth[100:, -1, :, None] - run.hands[100:, None], axis=-1).min(),
+        abs=1e-3,  # the refined minimum lies between samples, within a sample's motion of it
+    )
+
+
+def test_physics_executor_overrides_and_errors(problem):
+    traj = swing()
+    stiff = PhysicsExecutor(settings={"bending_stiffness": 1e-3}, workers=0)
+    assert stiff.settings_for(problem).bending_stiffness == 1e-3
+    uneven = Trajectory(np.append(traj.t[:-1], 0.1005), traj.q)
+    soft, bad = PhysicsExecutor(workers=0).execute_many(problem, [traj, uneven])
+    (stiffer,) = stiff.execute_many(problem, [traj])
+    assert isinstance(bad, PhysicsError) and "uniformly sampled" in str(bad)
+    # a cloth 100 times stiffer in bending swings otherwise: the runs part
+    assert np.abs(soft.cloth - stiffer.cloth).max() > 1e-4
+    with pytest.raises(PhysicsError, match="unknown physics setting\\(s\\) stiffness"):
+        PhysicsExecutor(settings={"stiffness": 1.0})
+    with pytest.raises(PhysicsError, match="ensemble must be an integer >= 1"):
+        PhysicsExecutor(ensemble=0)
+    with pytest.raises(PhysicsError, match="timestep_s must be a finite number > 0"):
+        PhysicsExecutor(settings={"timestep_s": -1.0}).execute(problem, traj)
+
+
+def test_physics_executor_ensemble(problem):
+    ex = PhysicsExecutor(ensemble=2, perturb_m=1e-6, seed=5, workers=0)
+    run = ex.execute(problem, swing())
+    assert len(run.members) == 2 and run.members[0].cloth is run.cloth
+    assert not np.array_equal(run.members[0].cloth, run.members[1].cloth)
+    # 1e-6 m after the settle: the members are far closer to each other than a link (3 cm)
+    assert np.abs(run.members[0].cloth - run.members[1].cloth).max() < 1e-3
+
+
+def test_model_executor_is_the_changed_model(problem):
+    traj = swing()
+    same = ModelExecutor().execute(problem, traj)
+    nominal = model_simulate(problem, traj)
+    assert np.array_equal(same.cloth, nominal.cloth) and same.stop_index == nominal.stop_index
+    changed = ModelExecutor({"lam": 1.3 * problem.cloth.lam_s_per_m, "sag": 0.2})
+    other = changed.execute(problem, traj)
+    expected = model_simulate(changed.problem_for(problem), traj)
+    assert np.array_equal(other.cloth, expected.cloth)
+    assert np.abs(other.cloth - nominal.cloth).max() > 1e-3  # a different cloth, not a copy
+    assert np.array_equal(other.hands, nominal.hands)  # the same hands
+    assert problem.cloth.sag == 0.0  # the problem itself is untouched
+    with pytest.raises(ProblemError, match="unknown model parameter\\(s\\) rows"):
+        ModelExecutor({"rows": 3})
+
+
+@pytest.fixture(scope="module")
+def recording(problem, tmp_path_factory):
+    """A "recorded trial" of swing(): the model with a larger lambda, at 1 kHz, 2 rows of
+    markers (the grasped edge's neighbours and the free edge) beside the corners."""
+    folder = tmp_path_factory.mktemp("trial")
+    trial = ModelExecutor({"lam": 1.2 * problem.cloth.lam_s_per_m}).execute(problem, swing())
+    path = folder / "trial.csv"
+    joints = [(i, j) for i in (2, 6) for j in range(1, 7)]
+    write_markers(path, trial.t, trial.cloth, joints=joints)
+    return path, trial, joints
+
+
+def test_recorded_executor_reads_the_trial(problem, recording):
+    path, trial, joints = recording
+    rec = RecordedExecutor(path).execute(problem, swing())
+    assert rec.engine == "recorded" and rec.source == str(path)
+    assert rec.stop_index == 100 and rec.stop_time_s == pytest.approx(0.1, abs=1e-12)
+    marked = np.zeros((6, 6), bool)
+    for i, j in joints + [(1, 1), (1, 6)]:
+        marked[i - 1, j - 1] = True
+    # written with 10 significant digits: positions below 1 m come back within 1e-10 m
+    assert np.allclose(rec.cloth[:, marked], trial.cloth[:, marked], rtol=0, atol=1e-10)
+    assert np.isnan(rec.cloth[:, ~marked]).all()
+    assert rec.fold(0.03).min_distance_m == pytest.approx(trial.fold(0.03).min_distance_m, abs=1e-9)
+
+
+def test_recorded_executor_checks_the_hands(problem, recording, tmp_path):
+    path, trial, _ = recording
+    ex = RecordedExecutor(path)
+    near = shifted(swing(), 1e-3)  # a 1 mm tracking error: within the 2 mm tolerance
+    assert ex.execute(problem, near).source == str(path)
+    far = shifted(swing(), 5e-3)
+    dev = np.linalg.norm(grasp_trajectory(problem, far) - trial.hands[:101], axis=-1).max()
+    with pytest.raises(
+        DataError, match=f"{path.name}: recorded hands deviate .* by {dev * 1e3:.2f} mm"
+    ):
+        ex.execute(problem, far)
+    # several recordings: each trajectory gets the one that matches, else a DataError entry
+    other = tmp_path / "other.csv"
+    moved = ModelExecutor().execute(problem, far)
+    write_markers(other, moved.t, moved.cloth)
+    both = RecordedExecutor([path, other])
+    a, b = both.execute_many(problem, [swing(), far])
+    assert (a.source, b.source) == (str(path), str(other))
+    (miss,) = both.execute_many(problem, [shifted(swing(), 2.5e-3)])
+    assert isinstance(miss, DataError) and "closest of 2 recordings" in str(miss)
+    short = tmp_path / "short.csv"
+    write_markers(short, trial.t[:60], trial.cloth[:60])
+    with pytest.raises(DataError, match="short.csv: the recording ends at 0.0590 s"):
+        RecordedExecutor(short).execute(problem, swing())
+    with pytest.raises(DataError, match="cannot read marker file"):
+        RecordedExecutor(tmp_path / "missing.csv").execute(problem, swing())
