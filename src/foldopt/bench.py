@@ -135,6 +135,65 @@ def _physics(results: dict) -> None:
     results["model_vs_physics_motion_rms_m"] = v.model_vs_physics_motion_rms_m
 
 
+def _batch_jobs(count: int, rows: int = 10, link_m: float = 0.04) -> list:
+    """``count`` physics runs of a paper-like swing (0.4 s, then a 0.3 s fold), each with its
+    settled state perturbed by 1e-6 m (seed k): a 10 x 10 cloth of 0.36 m, default settings."""
+    from .batch import PhysicsJob
+
+    t = np.arange(401) / 1000.0
+    s = t / 0.4
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    pos = np.zeros((t.size, 2, 3))
+    pos[:, 1, 1] = (rows - 1) * link_m
+    pos[:, :, 0] = (-0.25 * blend)[:, None]
+    pos[:, :, 2] = (0.3 * blend)[:, None]
+    return [
+        PhysicsJob(rows, rows, link_m, t, pos, horizon_s=0.3, perturb_m=1e-6, seed=k)
+        for k in range(count)
+    ]
+
+
+@bench("physics_batch")
+def _physics_batch(results: dict) -> None:
+    """16 runs one after another against the same 16 on 2 local workers, interleaved in 4
+    rounds of 4 so that a change of the machine's load hits both sides alike."""
+    from .batch import local_cluster, run_batch
+
+    jobs = _batch_jobs(16)
+    serial_s = parallel_s = 0.0
+    serial, parallel = [], []
+    t0 = time.perf_counter()
+    with local_cluster(2) as client:
+        results["physics_batch_cluster_start_s"] = time.perf_counter() - t0
+        run_batch(jobs[:2], client=client, progress=False)  # workers import the engine
+        for r in range(4):
+            chunk = jobs[4 * r : 4 * r + 4]
+            t0 = time.perf_counter()
+            serial += run_batch(chunk, workers=0, progress=False)
+            serial_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            parallel += run_batch(chunk, client=client, progress=False)
+            parallel_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+    results["physics_batch_cluster_stop_s"] = time.perf_counter() - t0
+    results["physics_batch_serial_s"] = serial_s
+    results["physics_batch_parallel_s"] = parallel_s
+    results["physics_batch_run_serial_s"] = statistics.median(o.wall_time_s for o in serial)
+    results["physics_batch_run_worker_s"] = statistics.median(o.wall_time_s for o in parallel)
+    results["physics_batch_identical"] = float(
+        all(
+            a.ok and b.ok and np.array_equal(a.run.cloth, b.run.cloth)
+            for a, b in zip(serial, parallel, strict=True)
+        )
+    )
+    results["physics_batch_speedup"] = serial_s / parallel_s
+    results["physics_batch_speedup_cold"] = serial_s / (
+        parallel_s
+        + results["physics_batch_cluster_start_s"]
+        + results["physics_batch_cluster_stop_s"]
+    )
+
+
 DESCRIPTIONS = {
     "forward_s": "model, 20 x 20 cloth at all 401 samples of a 0.4 s motion (numpy fast path)",
     "forward_casadi_s": "the same through the symbolic CasADi Function, mapped",
@@ -153,6 +212,16 @@ DESCRIPTIONS = {
     "physics_over_forward": "ratio physics / model, same run",
     "physics_profile_rms_m": "physics hand column at the stop vs the target (m)",
     "model_vs_physics_motion_rms_m": "model vs physics over the motion, all joints (m)",
+    "physics_batch_serial_s": "16 MuJoCo runs (10 x 10 cloth, settle 0.5 s, swing 0.4 s, fold "
+    "0.3 s) one after another in this process (4 rounds of 4, interleaved with the parallel)",
+    "physics_batch_parallel_s": "the same 16 on a warm local Dask cluster of 2 worker processes",
+    "physics_batch_cluster_start_s": "starting that cluster (2 worker processes)",
+    "physics_batch_cluster_stop_s": "shutting it down",
+    "physics_batch_run_serial_s": "median wall time of one run, in this process",
+    "physics_batch_run_worker_s": "median wall time of one run, in a worker (2 at once)",
+    "physics_batch_identical": "1 if the parallel runs equal the serial ones bit for bit",
+    "physics_batch_speedup": "serial / parallel (warm cluster), same run; issue #10 asks >= 1.6",
+    "physics_batch_speedup_cold": "serial / (parallel + cluster start + stop), same run",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }
@@ -175,7 +244,7 @@ def main(argv=None) -> int:
     for name in args.only or BENCHES:
         BENCHES[name](results)
     for key, value in results.items():
-        unit = "" if "_over_" in key else (" m" if key.endswith("_m") else " s")
+        unit = " s" if key.endswith("_s") else (" m" if key.endswith("_m") else "")
         print(f"{key:28s} {value:10.4g}{unit}   {DESCRIPTIONS.get(key, '')}")
     write_json(out, results)
     print(f"wrote {out}")
