@@ -104,7 +104,7 @@ def _count(name: str, value, low: int) -> int:
     return int(value)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields, not jobs
 class PhysicsJob:
     """One cloth run: the arguments of an engine's ``simulate_cloth`` and what to send back.
 
@@ -188,7 +188,7 @@ class PhysicsJob:
         return self.label or f"{self.engine} {self.rows}x{self.cols}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RunOutcome:
     """What became of one job: its run, or the error that ended it.
 

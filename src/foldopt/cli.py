@@ -102,6 +102,17 @@ def _cmd_schema(args) -> None:
     print(schema_text())
 
 
+def _count(text: str) -> int:
+    """An integer >= 0 (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="foldopt",
@@ -145,16 +156,17 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.add_argument(
         "--ensemble",
-        type=int,
+        type=_count,
         default=0,
         metavar="N",
         help="also run N copies from perturbed settled states (1e-6 m RMS): fold figures as "
         "median and range in verify.json's ensemble section",
     )
-    s.add_argument(
-        "--workers", type=int, metavar="N", help="ensemble: local worker processes (0: serial)"
+    where = s.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=_count, metavar="N", help="ensemble: local worker processes (0: serial)"
     )
-    s.add_argument("--scheduler", metavar="ADDR", help="ensemble: a Dask scheduler's address")
+    where.add_argument("--scheduler", metavar="ADDR", help="ensemble: a Dask scheduler's address")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)

@@ -60,7 +60,7 @@ def spread(values: Sequence[float]) -> dict:
     }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Member:
     """One member of an ensemble.
 
@@ -97,7 +97,7 @@ class Member:
         return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Ensemble:
     """n physics runs of one trajectory from perturbed settled states.
 

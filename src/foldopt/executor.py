@@ -61,7 +61,7 @@ __all__ = [
 HAND_TOLERANCE_M = 2e-3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays
 class Execution:
     """What a trajectory did to the cloth, over the motion and the fold horizon.
 
@@ -336,14 +336,20 @@ class ModelExecutor:
                 f"(one of lam, {', '.join(MODEL_PARAMETERS)})"
             )
         self.overrides = ov
+        self._last: tuple | None = None  # (problem, its changed copy): built functions reused
 
     def problem_for(self, problem: Problem) -> Problem:
-        """The problem with this executor's cloth model."""
+        """The problem with this executor's cloth model (the same object for the same problem,
+        so repeated executions reuse the model's built functions)."""
+        if self._last is not None and self._last[0] is problem:
+            return self._last[1]
         try:
             cloth = replace(problem.cloth, **self.overrides)
         except (TypeError, ValueError) as exc:
             raise ProblemError(f"ModelExecutor: {exc}") from None
-        return replace(problem, cloth=cloth, cache={})
+        changed = replace(problem, cloth=cloth, cache={})
+        self._last = (problem, changed)
+        return changed
 
     def execute(self, problem: Problem, trajectory: Trajectory) -> Execution:
         """The changed model over the motion and the fold phase (``[fold] horizon``)."""
