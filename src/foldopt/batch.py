@@ -202,6 +202,8 @@ class RunOutcome:
             not a bug or a lost worker.
         wall_time_s: Wall time (s) of the run in its worker, including the engine's model build.
         worker: Where it ran (``"local"``, or the Dask worker's address).
+        cpu_time_s: CPU time (s) of its process during the run (``time.process_time``): on a
+            busy machine, what the run cost regardless of how long it waited for a core.
     """
 
     index: int
@@ -212,6 +214,7 @@ class RunOutcome:
     expected: bool
     wall_time_s: float
     worker: str
+    cpu_time_s: float = math.nan
 
     @property
     def ok(self) -> bool:
@@ -284,7 +287,7 @@ def run_job(job: PhysicsJob, index: int = 0, worker: str = "local") -> RunOutcom
 
     This is the function every worker runs, and the serial path (``workers=0``) too.
     """
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         run = _engine_call(job)
     except Exception as exc:  # the run's error, reported with it; the batch goes on
@@ -297,8 +300,10 @@ def run_job(job: PhysicsJob, index: int = 0, worker: str = "local") -> RunOutcom
             expected=isinstance(exc, FoldoptError),
             wall_time_s=time.perf_counter() - start,
             worker=worker,
+            cpu_time_s=time.process_time() - cpu,
         )
-    return RunOutcome(index, job, run, None, None, True, time.perf_counter() - start, worker)
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return RunOutcome(index, job, run, None, None, True, wall, worker, cpu)
 
 
 def _run_on_worker(job: PhysicsJob, index: int) -> RunOutcome:

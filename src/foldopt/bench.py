@@ -186,6 +186,15 @@ def _physics_batch(results: dict) -> None:
             for a, b in zip(serial, parallel, strict=True)
         )
     )
+    # the machine is shared (and the kernel shares CPU between sessions, not processes): also
+    # the speedup if each worker had a core, from CPU times: serial total / busiest worker's
+    per_worker: dict = {}
+    for o in parallel:
+        per_worker[o.worker] = per_worker.get(o.worker, 0.0) + o.cpu_time_s
+    results["physics_batch_serial_cpu_s"] = sum(o.cpu_time_s for o in serial)
+    results["physics_batch_speedup_cpu"] = results["physics_batch_serial_cpu_s"] / max(
+        per_worker.values()
+    )
     results["physics_batch_speedup"] = serial_s / parallel_s
     results["physics_batch_speedup_cold"] = serial_s / (
         parallel_s
@@ -222,6 +231,9 @@ DESCRIPTIONS = {
     "physics_batch_identical": "1 if the parallel runs equal the serial ones bit for bit",
     "physics_batch_speedup": "serial / parallel (warm cluster), same run; issue #10 asks >= 1.6",
     "physics_batch_speedup_cold": "serial / (parallel + cluster start + stop), same run",
+    "physics_batch_serial_cpu_s": "CPU time of the 16 serial runs",
+    "physics_batch_speedup_cpu": "serial CPU / the busiest worker's CPU: the speedup with a core "
+    "per worker (dispatch not counted), for a machine shared with other work",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }
