@@ -56,6 +56,7 @@ def check_mixed(outcomes, jobs) -> None:
                 o.unwrap()
             continue
         assert o.ok, o.describe()
+        assert o.cpu_time_s > 0 and o.wall_time_s > 0
         # in input order: each run's corners followed its own job's path (exactly, at t = 0.1)
         assert np.array_equal(o.run.cloth[100, 0, 0], j.hand_pos[-1, 0])
 
