@@ -17,7 +17,6 @@ from foldopt.executor import (
 from foldopt.identify import write_markers
 from foldopt.physics import simulate_cloth
 from foldopt.simulate import grasp_trajectory
-from foldopt.verify import physics_settings
 
 from .test_ensemble import SMALL, swing
 
@@ -51,7 +50,7 @@ def test_physics_executor_is_the_engine_run(problem):
         0.03,
         traj.t,
         hands,
-        settings=physics_settings(problem),
+        settings=problem.physics,
         horizon_s=0.05,
         sample_dt_s=dt,
     )

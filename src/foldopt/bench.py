@@ -67,7 +67,9 @@ def _forward(results: dict) -> None:
     sim = simulate(problem, traj, fold=False)
     from .fold import fold_after
 
-    results["fold_s"] = median_time(lambda: fold_after(problem.cloth, sim, 0.5, 0.03), repeat=5)
+    results["fold_s"] = median_time(
+        lambda: fold_after(problem.cloth, sim.t, sim.hands, sim.cloth[-1], 0.5, 0.03), repeat=5
+    )
 
 
 def _paper_fold_text(shift_m: float = 0.0) -> str:
@@ -87,16 +89,16 @@ def _solve(results: dict) -> None:
 
     warnings.simplefilter("ignore", FoldoptWarning)
     t0 = time.perf_counter()
-    plan = planners.solve(problem_from_string(_paper_fold_text()))
+    plan = planners.solve(problem_from_string(_paper_fold_text()), fold=False)
     results["solve_first_call_s"] = time.perf_counter() - t0
 
     def cold():
-        optimize._NLP_CACHE.clear()
-        return planners.solve(problem_from_string(_paper_fold_text()))
+        planners.clear_cache()
+        return planners.solve(problem_from_string(_paper_fold_text()), fold=False)
 
     results["solve_cold_s"] = median_time(cold, repeat=5, warmup=0)
     moved = problem_from_string(_paper_fold_text(shift_m=0.002))
-    plan = planners.solve(problem_from_string(_paper_fold_text()))
+    plan = planners.solve(problem_from_string(_paper_fold_text()), fold=False)
     results["solve_warm_s"] = median_time(
         lambda: optimize.plan_optimize(moved, warm_start=plan.solution), repeat=5, warmup=0
     )
@@ -106,10 +108,57 @@ def _solve(results: dict) -> None:
     results["solve_warm_over_cold"] = results["solve_warm_s"] / results["solve_cold_s"]
 
 
+def synthetic_trial(
+    model,
+    noise_m: float = 0.0,
+    duration_s: float = 0.4,
+    rate_hz: float = 1000.0,
+    hold_s: float = 0.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A trial made by the cloth model: hands up 0.3 m and back 0.2 m, min-jerk, then held.
+
+    Args:
+        model: The :class:`~foldopt.cloth.ClothModel` (its lambda and kappa are the truth).
+        noise_m: sd of the Gaussian noise on every coordinate, corners included (m).
+        duration_s: Duration of the motion (s).
+        rate_hz: Sample rate (Hz).
+        hold_s: Time the hands are held still after the motion (s).
+        seed: Seed of the noise.
+
+    Returns:
+        Times (s), shape (K,), and the cloth (m), shape (K, rows, cols, 3).
+    """
+    t = np.arange(round((duration_s + hold_s) * rate_hz) + 1) / rate_hz
+    u = np.clip(t / duration_s, 0.0, 1.0)
+    mj = 10 * u**3 - 15 * u**4 + 6 * u**5
+    hands = np.zeros((len(t), 2, 3))
+    hands[:, 1, 1] = (model.cols - 1) * model.link_m
+    hands[..., 0] -= 0.2 * mj[:, None]
+    hands[..., 2] += 0.3 * mj[:, None]
+    cloth = model.evaluate(t, t, hands)
+    rng = np.random.default_rng(seed)
+    return t, cloth + noise_m * rng.standard_normal(cloth.shape)
+
+
+def bench_fit_lambda(repeat: int = 5) -> float:
+    """Median wall time (s) of :func:`~foldopt.identify.fit_lambda` on a 20 x 20 trial.
+
+    :func:`synthetic_trial` with lambda = 1 s/m, 0.4 s at 1 kHz and a 0.1 s hold after the
+    motion (the default window leaves it out), every joint a marker, 0.5 mm noise on all of
+    them (hands too). The data are built in memory; reading a file is not timed.
+    """
+    from .cloth import ClothModel
+    from .identify import fit_lambda, markers_from_cloth
+
+    model = ClothModel(rows=20, cols=20, link_m=0.02, lam_s_per_m=1.0)
+    t, cloth = synthetic_trial(model, noise_m=5e-4, hold_s=0.1)
+    data = markers_from_cloth(t, cloth, source="<bench>")
+    return median_time(lambda: fit_lambda(model, data), repeat=repeat, warmup=0)
+
+
 @bench("fit_lambda")
 def _fit_lambda(results: dict) -> None:
-    from .identify import bench_fit_lambda
-
     results["fit_lambda_s"] = bench_fit_lambda()
 
 
@@ -211,7 +260,7 @@ DESCRIPTIONS = {
     "solve_first_call_s": "paper_fold planned in a fresh process: imports (toppra, matplotlib) "
     "+ NLP build + solve + retime",
     "solve_cold_s": "paper_fold planned from a new problem, NLP built anew (imports warm; the "
-    "fold phase, computed on demand, not included)",
+    "fold phase, solve(fold=False), not included)",
     "solve_warm_s": "re-solve after a 2 mm change of the target, NLP reused, warm start",
     "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
     "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",

@@ -1,7 +1,7 @@
 """The cloth: the paper's algebraic time-delay model with link-length correction (Eq. 2-6).
 
-Read as fixed in ``shared/model-notes.md``, with the departures listed in the README
-(section "The model, precisely"). Grid ``m x n`` (rows x cols), row ``i`` counts away from the
+Read as fixed in ``docs/model.md`` (the project's precise reading of the paper's model, with
+the gaps it fills). Grid ``m x n`` (rows x cols), row ``i`` counts away from the
 grasped edge, column ``j`` runs along it; arrays here are 0-based, ``c[i - 1, j - 1]``.
 
 Delays (Eq. 2-3). Column ``j`` belongs to hand 1 when ``j <= n/2``, to hand 2 otherwise; its
@@ -25,8 +25,9 @@ reaches the grasped edge, then waits there for the lateral delay:
 .. math:: \\bar r_k(\\tau; j) = r_k(0) - \\hat z\\, \\max(0, -\\tau/\\lambda - \\delta_j l),
     \\qquad \\tau < 0.
 
-For the hand columns (``delta = 0``) this is the model notes' history exactly; for the others it
-keeps ``c(0)`` equal to the initial shape, which the notes' single history per hand does not.
+For the hand columns (``delta = 0``) this is the single history per hand; for the others it
+keeps ``c(0)`` equal to the initial shape, which a single history per hand does not
+(``docs/model.md``).
 
 Link-length correction (Eq. 4-6), in the normalised form of Eq. 5-6 with a smooth guard:
 
@@ -164,6 +165,38 @@ class ClothModel:
             elapsed = np.minimum(np.clip(t, 0.0, None)[:, None, None], self.delays_s[None])
             out[..., 2] -= self.sag * 0.5 * self.gravity * elapsed**2
         return out
+
+    def raw_point(self, hand_at, t: float, i: int, j: int):
+        """Raw position c_hat_ij(t) (m) of one joint (Eq. 3), for a symbolic or numeric hand.
+
+        The same rule as :meth:`raw_positions` (delay, the history before the motion, the
+        lateral offset, the sag term), written for one joint at one instant so that the
+        optimiser can build it from symbolic hand positions; ``tests/test_cloth.py`` holds the
+        two equal.
+
+        Args:
+            hand_at: ``hand_at(tau)`` -> position (3,) (m) of the joint's owning hand at
+                ``tau >= 0``: CasADi (SX/MX/DM) or numpy.
+            t: The instant (s), a number (delays and the history are decided at build time).
+            i: Row, 0-based.
+            j: Column, 0-based.
+        """
+        lam, l = self.lam_s_per_m, self.link_m
+        delta = int(self.lateral_index[j])
+        d = lam * l * (i + delta)
+        tau = t - d
+        r0 = hand_at(0.0)
+        symbolic = isinstance(r0, (ca.SX, ca.MX, ca.DM))
+        z = ca.DM([0.0, 0.0, 1.0]) if symbolic else np.array([0.0, 0.0, 1.0])
+        offset = ca.DM(self.offsets_m[j]) if symbolic else self.offsets_m[j]
+        # before the motion: climbing the joint's own hanging column, then waiting for the
+        # lateral delay
+        p = hand_at(tau) if tau >= 0 else r0 - z * max(0.0, -tau / lam - delta * l)
+        p = p + offset
+        if self.sag:
+            elapsed = min(max(t, 0.0), d)
+            p = p - z * (self.sag * 0.5 * self.gravity * elapsed**2)
+        return p
 
     # ------------------------------------------------------------------ correction (Eq. 4-6)
     def _order(self, hand_columns_only: bool) -> list[tuple[int, int, tuple | None, tuple | None]]:

@@ -229,7 +229,7 @@ def run_ensemble(
     outcomes = run_batch(
         jobs, workers=workers, scheduler=scheduler, client=client, progress=progress
     )
-    radius = float(problem.fold["capture_radius"])
+    radius = problem.fold.capture_radius_m
     target = problem.target if target is None else target
     members = tuple(
         _member(k, int(seed) + k, o, stop_time, radius, target) for k, o in enumerate(outcomes)

@@ -28,7 +28,6 @@ stop (the trajectory's last sample), the fold phase after it.
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -37,7 +36,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from .batch import PhysicsJob, run_batch
-from .errors import DataError, FoldoptError, FoldoptWarning, PhysicsError, ProblemError
+from .errors import DataError, FoldoptError, PhysicsError, ProblemError
 from .physics.settings import PhysicsRun, PhysicsSettings
 
 if TYPE_CHECKING:
@@ -123,9 +122,7 @@ def _hands(problem: Problem, trajectory: Trajectory) -> np.ndarray:
     """Grasp points (K, 2, 3) (m) of a trajectory; limit warnings are the planner's business."""
     from .simulate import grasp_trajectory
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FoldoptWarning)
-        return grasp_trajectory(problem, trajectory)
+    return grasp_trajectory(problem, trajectory, warn_limits=False)
 
 
 def physics_job(
@@ -141,7 +138,7 @@ def physics_job(
     Args:
         problem: Cloth grid, robot, ``[fold] horizon``, ``[physics]`` section.
         trajectory: A uniformly sampled joint trajectory.
-        settings: Physics settings (default the problem's ``[physics]``).
+        settings: Physics settings (default the problem's ``[physics]``, ``problem.physics``).
         horizon_s: Time (s) after the stop (default ``[fold] horizon``).
         **job: Further :class:`~foldopt.batch.PhysicsJob` fields (perturb_m, seed, engine,
             keep_from_s, keep_every, label).
@@ -150,8 +147,6 @@ def physics_job(
         PhysicsError: The hand spacing is not the cloth's width, or the trajectory is not
             uniformly sampled.
     """
-    from .verify import physics_settings
-
     cloth = problem.cloth
     width = (cloth.cols - 1) * cloth.link_m
     if abs(problem.robot.hand_spacing_m - width) > 1e-9:
@@ -172,8 +167,8 @@ def physics_job(
         link_m=cloth.link_m,
         hand_t=t,
         hand_pos=_hands(problem, trajectory),
-        settings=physics_settings(problem) if settings is None else settings,
-        horizon_s=float(problem.fold["horizon"]) if horizon_s is None else horizon_s,
+        settings=problem.physics if settings is None else settings,
+        horizon_s=problem.fold.horizon_s if horizon_s is None else horizon_s,
         sample_dt_s=dt,
         **job,
     )
@@ -240,9 +235,7 @@ class PhysicsExecutor:
 
     def settings_for(self, problem: Problem) -> PhysicsSettings:
         """The problem's ``[physics]`` settings with this executor's overrides."""
-        from .verify import physics_settings
-
-        return replace(physics_settings(problem), **self.overrides)
+        return replace(problem.physics, **self.overrides)
 
     def _jobs(self, problem: Problem, trajectory: Trajectory, label: str) -> list[PhysicsJob]:
         settings = self.settings_for(problem)
@@ -356,9 +349,7 @@ class ModelExecutor:
         from .simulate import simulate
 
         start = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FoldoptWarning)
-            sim = simulate(self.problem_for(problem), trajectory)
+        sim = simulate(self.problem_for(problem), trajectory, warn_limits=False)
         return Execution(
             t=sim.t,
             cloth=sim.cloth,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +82,7 @@ class LimitReport:
     max_accel_ratio: float
     worst_speed_joint: str
     worst_accel_joint: str
+    limits: Limits = field(repr=False, compare=False)  # the limits checked
 
     @property
     def ok(self) -> bool:
@@ -119,6 +120,7 @@ def check_limits(traj: Trajectory, limits: Limits, at_rest: bool = True) -> Limi
         float(sa.max()),
         JOINT_NAMES[int(sv.argmax())],
         JOINT_NAMES[int(sa.argmax())],
+        limits,
     )
 
 
@@ -140,13 +142,18 @@ def read_trajectory(path: str | Path) -> Trajectory:
     """Read a trajectory CSV (see the module docstring).
 
     Raises:
-        TrajectoryError: Missing file or column, unparsable or NaN value, non-increasing t.
+        TrajectoryError: Missing or binary file, missing column, unparsable or NaN value,
+            non-increasing t.
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise TrajectoryError(f"{path}: cannot read trajectory ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise TrajectoryError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); a trajectory is a CSV"
+        ) from None
     rows = list(csv.reader(io.StringIO(text)))
     if not rows:
         raise TrajectoryError(f"{path}: empty trajectory file")

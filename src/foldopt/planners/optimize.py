@@ -11,7 +11,7 @@ speed everywhere and ``|A| <= a_max`` the acceleration. Start: ``Q_0`` at the st
 (inverse kinematics), ``V_0 = V_{K-1} = 0`` (rest at both ends).
 
 Objective, in two stages (both least squares in millimetres, the scaling that makes IPOPT
-converge, per the model notes; ``w`` is ``[solver] smoothness``, ``A~`` the accelerations
+converge (``docs/model.md``); ``w`` is ``[solver] smoothness``, ``A~`` the accelerations
 divided by their limits):
 
 1. *Lines* (teacher forcing). If the model's joint ``i - 1`` sits on its target ``p_{i-1}``,
@@ -50,9 +50,8 @@ the limits, so the loop ends; the rounds and the mismatch are reported in ``plan
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass
 
 import casadi as ca
 import numpy as np
@@ -70,16 +69,14 @@ from .common import (
     target_of,
     to_reachable,
 )
+from .nlp import NLP, build_nlp
 
 #: Limits the NLP sees are this fraction of the robot's: room for IPOPT's tolerance.
 LIMIT_MARGIN = 0.999
-#: Built NLPs by structure (a few hundred ms to build each), oldest dropped first.
-_NLP_CACHE: dict[tuple, _NLP] = {}
 #: Stage 1 keeps each raw point at least this many links ahead of its predecessor's target.
 AHEAD = 0.25
 #: Stage 2 (the profile error itself) runs when stage 1 leaves more than this RMS (mm).
 POLISH_ABOVE_MM = 0.05
-GN_LINES = False
 #: IPOPT statuses whose iterate is kept if it is feasible (dynamics and bounds hold): the plan
 #: is then measured like any other, and its status says it did not converge.
 UNCONVERGED_BUT_USABLE = (
@@ -89,194 +86,36 @@ UNCONVERGED_BUT_USABLE = (
 )
 
 
-@dataclass
-class _NLP:
-    """A built NLP for one (problem, T): solver, sizes and index layout."""
+@dataclass(frozen=True)
+class OptimizeRecord:
+    """What the optimiser adds to its plan (``plan.json``).
 
-    lines: ca.Function  # stage 1: teacher-forced line residuals, raw points ahead
-    polish: ca.Function  # stage 2: the model's profile error itself
-    profile_error: ca.Function  # (x, target) -> per-coordinate profile error (mm)
-    dynamics_error: ca.Function  # x -> double-integrator residuals (m, m/s)
-    n_dyn: int
-    n_ahead: int
-    K: int
-    J: int
-    T: float
-    joints: list  # robot joint index of each NLP joint (both hands alike: 0, 1)
-    vnom: np.ndarray  # speed scaling of the V variables, (J,)
-    anom: np.ndarray  # acceleration scaling of the A variables, (J,)
+    Attributes:
+        rounds: Every solve/retime round: limit scale, planned and retimed duration (s),
+            smallest path speed, IPOPT status and iterations, and its stages.
+        moved_target_joints: Target joints (1-based) moved into the robot's reach.
+        hands: ``"alike"`` or ``"separate"``.
+        knots: Knots of the joint trajectory.
+        duration_free: Whether the optimiser chose T.
+        nlp_objective: The NLP's profile error at the optimum (mm^2).
+        wall_time_s: Wall time of the whole plan (s).
+    """
 
-    def unpack(self, x: np.ndarray):
-        """Solution vector -> Q (K, J), V (K, J), A (K - 1, J) in joint units."""
-        K, J = self.K, self.J
-        x = np.asarray(x).ravel()
-        Q = x[: J * K].reshape(K, J)
-        V = x[J * K : 2 * J * K].reshape(K, J) * self.vnom
-        A = x[2 * J * K :].reshape(K - 1, J) * self.anom
-        return Q, V, A
+    rounds: list[dict]
+    moved_target_joints: list[int]
+    hands: str
+    knots: int
+    duration_free: bool
+    nlp_objective: float
+    wall_time_s: float
 
-    def pack(self, Q, V, A) -> np.ndarray:
-        """Q, V, A in joint units -> solution vector."""
-        return np.r_[Q.ravel(), (V / self.vnom).ravel(), (A / self.anom).ravel()]
+    def as_dict(self) -> dict:
+        """JSON-ready values."""
+        return asdict(self)
 
 
-def _hand_joints(problem: Problem) -> tuple[int, list[int]]:
-    separate = problem.solver["hands"] == "separate"
-    return (4, [0, 1, 2, 3]) if separate else (2, [0, 1])
-
-
-def _build(problem: Problem, T: float) -> _NLP:
-    """Build (or fetch from the problem's cache) the NLP for duration ``T``."""
-    sv = problem.solver
-    K = int(sv["knots"])
-    J, joints = _hand_joints(problem)
-    robot, cloth0 = problem.robot, problem.cloth
-    lim = robot.limits
-    # everything the built NLP depends on; the target and the bounds are run-time inputs, so
-    # a re-solve after a change of target (or of limits' values) reuses it
-    key = (
-        robot.source,
-        robot.hand_spacing_m,
-        tuple(lim.velocity),
-        tuple(lim.acceleration),
-        cloth0.rows,
-        cloth0.link_m,
-        cloth0.lam_s_per_m,
-        cloth0.sag,
-        round(T, 12),
-        K,
-        J,
-        sv["smoothness"],
-        sv["eps"],
-        sv["tol"],
-        sv["max_iter"],
-        sv["verbose"],
-    )
-    if key in _NLP_CACHE:
-        return _NLP_CACHE[key]
-    cloth = replace(problem.cloth, eps_m=float(sv["eps"]))
-    N, lam, link = cloth.rows, cloth.lam_s_per_m, cloth.link_m
-    h = T / (K - 1)
-    # variables scaled by the nominal limits: speeds and accelerations of order 1
-    vnom = ca.DM(problem.robot.limits.velocity[joints])
-    anom = ca.DM(problem.robot.limits.acceleration[joints])
-    Q = ca.SX.sym("Q", J, K)
-    Vs = ca.SX.sym("V", J, K)
-    As = ca.SX.sym("A", J, K - 1)
-    V = Vs * ca.repmat(vnom, 1, K)
-    A = As * ca.repmat(anom, 1, K - 1)
-    target = ca.SX.sym("target", 2, N)
-    fk = problem.robot.fk_function
-    column = cloth.column_correction_function()
-
-    def joints_at(t: float):
-        if t <= 0:
-            return Q[:, 0]
-        k = min(int(t / h), K - 2)
-        tau = t - k * h
-        return Q[:, k] + V[:, k] * tau + 0.5 * A[:, k] * tau**2
-
-    def grasp(q):
-        full = ca.vertcat(q, q) if J == 2 else q
-        return fk(full)
-
-    hands = (0,) if J == 2 else (0, 1)
-    r0 = grasp(Q[:, 0])
-    raw = {k: [] for k in hands}
-    for i in range(N):
-        d = lam * link * i
-        t = T - d
-        r = grasp(joints_at(max(t, 0.0)))
-        for k in hands:
-            p = r[:, k]
-            if t < 0:  # history: the joint still climbs its hanging column (Eq. 3, notes)
-                p = r0[:, k] - ca.DM([0, 0, (-t) / lam])
-            if cloth.sag:
-                p = p - ca.DM([0, 0, cloth.sag * 0.5 * cloth.gravity * min(T, d) ** 2])
-            raw[k].append(p)
-    smooth = math.sqrt(sv["smoothness"]) * ca.vec(As[:, 1:] - As[:, :-1])
-    profile_res, line_res, ahead = [], [], []
-    for k in hands:
-        R = ca.horzcat(*raw[k])
-        c = column(R)
-        profile_res.append(1e3 * ca.vec(ca.vertcat(c[0, :], c[2, :]) - target))  # mm
-        # teacher-forced residuals: raw point i on the target's link line i (module docstring)
-        line_res.append(1e3 * (R[[0, 2], 0] - target[:, 0]))
-        for i in range(1, N):
-            u = target[:, i] - target[:, i - 1]
-            u = u / ca.sqrt(ca.sumsqr(u) + 1e-18)  # guarded: targets moved into reach may meet
-            w = R[[0, 2], i] - target[:, i - 1]
-            line_res.append(1e3 * (w[0] * u[1] - w[1] * u[0]))
-            ahead.append(ca.dot(w, u) / link)
-    dynamics = ca.vertcat(
-        ca.vec(Q[:, 1:] - Q[:, :-1] - h * V[:, :-1] - 0.5 * h * h * A),
-        ca.vec(V[:, 1:] - V[:, :-1] - h * A),
-    )
-    x = ca.vertcat(ca.vec(Q), ca.vec(Vs), ca.vec(As))  # knot-major, as unpack reads it
-    p = ca.vec(target)
-    opts = {
-        "ipopt.print_level": 5 if sv["verbose"] else 0,
-        "print_time": bool(sv["verbose"]),
-        "ipopt.sb": "yes",
-        "ipopt.max_iter": int(sv["max_iter"]),
-        "ipopt.tol": float(sv["tol"]),
-        "ipopt.acceptable_tol": 1e-6,
-    }
-
-    def least_squares(name: str, res: ca.SX, g: ca.SX, gauss_newton: bool) -> ca.Function:
-        # Gauss-Newton Hessian 2 J^T J of the least-squares objective plus the exact curvature
-        # of the constraints (the dynamics are linear; `ahead` is not), and a Levenberg term
-        # 1e-6 I since J^T J alone is singular (tens of residuals, hundreds of knot values).
-        # The objective's exact Hessian is indefinite where the link correction bends sharply,
-        # and IPOPT then crawls.
-        lam_f = ca.SX.sym("lam_f")
-        lam_g = ca.SX.sym("lam_g", g.shape[0])
-        Jr = ca.jacobian(res, x)
-        curvature = ca.hessian(ca.dot(lam_g, g), x)[0]
-        gn = lam_f * 2 * (ca.mtimes(Jr.T, Jr) + 1e-6 * ca.SX.eye(x.shape[0]))
-        hess = ca.triu(gn + curvature)
-        o = dict(opts)
-        if not gauss_newton:
-            return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
-        o["hess_lag"] = ca.Function(
-            f"{name}_hess_l",
-            [x, p, lam_f, lam_g],
-            [hess],
-            ["x", "p", "lam_f", "lam_g"],
-            ["triu_hess_gamma_x_x"],
-        )
-        return ca.nlpsol(name, "ipopt", {"x": x, "p": p, "f": ca.sumsqr(res), "g": g}, o)
-
-    lines = least_squares(
-        "foldopt_lines", ca.vertcat(*line_res, smooth), ca.vertcat(dynamics, *ahead), GN_LINES
-    )
-    polish = least_squares(
-        "foldopt_profile", ca.vertcat(*profile_res, smooth), ca.vertcat(dynamics, *ahead), True
-    )
-    profile_error = ca.Function("profile_error", [x, p], [ca.vertcat(*profile_res)])
-    dynamics_error = ca.Function("dynamics_error", [x], [dynamics])
-    nlp = _NLP(
-        lines=lines,
-        polish=polish,
-        profile_error=profile_error,
-        dynamics_error=dynamics_error,
-        n_dyn=dynamics.shape[0],
-        n_ahead=len(ahead),
-        K=K,
-        J=J,
-        T=T,
-        joints=joints,
-        vnom=np.asarray(vnom).ravel(),
-        anom=np.asarray(anom).ravel(),
-    )
-    if len(_NLP_CACHE) >= 32:
-        _NLP_CACHE.pop(next(iter(_NLP_CACHE)))
-    _NLP_CACHE[key] = nlp
-    return nlp
-
-
-def _initial_guess(problem: Problem, nlp: _NLP, profile: np.ndarray, q0: np.ndarray):
-    """The paper method's trajectory at the knots (the notes: never start from a constant)."""
+def _initial_guess(problem: Problem, nlp: NLP, profile: np.ndarray, q0: np.ndarray):
+    """The paper method's trajectory at the knots (never from a constant: ``docs/model.md``)."""
     t = np.linspace(0.0, nlp.T, nlp.K)
     path = paper_grasp_path(problem, profile, nlp.T, t)
     path[0] = problem.robot.grasp_points(q0)[0][[0, 2]]
@@ -299,15 +138,19 @@ class _Solved:
 
 
 def _solve_nlp(
-    problem: Problem, nlp: _NLP, target: np.ndarray, q0: np.ndarray, x0: np.ndarray, scale: float
+    problem: Problem, nlp: NLP, target: np.ndarray, q0: np.ndarray, x0: np.ndarray, scale: float
 ) -> _Solved:
     lim = problem.robot.limits
     js = nlp.joints
     K = nlp.K
     vmax = lim.velocity[js] * scale * LIMIT_MARGIN
     amax = lim.acceleration[js] * scale * LIMIT_MARGIN
-    lbQ = np.tile(lim.lower[js], (K, 1))
-    ubQ = np.tile(lim.upper[js], (K, 1))
+    # positions bounded at the knots, inside the range by the most a quadratic segment can
+    # bulge past its two end values, |A| h^2 / 8, so the whole trajectory keeps the range
+    h = nlp.T / (K - 1)
+    margin = amax * h * h / 8.0
+    lbQ = np.tile(lim.lower[js] + margin, (K, 1))
+    ubQ = np.tile(lim.upper[js] - margin, (K, 1))
     lbQ[0] = ubQ[0] = q0[js]
     lbV, ubV = np.tile(-vmax, (K, 1)), np.tile(vmax, (K, 1))
     lbV[0] = ubV[0] = lbV[-1] = ubV[-1] = 0.0
@@ -369,7 +212,7 @@ def _joint_rms(err_mm: np.ndarray) -> float:
     return float(np.sqrt(2.0 * np.mean(err_mm**2)))
 
 
-def _full_joints(nlp: _NLP, q: np.ndarray) -> np.ndarray:
+def _full_joints(nlp: NLP, q: np.ndarray) -> np.ndarray:
     """NLP joints (K, J) -> robot joints (K, 4) (both hands alike: copied)."""
     return np.hstack([q, q]) if nlp.J == 2 else q
 
@@ -379,7 +222,7 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
 
     Each T (on the sample grid) is scored by the model's profile error (sum of squares, mm^2)
     of its NLP optimum. Of the durations that reach the target as well as the best grid point
-    (within 1e-3 mm^2, or 1 % of it), the shortest wins: the model notes measure a faster
+    (within 1e-3 mm^2, or 1 % of it), the shortest wins: ``docs/model.md`` records a faster
     motion closer to physics (gravity matters less). The bisection between the shortest good
     grid point and its shorter neighbour assumes the score falls with T there, as it does when
     a longer motion lets the delays reach more of the cloth (Eq. 7); it is a search, not a
@@ -417,6 +260,50 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
     return round(good * rate) / rate
 
 
+def _reconcile(problem: Problem, T: float, solve_at):
+    """Solve at ``T``, retime with toppra, and re-solve with tighter limits until toppra keeps
+    the plan's clock (module docstring). Returns the solution, the retimed samples, the rounds
+    (JSON-ready) and the retiming's wall time (s).
+
+    Raises:
+        SolverError: Not reconciled in ``[solver] retime_rounds`` rounds.
+    """
+    lim = problem.robot.limits
+    rate = problem.motion.sample_rate_hz
+    scale, rounds, retime_time = 1.0, [], 0.0
+    for _round in range(problem.solver.retime_rounds):
+        sol = solve_at(T, scale)
+        nlp = build_nlp(problem, T)
+        Q, V, A = nlp.unpack(sol.x)
+        knots = np.linspace(0.0, T, nlp.K)
+        path = PiecewiseQuadraticPath(
+            knots, _full_joints(nlp, Q), _full_joints(nlp, V), _full_joints(nlp, A)
+        )
+        rt = retime(path, lim.velocity, lim.acceleration, rate)
+        retime_time += rt.time_s
+        rounds.append(
+            {
+                "limit_scale": scale,
+                "planned_s": T,
+                "retimed_s": rt.duration_s,
+                "min_path_speed": rt.min_path_speed,
+                "ipopt_status": sol.status,
+                "iterations": sol.iterations,
+                "stages": [
+                    {"objective": n, "status": st, "iterations": it, "model_rms_mm": e}
+                    for n, st, it, e in sol.stages
+                ],
+            }
+        )
+        if rt.duration_s - T <= 0.1 / rate:
+            return sol, rt, rounds, retime_time
+        scale *= T / rt.duration_s
+    raise SolverError(
+        f"{problem.source}: retiming did not reconcile with the plan in "
+        f"{len(rounds)} rounds (retimed {rt.duration_s:.4f} s vs {T:.4f} s)"
+    )
+
+
 def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Plan:
     """Plan with the optimiser (module docstring).
 
@@ -440,7 +327,7 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
 
     def solve_at(T: float, scale: float = 1.0) -> _Solved:
         nonlocal solve_time, iterations
-        nlp = _build(problem, T)
+        nlp = build_nlp(problem, T)
         if warm_start is not None and len(warm_start) == 3 * nlp.J * nlp.K - nlp.J:
             x0 = warm_start
         else:
@@ -469,55 +356,18 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
             round(problem.motion.duration_s * problem.motion.sample_rate_hz)
             / problem.motion.sample_rate_hz
         )
-    lim = problem.robot.limits
-    rate = problem.motion.sample_rate_hz
-    scale = 1.0
-    rounds = []
-    retime_time = 0.0
-    for _round in range(int(problem.solver["retime_rounds"])):
-        sol = solve_at(T, scale)
-        nlp = _build(problem, T)
-        Q, V, A = nlp.unpack(sol.x)
-        knots = np.linspace(0.0, T, nlp.K)
-        path = PiecewiseQuadraticPath(
-            knots, _full_joints(nlp, Q), _full_joints(nlp, V), _full_joints(nlp, A)
-        )
-        rt = retime(path, lim.velocity, lim.acceleration, rate)
-        retime_time += rt.time_s
-        mismatch = rt.duration_s - T
-        rounds.append(
-            {
-                "limit_scale": scale,
-                "planned_s": T,
-                "retimed_s": rt.duration_s,
-                "min_path_speed": rt.min_path_speed,
-                "ipopt_status": sol.status,
-                "iterations": sol.iterations,
-                "stages": [
-                    {"objective": n, "status": st, "iterations": it, "model_rms_mm": e}
-                    for n, st, it, e in sol.stages
-                ],
-            }
-        )
-        if mismatch <= 0.1 / rate:
-            break
-        scale *= T / rt.duration_s
-    else:
-        raise SolverError(
-            f"{problem.source}: retiming did not reconcile with the plan in "
-            f"{len(rounds)} rounds (retimed {rt.duration_s:.4f} s vs {T:.4f} s)"
-        )
+    sol, rt, rounds, retime_time = _reconcile(problem, T, solve_at)
     traj = Trajectory(rt.t, rt.q)
     total = time.perf_counter() - t_start
-    info = {
-        "rounds": rounds,
-        "moved_target_joints": [i + 1 for i in moved],
-        "hands": problem.solver["hands"],
-        "knots": int(problem.solver["knots"]),
-        "duration_free": problem.motion.free,
-        "nlp_objective": sol.f,
-        "wall_time_s": total,
-    }
+    record = OptimizeRecord(
+        rounds=rounds,
+        moved_target_joints=[i + 1 for i in moved],
+        hands=problem.solver.hands,
+        knots=problem.solver.knots,
+        duration_free=problem.motion.free,
+        nlp_objective=sol.f,
+        wall_time_s=total,
+    )
     return finish_plan(
         problem,
         "optimize",
@@ -527,6 +377,6 @@ def plan_optimize(problem: Problem, warm_start: np.ndarray | None = None) -> Pla
         solve_time,
         retime_time,
         iterations,
-        info=info,
+        record,
         solution=sol.x,
     )
