@@ -194,7 +194,9 @@ class PhysicsExecutor:
             :class:`~foldopt.physics.PhysicsSettings` field name (e.g. ``{"air": False}``).
         engine: A name in :data:`foldopt.batch.ENGINES` or a ``"module:function"``.
         workers, scheduler, client: Where ``execute_many`` runs (:func:`foldopt.batch.run_batch`;
-            ``execute`` of a single run, without an ensemble, always runs in this process).
+            ``execute`` of a single run, without an ensemble, always runs in this process). A
+            loop that calls it again and again should pass ``client=`` (from
+            :func:`foldopt.batch.local_cluster`): a new local cluster costs seconds per call.
         ensemble: Runs per trajectory (>= 1); with more than 1, member k is perturbed after the
             settle by ``perturb_m`` with seed ``seed + k``, and the execution is member 0 with
             every member in ``members``.
