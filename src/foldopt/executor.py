@@ -193,8 +193,8 @@ class PhysicsExecutor:
         settings: Overrides of the problem's ``[physics]`` settings, by
             :class:`~foldopt.physics.PhysicsSettings` field name (e.g. ``{"air": False}``).
         engine: A name in :data:`foldopt.batch.ENGINES` or a ``"module:function"``.
-        workers, scheduler, client: Where ``execute_many`` runs (:func:`foldopt.batch.run_batch`;
-            ``execute`` of a single run, without an ensemble, always runs in this process). A
+        workers, scheduler, client: Where the runs go (:func:`foldopt.batch.run_batch`); with
+            none given, a single run goes in this process, more on a new local cluster. A
             loop that calls it again and again should pass ``client=`` (from
             :func:`foldopt.batch.local_cluster`): a new local cluster costs seconds per call.
         ensemble: Runs per trajectory (>= 1); with more than 1, member k is perturbed after the
