@@ -221,3 +221,40 @@ def test_binary_input_file_is_a_one_line_error(tmp_path, command):
     assert len(lines) == 1 and lines[0].startswith("foldopt: error: "), res.stderr
     assert str(data) in lines[0] and "not a text file" in lines[0]
     assert not out.exists()
+
+
+def test_refine_on_the_physics_writes_the_best_plan(tmp_path):
+    out = tmp_path / "plan"
+    small = tmp_path / "small.toml"
+    small.write_text(SMALL)
+    assert main(["solve", str(small), "-o", str(out)]) == 0
+    res = run("refine", str(out), "--iterations", "2", "-q")
+    assert res.returncode == 0, res.stderr
+    history = json.loads((out / "refine.json").read_text())
+    entries = history["iterations"]
+    assert len(entries) == 2
+    for key in (
+        "physics_profile_rms_m",
+        "physics_profile_max_m",
+        "model_profile_rms_m",
+        "max_speed_ratio",
+        "max_accel_ratio",
+        "update_norm_m",
+        "fold_closest_m",
+        "fold_grasp_time_s",
+        "wall_time_s",
+    ):
+        assert all(key in e for e in entries), key
+    best = history["best_iteration"]
+    assert entries[best]["physics_profile_rms_m"] == min(
+        e["physics_profile_rms_m"] for e in entries if e["eligible"]
+    )
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["limits_ok"] and plan["refine"]["iteration"] == best
+    assert {"refine.png", "trajectory.csv", "refine"} <= {p.name for p in out.iterdir()}
+
+
+def test_refine_of_a_missing_folder_is_one_line(tmp_path):
+    res = run("refine", str(tmp_path / "nowhere"), "-q")
+    assert res.returncode == 1
+    assert res.stderr.strip() == f"foldopt: error: {tmp_path / 'nowhere'}: no such plan folder"

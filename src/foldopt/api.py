@@ -211,7 +211,10 @@ def folder_plan(problem, plan_dir: Path) -> Plan:
         if q.shape == traj.q.shape and float(abs(q - traj.q).max()) < 1e-9:
             return again
     target = problem.target
-    return finish_plan(problem, method, status, traj, target, 0.0, 0.0, 0, _NoRecord())
+    record = _NoRecord()
+    return finish_plan(
+        problem, method, status, traj, target, 0.0, 0.0, 0, record, warn_target=False
+    )
 
 
 def refine_to_folder(

@@ -440,7 +440,10 @@ def propose(
         aim = correct_links((1 - gain) * base.aim + gain * full, link)
         proximity = None
     plan = plan_optimize(
-        _aimed_problem(model, aim, start_xz), warm_start=base.plan.solution, proximity=proximity
+        _aimed_problem(model, aim, start_xz),
+        warm_start=base.plan.solution,
+        proximity=proximity,
+        warn_target=False,
     )
     return aim, plan
 

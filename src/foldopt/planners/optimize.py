@@ -336,7 +336,10 @@ def _reconcile(problem: Problem, T: float, solve_at):
 
 
 def plan_optimize(
-    problem: Problem, warm_start: np.ndarray | None = None, proximity: float | None = None
+    problem: Problem,
+    warm_start: np.ndarray | None = None,
+    proximity: float | None = None,
+    warn_target: bool = True,
 ) -> Plan:
     """Plan with the optimiser (module docstring).
 
@@ -347,6 +350,8 @@ def plan_optimize(
         proximity: With ``warm_start``, solve only the profile stage from it, penalised by
             ``proximity |x - warm_start|^2`` (mm^2 per unit of the scaled variables): a step
             that stays near a known solution (:mod:`foldopt.refine`).
+        warn_target: Warn when the plan reaches the target only in part (refine's aims are
+            often reachable only in part, by design).
 
     Raises:
         SolverError: IPOPT fails, or toppra cannot retime the result.
@@ -418,4 +423,5 @@ def plan_optimize(
         iterations,
         record,
         solution=sol.x,
+        warn_target=warn_target,
     )
