@@ -1,125 +1,18 @@
-r"""Refinement: learn from the executed cloth until its physical shape at the stop is the target.
-
-A plan exact in the model misses its target on a physical cloth by centimetres (README,
-"Physics"); the paper traced its grasp failures to what the cloth really did and named feedback
-from the executed cloth as the answer. For a motion that is repeated, the field's standard
-answer is iterative learning control: execute, measure, correct, execute again. ``refine`` is
-that loop, with the optimiser keeping every limit.
-
-**Update law** (modifier adaptation on the optimiser's aim). The optimiser is asked for an
-*aim* profile ``a_k`` (N, 2), not the target ``p``: it plans a trajectory whose model profile at
-the stop is ``a_k`` (within the limits). Executing it gives the measured side-view profile
-``y_k`` (the mean of the two hand columns, x-z, at the stop). The aim is corrected by the
-measured error,
-
-.. math:: a_{k+1} = \Pi\bigl(a_b - g_k\, (y_b - p)\bigr),
-
-from the best execution so far, ``b``, where ``\Pi`` is the paper's link-length correction of a
-side-view chain (Eq. 4-6, from the grasp outwards: the aim stays a cloth the model can take) and
-the gain ``g_k`` starts at ``gain`` (default 1: the physical profile shifts about as the aim
-does, so a full step cancels a bias that varies slowly with the aim). When an execution is
-worse than the best, the gain halves and the next step starts again from the best. The start
-grasp point stays where it was, so the cloth hangs the same before every execution.
-
-**Safeguards.** The result is the best execution's plan, never a worse one, and never a plan
-beyond a limit: every candidate comes from the optimiser and is checked on its 1 kHz samples; a
-given plan beyond the limits (the paper method's) is executed and measured but never returned.
-The loop stops at the tolerance, after ``iterations`` executions, or when the gain has halved
-below ``min_gain`` without improvement.
-
-**Laws.** ``shift`` (above, the planning model as the problem gives it); ``ilc`` (a step of the
-model's own profile by the measured error, solved near the base trajectory: the optimiser's
-profile stage with ``rho |x - x_b|^2`` added, a norm-optimal ILC step through the model's
-sensitivity); ``identify`` (the ``ilc`` step on a planning model whose lambda and kappa are
-re-fitted to the best execution by ``fit-lambda``, so that the step corrects only what the
-re-fitted model does not explain). Their measured behaviour is in the README ("Refinement").
-
-**Executors.** Anything with ``execute(problem, trajectory)`` returning the executed cloth
-(``t``, ``cloth``, ``hands``, ``stop_index``): the physics, a recorded trial, or the model with
-other parameters standing in for reality (:mod:`foldopt.executor`).
-"""
+"""The loop of :mod:`foldopt.refine`: executions, the best one, the stop rules."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Protocol
 
 import numpy as np
 
-from .errors import SolverError
-from .fold import FoldResult, grasp_timing
-from .plan import Plan, ProfileError, compare_profile
-from .problem import Problem
-from .trajectory import Trajectory
-
-
-class ExecutedCloth(Protocol):
-    """What an execution returns: the cloth over the motion (and after it, if recorded)."""
-
-    t: np.ndarray  # (K,) s
-    cloth: np.ndarray  # (K, rows, cols, 3) m
-    hands: np.ndarray  # (K, 2, 3) m
-    stop_index: int
-
-
-class Executor(Protocol):
-    """Runs a trajectory on a cloth: the physics, a recorded trial, or a stand-in."""
-
-    def execute(self, problem: Problem, trajectory: Trajectory) -> ExecutedCloth: ...
-
-
-@dataclass(frozen=True)
-class Measured:
-    """An execution measured at the stop against the target.
-
-    Attributes:
-        hand1: Hand 1's column, side view, against the target.
-        hand2: Hand 2's column likewise.
-        profile: The measured profile the update uses, (N, 2) (m): the mean of the two.
-        fold: The grasp timing read off the execution after the stop (None without samples
-            after the stop).
-    """
-
-    hand1: ProfileError
-    hand2: ProfileError
-    profile: np.ndarray
-    fold: FoldResult | None
-
-
-def measure(problem: Problem, executed: ExecutedCloth, target: np.ndarray) -> Measured:
-    """Both hand columns of ``executed`` at its stop against ``target`` (N, 2), and the fold."""
-    k = int(executed.stop_index)
-    at_stop = np.asarray(executed.cloth[k], float)
-    hand1 = compare_profile(at_stop, target, 0)
-    hand2 = compare_profile(at_stop, target, -1)
-    fold = None
-    if len(executed.t) > k + 1:
-        fold = grasp_timing(
-            np.asarray(executed.t[k:]),
-            np.asarray(executed.cloth[k:]),
-            np.asarray(executed.hands[k:]),
-            problem.fold.capture_radius_m,
-        )
-    return Measured(hand1, hand2, 0.5 * (hand1.achieved + hand2.achieved), fold)
-
-
-def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:
-    """A side-view chain (N, 2) corrected to link length ``l`` from its first point (Eq. 4-6).
-
-    Each point is moved onto the circle of radius ``l`` about its corrected predecessor, in the
-    direction it lies in; a point on its predecessor keeps the direction of the link before.
-    """
-    pts = np.asarray(points, float)
-    out = pts.copy()
-    direction = np.array([0.0, -1.0])  # a first link with no direction hangs down
-    for i in range(1, len(pts)):
-        v = pts[i] - out[i - 1]
-        n = float(np.hypot(*v))
-        if n > 1e-12:
-            direction = v / n
-        out[i] = out[i - 1] + link_m * direction
-    return out
+from ..errors import SolverError
+from ..executor import Execution, Executor
+from ..plan import Plan, ProfileError, compare_profile
+from ..problem import Problem
+from ..trajectory import Trajectory
+from .law import LAWS, Measured, identify_model, measure, planning_model, propose
 
 
 @dataclass(frozen=True)
@@ -240,212 +133,9 @@ class Refinement:
         }
 
 
-LAWS = ("ilc", "identify", "shift")
-
-
 def trajectory_file(index: int) -> str:
     """Where a plan folder keeps the trajectory of execution ``index``."""
     return f"refine/trajectory_{index:03d}.csv"
-
-
-@dataclass(frozen=True)
-class RefineRecord:
-    """What refine adds to a plan's ``plan.json``.
-
-    Attributes:
-        iteration: The execution this plan is (or, not yet executed, will be).
-        executed: Whether it was executed (the markers workflow writes the next plan to run).
-        law: The update law.
-        aim: The profile the optimiser aimed at (N, 2) (m).
-        physics_profile_rms_m: Its executed profile error at the stop (m), if executed.
-    """
-
-    iteration: int
-    executed: bool
-    law: str
-    aim: np.ndarray
-    physics_profile_rms_m: float | None
-
-    def as_dict(self) -> dict:
-        """JSON-ready values, under ``refine`` in ``plan.json``."""
-        return {
-            "refine": {
-                "iteration": self.iteration,
-                "executed": self.executed,
-                "law": self.law,
-                "aim": self.aim,
-                "physics_profile_rms_m": self.physics_profile_rms_m,
-            }
-        }
-
-
-def as_refined(problem: Problem, plan: Plan, record_: RefineRecord) -> Plan:
-    """``plan`` measured against the problem's true target, with refine's record (what
-    ``plan.json`` says of a refined plan: its model profile is off the target on purpose)."""
-    from .plan import finish_plan
-
-    return finish_plan(
-        problem,
-        plan.method,
-        plan.status,
-        plan.trajectory,
-        problem.target,
-        plan.solve_time_s,
-        plan.retime_time_s,
-        plan.iterations,
-        record_,
-        solution=plan.solution,
-        warn_target=False,
-    )
-
-
-def _profile(achieved, target: np.ndarray) -> ProfileError:
-    achieved = np.asarray(achieved, float)
-    d = np.linalg.norm(achieved - target, axis=1)
-    return ProfileError(achieved, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
-
-
-def restore_loop(problem: Problem, plan: Plan, summary: dict, folder) -> Loop:
-    """The :class:`Loop` a plan folder's ``refine.json`` describes (the markers workflow).
-
-    Raises:
-        DataError: ``refine.json`` or a trajectory it names is malformed.
-    """
-    from pathlib import Path
-
-    from .errors import DataError
-    from .plan import finish_plan
-    from .trajectory import read_trajectory
-
-    folder = Path(folder)
-    where = folder / "refine.json"
-    try:
-        loop = start_loop(problem, plan, summary["law"], summary["gain"], summary["min_gain"])
-        loop.start_xz = np.asarray(summary["start_xz"], float)
-        loop.duration_s, loop.lam, loop.sag = (
-            float(summary["duration_s"]),
-            float(summary["lam"]),
-            float(summary["sag"]),
-        )
-        target = np.asarray(summary["target"], float)
-        if target.shape != problem.target.shape or np.abs(target - problem.target).max() > 1e-9:
-            raise DataError(f"{where}: its target is not the problem's")
-        for e in summary["iterations"]:
-            traj = read_trajectory(folder / e["trajectory_file"])
-            model = planning_model(problem, loop.duration_s, e["plan_lam"], e["sag"])
-            aim = np.asarray(e["aim"], float)
-            sol = None if e["solution"] is None else np.asarray(e["solution"], float)
-            rec = RefineRecord(e["iteration"], True, loop.law, aim, e["physics_profile_rms_m"])
-            made = finish_plan(
-                _aimed_problem(model, aim, loop.start_xz),
-                "optimize" if e["iteration"] else plan.method,
-                e["status"],
-                traj,
-                aim,
-                0.0,
-                0.0,
-                0,
-                rec,
-                solution=sol,
-                warn_target=False,
-            )
-            h1, h2 = _profile(e["measured_hand1"], target), _profile(e["measured_hand2"], target)
-            loop.history.append(
-                Iteration(
-                    index=int(e["iteration"]),
-                    plan=made,
-                    aim=aim,
-                    measured=Measured(h1, h2, 0.5 * (h1.achieved + h2.achieved), None),
-                    model_error=compare_profile(made.simulation.cloth[-1], target, 0),
-                    gain=float(e["gain"]),
-                    update_norm_m=float(e["update_norm_m"]),
-                    lam=float(e["lam"]),
-                    sag=float(e["sag"]),
-                    wall_time_s=float(e["wall_time_s"]),
-                )
-            )
-        loop.next_gain = float(summary["next_gain"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise DataError(f"{where}: malformed ({type(exc).__name__}: {exc})") from None
-    return loop
-
-
-#: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
-ILC_PROXIMITY = 100.0
-
-
-def _aimed_problem(problem: Problem, aim: np.ndarray, start_xz: np.ndarray) -> Problem:
-    """``problem`` with the optimiser aimed at ``aim`` from a fixed start grasp point."""
-    return replace(problem, target=aim, start_grasp=(float(start_xz[0]), float(start_xz[1])))
-
-
-def planning_model(problem: Problem, duration_s: float, lam: float, sag: float) -> Problem:
-    """The model refine plans with: ``problem`` at a fixed T (refine keeps it), lambda, kappa."""
-    motion = replace(problem.motion, duration_s=float(duration_s), min_s=None, max_s=None)
-    fitted = replace(problem, motion=motion).with_lam(lam)
-    return replace(fitted, cloth=replace(fitted.cloth, sag=float(sag)))
-
-
-def _model_profile(problem: Problem, trajectory: Trajectory) -> np.ndarray:
-    """The model's side-view profile at the stop, mean of the two hand columns, (N, 2) (m)."""
-    from .simulate import simulate
-
-    stop = simulate(problem, trajectory, fold=False, warn_limits=False).cloth[-1]
-    return 0.5 * (stop[:, 0][:, [0, 2]] + stop[:, -1][:, [0, 2]])
-
-
-def identify_model(model: Problem, executed: ExecutedCloth) -> Problem:
-    """``model`` with lambda and kappa fitted to an execution's motion (``fit-lambda``).
-
-    An execution that cannot identify them (:class:`~foldopt.errors.DataError`) leaves the
-    model as it is.
-    """
-    from .errors import DataError
-    from .identify import fit_lambda, markers_from_cloth
-
-    k = int(executed.stop_index)
-    data = markers_from_cloth(executed.t[: k + 1], executed.cloth[: k + 1], source="execution")
-    try:
-        fit = fit_lambda(model, data, fit_sag=True)
-    except DataError:
-        return model
-    sag = model.cloth.sag if fit.sag is None else fit.sag
-    return planning_model(model, model.motion.duration_s, fit.lam, sag)
-
-
-def propose(
-    model: Problem,
-    target: np.ndarray,
-    base: Iteration,
-    gain: float,
-    law: str,
-    start_xz: np.ndarray,
-) -> tuple[np.ndarray, Plan]:
-    """The next aim and plan from the ``base`` execution (module docstring).
-
-    Raises:
-        SolverError: The optimiser failed on the aim.
-    """
-    from .planners import plan_optimize
-
-    predicted = _model_profile(model, base.plan.trajectory)
-    error = base.measured.profile - target
-    link = model.cloth.link_m
-    if law in ("ilc", "identify") and base.plan.solution is not None:
-        aim = predicted - gain * error
-        proximity = ILC_PROXIMITY
-    else:
-        # what the planning model does not explain of the base execution, taken off the target
-        full = correct_links(target - (base.measured.profile - predicted), link)
-        aim = correct_links((1 - gain) * base.aim + gain * full, link)
-        proximity = None
-    plan = plan_optimize(
-        _aimed_problem(model, aim, start_xz),
-        warm_start=base.plan.solution,
-        proximity=proximity,
-        warn_target=False,
-    )
-    return aim, plan
 
 
 def record(
@@ -453,7 +143,7 @@ def record(
     index: int,
     plan: Plan,
     aim: np.ndarray,
-    executed: ExecutedCloth,
+    executed: Execution,
     gain: float,
     base_aim: np.ndarray,
     model: Problem,
@@ -520,7 +210,7 @@ class Loop:
         lam, sag = (self.lam, self.sag) if best is None else (best.lam, best.sag)
         return planning_model(self.problem, self.duration_s, lam, sag)
 
-    def add(self, plan: Plan, aim: np.ndarray, gain: float, executed: ExecutedCloth) -> Iteration:
+    def add(self, plan: Plan, aim: np.ndarray, gain: float, executed: Execution) -> Iteration:
         """Record an execution of ``plan`` (made for ``aim`` with ``gain``); update the gain."""
         t0 = time.perf_counter()
         before = self.best
@@ -704,21 +394,3 @@ def _bar(total: int, progress: bool):
     from tqdm import tqdm
 
     return tqdm(total=total, unit="run", desc="refine")
-
-
-__all__ = [
-    "LAWS",
-    "ExecutedCloth",
-    "Executor",
-    "Iteration",
-    "Loop",
-    "Measured",
-    "RefineRecord",
-    "Refinement",
-    "as_refined",
-    "correct_links",
-    "restore_loop",
-    "measure",
-    "propose",
-    "refine",
-]
