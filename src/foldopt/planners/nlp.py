@@ -31,6 +31,7 @@ class NLP:
     polish: ca.Function  # stage 2: the model's profile error itself; p = (target, x_ref, sqrt rho)
     profile_error: ca.Function  # (x, target) -> per-coordinate profile error (mm)
     dynamics_error: ca.Function  # x -> double-integrator residuals (m, m/s)
+    ahead_values: ca.Function  # (x, target) -> each raw point's advance along its ray (links)
     n_dyn: int
     n_ahead: int
     K: int
@@ -245,6 +246,7 @@ def build_nlp(problem: Problem, T: float) -> NLP:
         ),
         profile_error=ca.Function("profile_error", [x, p], [profile_res]),
         dynamics_error=ca.Function("dynamics_error", [x], [dynamics]),
+        ahead_values=ca.Function("ahead_values", [x, p], [ahead]),
         n_dyn=dynamics.shape[0],
         n_ahead=ahead.shape[0],
         K=sv.knots,

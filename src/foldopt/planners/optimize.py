@@ -169,14 +169,14 @@ def _solve_nlp(
     p = target.ravel()  # column-major (x_1, z_1, x_2, ...), as the NLP's target parameter
     zeros = np.zeros(nlp.n_dyn)
 
-    def run(solver: ca.Function, start: np.ndarray, ahead_lo: float, params=None):
+    def run(solver: ca.Function, start: np.ndarray, ahead_lo, params=None):
         """One stage: its solution, IPOPT's stats and the model's profile error (mm)."""
         sol = solver(
             x0=start,
             p=p if params is None else params,
             lbx=lbx,
             ubx=ubx,
-            lbg=np.r_[zeros, np.full(nlp.n_ahead, ahead_lo)],
+            lbg=np.r_[zeros, np.broadcast_to(ahead_lo, (nlp.n_ahead,))],
             ubg=np.r_[zeros, np.full(nlp.n_ahead, np.inf)],
         )
         xs = np.asarray(sol["x"]).ravel()
@@ -185,7 +185,14 @@ def _solve_nlp(
     no_proximity = np.r_[np.zeros_like(x0), 0.0]
     if proximal is not None:
         x_ref, rho = np.clip(proximal[0], lbx, ubx), float(proximal[1])
-        x, stats, err = run(nlp.polish, x_ref, AHEAD, np.r_[p, x_ref, np.sqrt(rho)])
+        params = np.r_[p, x_ref, np.sqrt(rho)]
+        x, stats, err = run(nlp.polish, x_ref, AHEAD, params)
+        if stats["return_status"] == "Infeasible_Problem_Detected":
+            # the aim's rays exclude every nearby motion: the ray bound relaxed to what the
+            # reference has (feasible there), so no raw point falls further behind its
+            # predecessor than in the reference
+            ahead_ref = np.asarray(nlp.ahead_values(x_ref, p)).ravel()
+            x, stats, err = run(nlp.polish, x_ref, np.minimum(AHEAD, ahead_ref - 1e-9), params)
         status, success = stats["return_status"], stats["success"]
         if not success and status in UNCONVERGED_BUT_USABLE and _feasible(nlp, x, lbx, ubx):
             success = True  # kept, and flagged by its status
