@@ -56,7 +56,8 @@ def aero_forces(
         (settings.drag_normal * area * np.abs(vn) * vn)[:, None] * normal
         + (settings.drag_tangential * area * speed_t)[:, None] * vt
     )
-    share = f / 3.0
-    for k in range(3):
-        np.add.at(force, triangles[:, k], share)
+    share = np.repeat(f / 3.0, 3, axis=0)  # (3F, 3), rows in the order of triangles.ravel()
+    idx = triangles.ravel()
+    for c in range(3):
+        force[:, c] = np.bincount(idx, weights=share[:, c], minlength=len(x))
     return force

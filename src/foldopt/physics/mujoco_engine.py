@@ -38,12 +38,16 @@ grown; the perfectly planar hanging state is an unstable equilibrium.
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
 
 from ..errors import PhysicsError
+from .air import aero_forces
+from .mesh import ClothMesh, cloth_mesh
 from .settings import PhysicsRun, PhysicsSettings
+from .settle import settle_key, settled_state
 
 __all__ = ["simulate_cloth"]
 
@@ -101,20 +105,29 @@ def _num(*values: float) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
-def _model_xml(rows: int, cols: int, link_m: float, rest: np.ndarray, s: PhysicsSettings) -> str:
-    """MJCF text of the cloth: one 2-D grid flexcomp in the y-z plane, centred on the rest grid."""
-    centre = 0.5 * (rest[0, 0] + rest[-1, -1])
+def _option_xml(s: PhysicsSettings) -> tuple[str, str]:
+    """The ``<option>`` element and the flex ``<contact>`` element of the cloth."""
     if s.self_collision:
         contact, flag = '<contact contype="1" conaffinity="1" selfcollide="auto"/>', ""
     else:
         contact = '<contact contype="0" conaffinity="0" selfcollide="none"/>'
         flag = '<flag contact="disable"/>'
+    option = (
+        f'<option timestep="{_num(s.timestep_s)}" gravity="{_num(0, 0, -s.gravity)}" '
+        f'integrator="discrete" solver="Newton">{flag}</option>'
+    )
+    return option, contact
+
+
+def _grid_xml(rows: int, cols: int, link_m: float, rest: np.ndarray, s: PhysicsSettings) -> str:
+    """MJCF text of ``mesh = "grid"``: one 2-D grid flexcomp in the y-z plane."""
+    centre = 0.5 * (rest[0, 0] + rest[-1, -1])
+    option, contact = _option_xml(s)
     elastic = "both" if s.bending_stiffness > 0 else "stretch"
     # xyaxes: the grid's local x (cols points) is world +y, its local y (rows points) world +z.
     return f"""
 <mujoco model="foldopt_cloth">
-  <option timestep="{_num(s.timestep_s)}" gravity="{_num(0, 0, -s.gravity)}"
-          integrator="discrete" solver="Newton">{flag}</option>
+  {option}
   <worldbody>
     <flexcomp name="cloth" type="grid" dim="2" dof="full" count="{cols} {rows} 1"
               spacing="{_num(link_m, link_m, link_m)}" mass="{_num(s.mass_kg)}"
@@ -129,54 +142,142 @@ def _model_xml(rows: int, cols: int, link_m: float, rest: np.ndarray, s: Physics
 """
 
 
+def _mesh_xml(mesh: ClothMesh, origin: np.ndarray, s: PhysicsSettings) -> str:
+    """MJCF text of an explicit mesh: one body with x, y, z slides per vertex, raw flexes.
+
+    The first flex (the mesh's ``triangles``) carries the membrane ``Y`` and the share ``b`` of
+    the bending rigidity: thickness ``h sqrt(b)`` and Young's modulus ``Y / (h sqrt(b))``. Each
+    bending-only flex of share ``s`` gets thickness ``h`` and Young's modulus ``s E``.
+    """
+    option, contact = _option_xml(s)
+    radius = _num(s.collision_radius_m)
+    bodies = []
+    for k, (u, w) in enumerate(mesh.points):
+        m = mesh.masses[k]
+        bodies.append(
+            f'<body name="v{k}" pos="{_num(*(origin + [0.0, u, w]))}">'
+            f'<inertial pos="0 0 0" mass="{_num(m)}" diaginertia="{_num(*[m * 1e-6] * 3)}"/>'
+            '<joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>'
+            '<joint type="slide" axis="0 0 1"/></body>'
+        )
+
+    def flex(name, tri, nvert, young, thickness, elastic, contact_xml):
+        names = " ".join(f"v{k}" for k in range(nvert))
+        return (
+            f'<flex name="{name}" dim="2" radius="{radius}" body="{names}" '
+            f'element="{" ".join(map(str, tri.ravel()))}">{contact_xml}'
+            f'<elasticity young="{_num(young)}" poisson="{_num(s.poisson)}" '
+            f'elastic2d="{elastic}" thickness="{_num(thickness)}" damping="{_num(s.damping)}"/>'
+            "</flex>"
+        )
+
+    h, b = s.thickness_m, mesh.membrane_bending_share
+    if s.bending_stiffness > 0:
+        flexes = [
+            flex(
+                "cloth",
+                mesh.triangles,
+                len(mesh.points),
+                s.membrane_stiffness / (h * math.sqrt(b)),
+                h * math.sqrt(b),
+                "both",
+                contact,
+            )
+        ]
+        nogrid = '<contact contype="0" conaffinity="0" selfcollide="none"/>'
+        for n, (tri, share) in enumerate(mesh.bending):
+            flexes.append(
+                flex(f"bend{n}", tri, mesh.grid.size, share * s.young_pa, h, "bend", nogrid)
+            )
+    else:
+        flexes = [
+            flex("cloth", mesh.triangles, len(mesh.points), s.young_pa, h, "stretch", contact)
+        ]
+    return (
+        f'<mujoco model="foldopt_cloth">{option}<worldbody>{"".join(bodies)}</worldbody>'
+        f"<deformable>{''.join(flexes)}</deformable></mujoco>"
+    )
+
+
 class _Cloth:
-    """Compiled MuJoCo cloth, its (i, j) -> qpos mapping and its two held corners."""
+    """Compiled MuJoCo cloth, its vertex -> qpos mapping, its two held corners and its air.
+
+    Mesh vertices (``self.mesh.points``: the grid joints, then any cell centres) are numbered as
+    in :mod:`foldopt.physics.mesh`; ``held=False`` builds a cloth whose corners are free (for
+    tests of free fall).
+    """
 
     def __init__(
-        self, rows: int, cols: int, link_m: float, origin: np.ndarray, settings: PhysicsSettings
+        self,
+        rows: int,
+        cols: int,
+        link_m: float,
+        origin: np.ndarray,
+        settings: PhysicsSettings,
+        held: bool = True,
     ) -> None:
         import mujoco
 
         self.mujoco = mujoco
+        self.settings = settings
+        origin = np.asarray(origin, dtype=float)
         self.rest = _rest_grid(rows, cols, link_m, origin)
-        xml = _model_xml(rows, cols, link_m, self.rest, settings)
+        self.link_m = float(link_m)
+        self.mesh = cloth_mesh(rows, cols, link_m, settings.mesh, settings.mass_kg)
+        if settings.mesh == "grid":
+            xml = _grid_xml(rows, cols, link_m, self.rest, settings)
+        else:
+            xml = _mesh_xml(self.mesh, origin, settings)
         try:
             spec = mujoco.MjSpec.from_string(xml)
-            held = 0
-            for body in spec.worldbody.bodies:  # the flexcomp's vertex bodies
-                if any(
+            held_bodies = 0
+            for body in spec.worldbody.bodies:  # the vertex bodies
+                if held and any(
                     np.allclose(body.pos, c, rtol=0, atol=1e-6 * link_m)
                     for c in (self.rest[0, 0], self.rest[0, -1])
                 ):
                     for joint in body.joints:
                         joint.armature = _CORNER_ARMATURE
-                    held += 1
+                    held_bodies += 1
             self.model = spec.compile()
         except (ValueError, mujoco.FatalError) as exc:
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise PhysicsError(f"cannot build the MuJoCo cloth model: {first}") from exc
-        if held != 2:
-            raise PhysicsError(f"found {held} grasped-corner bodies in the flexcomp, not 2")
+        if held_bodies != (2 if held else 0):
+            raise PhysicsError(f"found {held_bodies} grasped-corner bodies in the flex, not 2")
         self.data = mujoco.MjData(self.model)
-        self._map_vertices(rows, cols, link_m)
+        self._map_vertices(origin, link_m)
+        self.free = np.ones(len(self.mesh.points), dtype=bool)
+        if held:
+            self.free[self.mesh.grid[0, [0, -1]]] = False
+        self.free_adr = self.vert_adr[self.free].ravel()
+        self.joint_mass = self.vert_mass[self.free].repeat(3)
+        self.corner_adr = np.stack([self.qadr[0, 0], self.qadr[0, -1]])  # (2, 3)
+        self.corner_base = np.stack([self.base[0, 0], self.base[0, -1]])
 
-    def _map_vertices(self, rows: int, cols: int, link_m: float) -> None:
-        """Find each grid joint's vertex from its compiled position, and its slide qpos."""
-        m = self.model
-        base = m.body_pos[m.flex_vertbodyid]  # (nvert, 3), parent is the world
-        rel = base - self.rest[0, 0]
-        i = np.rint(-rel[:, 2] / link_m).astype(int)
-        j = np.rint(rel[:, 1] / link_m).astype(int)
-        index = np.full((rows, cols), -1)
-        if m.nflexvert == rows * cols and np.all((i >= 0) & (i < rows) & (j >= 0) & (j < cols)):
-            index[i, j] = np.arange(m.nflexvert)
-        if np.any(index < 0) or not np.allclose(
-            base[index], self.rest, rtol=0, atol=1e-9 + 1e-6 * link_m
+    def _map_vertices(self, origin: np.ndarray, link_m: float) -> None:
+        """Find each mesh vertex's flex vertex from its compiled position, and its slide qpos."""
+        m, mesh = self.model, self.mesh
+        nvert = int(m.flex_vertnum[0])
+        bodies = m.flex_vertbodyid[m.flex_vertadr[0] : m.flex_vertadr[0] + nvert]
+        base = m.body_pos[bodies]  # (nvert, 3), parent is the world
+        expected = origin + np.column_stack([np.zeros(len(mesh.points)), mesh.points])
+        # rest coordinates are multiples of link / 2: match them on that lattice
+        where = {
+            tuple(np.rint(2 * (p - origin) / link_m).astype(int)): k for k, p in enumerate(base)
+        }
+        flex_of = np.array(
+            [where.get(tuple(np.rint(2 * (p - origin) / link_m).astype(int)), -1) for p in expected]
+        )
+        if (
+            nvert != len(mesh.points)
+            or np.any(flex_of < 0)
+            or not np.allclose(base[flex_of], expected, rtol=0, atol=1e-9 + 1e-6 * link_m)
         ):
-            raise PhysicsError("flexcomp vertices do not match the expected rest grid")
-        qadr = np.empty((rows, cols, 3), dtype=int)
-        for (r, c), v in np.ndenumerate(index):
-            b = m.flex_vertbodyid[v]
+            raise PhysicsError("flex vertices do not match the expected rest mesh")
+        vert_adr = np.empty((nvert, 3), dtype=int)
+        for k, v in enumerate(flex_of):
+            b = bodies[v]
             jnt = m.body_jntadr[b] + np.arange(3)
             if (
                 m.body_parentid[b] != 0
@@ -185,23 +286,30 @@ class _Cloth:
                 or np.any(m.jnt_type[jnt] != self.mujoco.mjtJoint.mjJNT_SLIDE)
                 or not np.allclose(m.jnt_axis[jnt], np.eye(3))
             ):
-                raise PhysicsError("unexpected flexcomp body layout (need x, y, z slide joints)")
-            qadr[r, c] = m.jnt_qposadr[jnt]
-        if m.nq != m.nv or np.any(m.qpos0[qadr] != 0) or np.any(m.jnt_dofadr != m.jnt_qposadr):
-            raise PhysicsError("unexpected flexcomp qpos layout")
-        self.index = index  # (rows, cols) flex vertex ids
-        self.base = base[index]  # (rows, cols, 3) m
-        self.qadr = qadr  # (rows, cols, 3) qpos = dof adr
-        self.corner_adr = np.stack([qadr[0, 0], qadr[0, -1]])  # (2, 3)
-        self.corner_base = np.stack([self.base[0, 0], self.base[0, -1]])
-        free = np.ones((rows, cols), dtype=bool)
-        free[0, 0] = free[0, -1] = False
-        self.free_adr = qadr[free].ravel()
-        self.joint_mass = m.body_mass[m.flex_vertbodyid[index[free]]].repeat(3)
+                raise PhysicsError("unexpected flex body layout (need x, y, z slide joints)")
+            vert_adr[k] = m.jnt_qposadr[jnt]
+        if m.nq != m.nv or np.any(m.qpos0 != 0) or np.any(m.jnt_dofadr != m.jnt_qposadr):
+            raise PhysicsError("unexpected flex qpos layout")
+        mesh_of = np.empty(nvert, dtype=int)
+        mesh_of[flex_of] = np.arange(nvert)
+        elem = m.flex_elem[m.flex_elemdataadr[0] : m.flex_elemdataadr[0] + 3 * m.flex_elemnum[0]]
+        self.triangles = mesh_of[elem.reshape(-1, 3)]  # the flex's own triangles, mesh ids
+        self.vert_adr = vert_adr  # (V, 3) qpos = dof addresses
+        self.vert_base = base[flex_of]  # (V, 3) m, as compiled
+        self.vert_mass = m.body_mass[bodies[flex_of]]  # (V,) kg
+        grid = mesh.grid
+        self.index = flex_of[grid]  # (rows, cols) flex vertex ids of the grid joints
+        self.base = self.vert_base[grid]  # (rows, cols, 3) m
+        self.qadr = vert_adr[grid]  # (rows, cols, 3)
 
     def positions(self) -> np.ndarray:
-        """(rows, cols, 3) joint positions (m) from qpos (valid right after a step)."""
+        """(rows, cols, 3) grid joint positions (m) from qpos (valid right after a step)."""
         return self.base + self.data.qpos[self.qadr]
+
+    def vertices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (m) and velocities (m/s) of all mesh vertices, (V, 3) each."""
+        d = self.data
+        return self.vert_base + d.qpos[self.vert_adr], d.qvel[self.vert_adr]
 
     def set_drag(self, rate: float) -> None:
         """Set a drag of ``rate`` (1/s) times the joint mass on every free slide dof."""
@@ -211,25 +319,117 @@ class _Cloth:
         """True if MuJoCo flagged a bad step (it then silently resets the state)."""
         return self.data.warning[self.mujoco.mjtWarning.mjWARN_BADQACC].number > 0
 
-    def advance(self, corner: np.ndarray, h: np.ndarray) -> None:
-        """Take steps ``h`` ((n,), s) with the corners on the path ``corner`` ((n+1, 2, 3), m)."""
+    def apply_air(self) -> None:
+        """Set ``qfrc_applied`` to the air forces (N) on the free vertices at the current state.
+
+        Explicit (the state at the start of the step); see :mod:`foldopt.physics.air` for why
+        that is stable at the engine's steps.
+        """
+        if not self.settings.air:
+            return
+        x, v = self.vertices()
+        force = aero_forces(x, v, self.triangles, self.settings)
+        force[~self.free] = 0.0
+        self.data.qfrc_applied[self.vert_adr] = force
+
+    def advance(self, corner: np.ndarray | None, h: np.ndarray) -> None:
+        """Take steps ``h`` ((n,), s) with the corners on the path ``corner`` ((n+1, 2, 3), m).
+
+        ``corner=None`` (a cloth built with ``held=False``): no vertex is prescribed.
+        """
         mj, m, d = self.mujoco, self.model, self.data
-        q = corner - self.corner_base
-        v = np.diff(q, axis=0) / h[:, None, None]  # secant velocity of each step
         adr = self.corner_adr
+        if corner is not None:
+            q = corner - self.corner_base
+            v = np.diff(q, axis=0) / h[:, None, None]  # secant velocity of each step
         for s in range(h.size):
             if m.opt.timestep != h[s]:
                 m.opt.timestep = h[s]
-            d.qpos[adr] = q[s]
-            d.qvel[adr] = v[s]
+            if corner is not None:
+                d.qpos[adr] = q[s]
+                d.qvel[adr] = v[s]
+            self.apply_air()
             mj.mj_step(m, d)
-            d.qpos[adr] = q[s + 1]
+            if corner is not None:
+                d.qpos[adr] = q[s + 1]
 
 
 def _steps(t0: float, t1: float, h_max: float) -> np.ndarray:
     """Equal steps (s) covering [t0, t1], none longer than h_max (up to 1e-9 relative slack)."""
     n = max(1, math.ceil((t1 - t0) / h_max - 1e-9))
     return np.full(n, (t1 - t0) / n)
+
+
+def _simulated_grid(rows: int, cols: int, link_m: float, s: PhysicsSettings):
+    """(rows', cols', link') of the simulated cloth: the model's grid, or ``s.grid``."""
+    if s.grid is None or tuple(s.grid) == (rows, cols):
+        return rows, cols, link_m
+    r, c = s.grid
+    link_r, link_c = (rows - 1) * link_m / (r - 1), (cols - 1) * link_m / (c - 1)
+    if abs(link_r - link_c) > 1e-9 * link_c:
+        raise PhysicsError(
+            f"PhysicsSettings.grid {r} x {c} gives non-square cells on a {rows} x {cols} cloth "
+            f"({link_r:.5g} m x {link_c:.5g} m); keep (rows - 1) / (cols - 1)"
+        )
+    return r, c, link_c
+
+
+def _to_model_grid(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Bilinear interpolation of (K, r, c, 3) joint positions onto a (rows, cols) grid of the
+    same cloth (joint (i, j) sits at the cloth coordinates (i / (rows - 1), j / (cols - 1)))."""
+    _, r, c, _ = x.shape
+    if (r, c) == (rows, cols):
+        return x
+
+    def weights(n_out: int, n_in: int):
+        a = np.arange(n_out) * (n_in - 1) / (n_out - 1)
+        i0 = np.minimum(np.floor(a).astype(int), n_in - 2)
+        return i0, (a - i0)[:, None]
+
+    i0, ti = weights(rows, r)
+    j0, tj = weights(cols, c)
+    top = x[:, i0][:, :, j0] * (1 - tj[..., None]) + x[:, i0][:, :, j0 + 1] * tj[..., None]
+    low = x[:, i0 + 1][:, :, j0] * (1 - tj[..., None]) + x[:, i0 + 1][:, :, j0 + 1] * tj[..., None]
+    return top * (1 - ti[None, :, :, None]) + low * ti[None, :, :, None]
+
+
+def _settle(cloth: _Cloth, hand_start: np.ndarray, s: PhysicsSettings) -> np.ndarray:
+    """Settle the cloth with its corners at ``hand_start`` (2, 3); its integration state."""
+    mj = cloth.mujoco
+    if s.settle_s > 0:
+        h = _steps(0.0, s.settle_s, s.timestep_s)
+        cloth.set_drag(s.settle_drag)
+        cloth.advance(np.repeat(hand_start[None], h.size + 1, axis=0), h)
+        cloth.set_drag(0.0)
+    else:
+        cloth.data.qpos[cloth.corner_adr] = hand_start - cloth.corner_base
+    state = np.empty(mj.mj_stateSize(cloth.model, mj.mjtState.mjSTATE_INTEGRATION))
+    mj.mj_getState(cloth.model, cloth.data, state, mj.mjtState.mjSTATE_INTEGRATION)
+    return state
+
+
+def _start_state(cloth, hand_start, settings, cache, cache_dir, perturb_m, seed):
+    """Put the cloth in its settled (and perturbed) state; True if the state was reused."""
+    mj, m, d = cloth.mujoco, cloth.model, cloth.data
+    key = settle_key(
+        len(cloth.rest),
+        cloth.rest.shape[1],
+        cloth.link_m,
+        hand_start,
+        settings,
+        "mujoco",
+        mj.__version__,
+    )
+    size = mj.mj_stateSize(m, mj.mjtState.mjSTATE_INTEGRATION)
+    settled = settled_state(
+        key, size, lambda: _settle(cloth, hand_start, settings), cache=cache, cache_dir=cache_dir
+    )
+    mj.mj_setState(m, d, settled.state, mj.mjtState.mjSTATE_INTEGRATION)
+    if perturb_m > 0:
+        rng = np.random.default_rng(seed)
+        free = cloth.vert_adr[cloth.free]
+        d.qpos[free] += rng.normal(scale=perturb_m / math.sqrt(3.0), size=free.shape)
+    return settled.reused
 
 
 def simulate_cloth(
@@ -242,13 +442,21 @@ def simulate_cloth(
     horizon_s: float = 0.0,
     sample_dt_s: float = 0.001,
     progress: bool = False,
+    *,
+    cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    perturb_m: float = 0.0,
+    seed: int | None = None,
 ) -> PhysicsRun:
     """Simulate a hanging cloth whose two grasped corners follow a hand trajectory.
 
     The cloth starts hanging straight down from hand 1's start position (grid convention in the
     module docstring), settles for ``settings.settle_s`` with both corners held at the hands'
-    start positions, then its corners follow the linear interpolation of ``hand_pos`` exactly;
-    after ``hand_t[-1]`` they stay at the last position for ``horizon_s`` more seconds.
+    start positions (the settled state is computed once and reused, see
+    :mod:`foldopt.physics.settle`), then its corners follow the linear interpolation of
+    ``hand_pos`` exactly; after ``hand_t[-1]`` they stay at the last position for ``horizon_s``
+    more seconds. With ``settings.grid`` the cloth is simulated on that grid and its joints are
+    interpolated back onto the (rows, cols) grid.
 
     Args:
         rows: Number of grid rows (>= 2); row 1 is the grasped edge.
@@ -264,6 +472,13 @@ def simulate_cloth(
             time ``hand_t[-1] + horizon_s``; each sample interval is split into equal steps no
             longer than ``settings.timestep_s``.
         progress: Show a tqdm progress bar over simulated time, if tqdm is importable.
+        cache: Reuse (and store) the settled state; False settles from scratch, caching nothing.
+        cache_dir: Base folder of the disk cache (default ``$FOLDOPT_CACHE`` or
+            ``~/.cache/foldopt``).
+        perturb_m: After the settle, displace every free vertex (the held corners excepted) by
+            an independent Gaussian vector of RMS length ``perturb_m`` (m), e.g. 1e-6 m for an
+            ensemble of runs; 0 leaves the settled state exact.
+        seed: Seed of that perturbation (``numpy.random.default_rng``).
 
     Returns:
         The sampled cloth and hand positions, with timing and provenance.
@@ -278,6 +493,9 @@ def simulate_cloth(
     if not isinstance(settings, PhysicsSettings):
         raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
     hand_t, hand_pos = _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
+    number = isinstance(perturb_m, (int, float, np.integer, np.floating))
+    if isinstance(perturb_m, bool) or not number or not (0 <= perturb_m < math.inf):
+        raise PhysicsError(f"perturb_m must be a finite number >= 0 (m), got {perturb_m!r}")
     import mujoco
 
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)
@@ -294,9 +512,10 @@ def simulate_cloth(
         return out
 
     hands = hands_at(t)
-    cloth = _Cloth(rows, cols, link_m, hand_pos[0, 0], settings)
+    sim_rows, sim_cols, sim_link = _simulated_grid(rows, cols, link_m, settings)
+    cloth = _Cloth(sim_rows, sim_cols, sim_link, hand_pos[0, 0], settings)
     reach = _DIVERGE_M + (rows + cols) * link_m
-    out = np.empty((t.size, rows, cols, 3))
+    out = np.empty((t.size, sim_rows, sim_cols, 3))
 
     def sample(k: int, when: str) -> None:
         x = cloth.positions()
@@ -309,11 +528,6 @@ def simulate_cloth(
         out[k] = x
 
     bar = None
-
-    def advance_bar(seconds: float) -> None:
-        if bar is not None:
-            bar.update(max(0.0, min(seconds, bar.total - bar.n)))
-
     if progress:
         try:
             from tqdm import tqdm
@@ -322,30 +536,27 @@ def simulate_cloth(
         else:
             bar = tqdm(total=round(settings.settle_s + t_end, 9), unit="sim s", desc="MuJoCo cloth")
     try:
-        if settings.settle_s > 0:
-            h = _steps(0.0, settings.settle_s, settings.timestep_s)
-            cloth.set_drag(settings.settle_drag)
-            cloth.advance(np.repeat(hand_pos[:1], h.size + 1, axis=0), h)
-            cloth.set_drag(0.0)
-            advance_bar(settings.settle_s)
-        else:
-            cloth.data.qpos[cloth.corner_adr] = hand_pos[0] - cloth.corner_base
+        reused = _start_state(cloth, hand_pos[0], settings, cache, cache_dir, perturb_m, seed)
+        if bar is not None:
+            bar.update(settings.settle_s)
         sample(0, "while settling, at")
         for k in range(1, t.size):
             h = _steps(t[k - 1], t[k], settings.timestep_s)
             times = np.append(t[k - 1] + np.cumsum(np.append(0.0, h[:-1])), t[k])
             cloth.advance(hands_at(times), h)
             sample(k, "at")
-            advance_bar(t[k] - t[k - 1])
+            if bar is not None:
+                bar.update(max(0.0, min(t[k] - t[k - 1], bar.total - bar.n)))
     finally:
         if bar is not None:
             bar.close()
     return PhysicsRun(
         t=t,
-        cloth=out,
+        cloth=_to_model_grid(out, rows, cols),
         hands=hands,
         wall_time_s=time.perf_counter() - start,
         engine="mujoco",
         version=mujoco.__version__,
         settings=settings,
+        settle_reused=reused,
     )

@@ -15,7 +15,8 @@ class PhysicsSettings:
     """Material and numerical settings of the MuJoCo cloth.
 
     Attributes:
-        mass_kg: Mass of the whole cloth (kg), lumped equally on the grid joints.
+        mass_kg: Mass of the whole cloth (kg), lumped on the vertices by area (``"isotropic"``
+            mesh) or equally on the grid joints (``"grid"``).
         membrane_stiffness: In-plane stiffness ``E * thickness`` (N/m).
         bending_stiffness: Plate bending rigidity ``E t^3 / (12 (1 - nu^2))`` (N m); 0 turns
             bending off (MuJoCo ``elastic2d="stretch"``).
@@ -39,6 +40,14 @@ class PhysicsSettings:
             (a flat plate: about 1.2).
         drag_tangential: Tangential (skin-friction) coefficient ``C_t`` (about 0.02).
         wind: Constant wind velocity (m/s), world frame; the air is still by default.
+        mesh: Triangulation of the cloth (:mod:`foldopt.physics.mesh`): ``"isotropic"`` (mirror
+            symmetric, isotropic bending; cell centres added as extra vertices) or ``"grid"``
+            (MuJoCo's grid flexcomp, every cell split along the same diagonal: 3 times stiffer
+            in bending along the other diagonal and not mirror symmetric; kept for comparison).
+        grid: (rows, cols) of the simulated cloth, None for the model's grid. A coarser grid
+            simulates the same cloth (size, total mass, material) with fewer joints, and the
+            result is interpolated bilinearly back onto the model's grid; the cells must stay
+            square.
     """
 
     mass_kg: float = 0.03
@@ -57,6 +66,8 @@ class PhysicsSettings:
     drag_normal: float = 1.2
     drag_tangential: float = 0.02
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mesh: str = "isotropic"
+    grid: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         def check(name: str, ok, rule: str) -> None:
@@ -90,6 +101,20 @@ class PhysicsSettings:
         ):
             raise PhysicsError(f"PhysicsSettings.wind must be 3 finite numbers (m/s), got {wind!r}")
         object.__setattr__(self, "wind", tuple(float(w) for w in wind))
+        if self.mesh not in ("isotropic", "grid"):
+            raise PhysicsError(
+                f"PhysicsSettings.mesh must be 'isotropic' or 'grid', got {self.mesh!r}"
+            )
+        if self.grid is not None:
+            grid = tuple(self.grid)
+            if len(grid) != 2 or not all(
+                isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 2
+                for n in grid
+            ):
+                raise PhysicsError(
+                    f"PhysicsSettings.grid must be None or 2 integers >= 2, got {self.grid!r}"
+                )
+            object.__setattr__(self, "grid", tuple(int(n) for n in grid))
 
     @property
     def thickness_m(self) -> float:
@@ -121,6 +146,8 @@ class PhysicsRun:
         engine: ``"mujoco"``.
         version: ``mujoco.__version__``.
         settings: The settings used.
+        settle_reused: True if the settled hanging state came from the settle cache
+            (:mod:`foldopt.physics.settle`) instead of being simulated in this call.
     """
 
     t: np.ndarray
@@ -130,3 +157,4 @@ class PhysicsRun:
     engine: str
     version: str
     settings: PhysicsSettings
+    settle_reused: bool = False
