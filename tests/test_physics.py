@@ -6,6 +6,7 @@ Simulations use small grids (5x4 to 8x8) and short horizons so the file runs in 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ pytest.importorskip("mujoco")
 
 from foldopt.errors import PhysicsError  # noqa: E402
 from foldopt.physics import PhysicsRun, PhysicsSettings, simulate_cloth  # noqa: E402
+from foldopt.physics.mesh import cloth_mesh  # noqa: E402
 from foldopt.physics.mujoco_engine import _Cloth  # noqa: E402
 
 G = 9.81
@@ -46,6 +48,14 @@ def min_jerk_hands(cols, link, duration, up, back, dt=0.001):
 
 def link_strain(a, b, link):
     return np.linalg.norm(a - b, axis=-1) / link - 1.0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _private_settle_cache(tmp_path_factory):
+    """Settled states go to a temporary folder, not the user's cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FOLDOPT_CACHE", str(tmp_path_factory.mktemp("cache")))
+        yield
 
 
 @pytest.fixture(scope="module")
@@ -194,13 +204,12 @@ def _membrane_energy(cloth, link):
 
     MuJoCo's 2-D flex stretching energy per unit area is thickness * (mu tr(E^2) +
     lambda*/2 tr(E)^2) for the Green strain E of each linear triangle; with nu = 0 this is
-    (Y / 2) |E|^2 with Y = E thickness, the membrane stiffness.
+    (Y / 2) |E|^2 with Y = E thickness, the membrane stiffness. For the grid mesh, whose
+    vertices are the grid joints.
     """
     _, rows, cols, _ = cloth.shape
-    model = _Cloth(rows, cols, link, START, PhysicsSettings())
-    flat = np.empty(rows * cols, dtype=int)
-    flat[model.index.ravel()] = np.arange(rows * cols)
-    tri = flat[model.model.flex_elem.reshape(-1, 3)]  # triangles as grid indices
+    model = _Cloth(rows, cols, link, START, PhysicsSettings(mesh="grid"))
+    tri = model.triangles  # the flex's own triangles, as grid indices
     rest = rest_grid(rows, cols, link, START).reshape(-1, 3)[:, 1:]
     r = np.stack([rest[tri[:, 1]] - rest[tri[:, 0]], rest[tri[:, 2]] - rest[tri[:, 0]]], -1)
     area = 0.5 * np.abs(np.linalg.det(r))
@@ -216,18 +225,25 @@ def _bending_energy_bound(x, settings, link):
     """Upper estimate (J) of the bending energy of grid positions x (rows, cols, 3).
 
     Plate energy (D / 2)(k_rr^2 + k_cc^2 + 2 k_rc^2) per area with curvatures from second
-    differences (their norms, which bound the normal components), doubled for the
-    discretisation (MuJoCo uses a hinge model matching D k^2 / 2 for cylinders).
+    differences (their norms, which bound the normal components), times 6: the grid mesh's hinge
+    energy is up to 3 times the plate value (for a cylinder along its unsplit diagonal, see
+    test_bending_energy_of_cylinders), doubled for the discretisation of the curvatures.
     """
     k_rr = np.linalg.norm(x[2:, 1:-1] - 2 * x[1:-1, 1:-1] + x[:-2, 1:-1], axis=-1) / link**2
     k_cc = np.linalg.norm(x[1:-1, 2:] - 2 * x[1:-1, 1:-1] + x[1:-1, :-2], axis=-1) / link**2
     k_rc = np.linalg.norm(x[2:, 2:] - x[2:, :-2] - x[:-2, 2:] + x[:-2, :-2], axis=-1) / link**2 / 4
-    return settings.bending_stiffness * (k_rr**2 + k_cc**2 + 2 * k_rc**2).sum() * link**2
+    return 3 * settings.bending_stiffness * (k_rr**2 + k_cc**2 + 2 * k_rc**2).sum() * link**2
 
 
-def test_energy_does_not_grow_after_the_hands_stop(motion):
-    s, c, t = motion.settings, motion.cloth, motion.t
-    assert s.poisson == 0 and s == PhysicsSettings()
+@pytest.mark.parametrize("air", [False, True])
+def test_energy_does_not_grow_after_the_hands_stop(air):
+    # The grid mesh (vertices = grid joints, equal masses) so that the energy can be computed
+    # from the output alone; in still air the drag can only remove energy as well.
+    s = PhysicsSettings(mesh="grid", air=air)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    run = simulate_cloth(N, N, LINK, t, pos, s, horizon_s=HORIZON, sample_dt_s=0.0005)
+    c, t = run.cloth, run.t
+    assert s.poisson == 0
     free = np.ones((N, N), dtype=bool)
     free[0, 0] = free[0, -1] = False
     m = s.mass_kg / N**2
@@ -238,11 +254,11 @@ def test_energy_does_not_grow_after_the_hands_stop(motion):
     total = gravity + _membrane_energy(c[1:], LINK)
     stop = np.searchsorted(t[1:], T_MOVE - 1e-9)
     assert kinetic[stop] > 1e-3  # the cloth is swinging at the stop
-    # After the stop no work enters (the corners are still) and damping and the implicit
+    # After the stop no work enters (the corners are still) and damping, air and the implicit
     # integrator only dissipate, so the total can rise by at most the bending energy stored at
     # the stop (not computed exactly here: bounded), plus rounding.
     bending = _bending_energy_bound(c[stop + 1], s, LINK)
-    assert bending < 0.05 * kinetic[stop]  # the allowance is small
+    assert bending < 0.15 * kinetic[stop]  # the allowance is small
     assert np.max(total[stop:] - total[stop]) <= bending + 1e-9
     # Kinetic + gravitational energy alone can also take up the stored membrane energy.
     assert np.max(gravity[stop:] - gravity[stop]) <= total[stop] - gravity[stop] + bending + 1e-9
@@ -289,6 +305,310 @@ def test_self_collision_and_progress_bar(capsys):
     assert "MuJoCo cloth" in capsys.readouterr().err
 
 
+def _mirror(x, centre_y):
+    """Positions (..., rows, cols, 3) mirrored about the plane y = centre_y, columns reversed."""
+    m = x[..., ::-1, :].copy()
+    m[..., 1] = 2 * centre_y - m[..., 1]
+    return m
+
+
+def test_isotropic_mesh_is_mirror_symmetric_and_lumps_mass_by_area():
+    rows, cols, link = 5, 6, 0.04
+    mesh = cloth_mesh(rows, cols, link, "isotropic", 0.03)
+    width = (cols - 1) * link
+    mirrored = mesh.points * [-1, 1] + [width, 0]  # u -> width - u
+
+    def as_set(tri):
+        return {frozenset(map(tuple, np.round(p / link * 2).astype(int))) for p in tri}
+
+    # the centred triangles map onto themselves, the two diagonal splits onto each other
+    assert as_set(mesh.points[mesh.triangles]) == as_set(mirrored[mesh.triangles])
+    (diag, w1), (anti, w2) = mesh.bending
+    assert w1 == w2 and as_set(mesh.points[diag]) == as_set(mirrored[anti])
+    assert as_set(mesh.points[mesh.triangles]) != as_set(
+        mesh.points[cloth_mesh(rows, cols, link, "grid", 0.03).triangles] * [-1, 1] + [width, 0]
+    )
+    # area lumping: mass / area is the cloth's areal density at every vertex's share
+    assert math.isclose(mesh.masses.sum(), 0.03, rel_tol=1e-12)
+    density = 0.03 / (width * (rows - 1) * link)
+    corner, centre = mesh.grid[0, 0], rows * cols
+    assert math.isclose(mesh.masses[corner], density * link**2 / 6, rel_tol=1e-12)
+    assert math.isclose(mesh.masses[centre], density * link**2 / 3, rel_tol=1e-12)
+    assert math.isclose(mesh.masses[mesh.grid[2, 2]], density * 2 * link**2 / 3, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize(("mesh", "symmetric"), [("isotropic", True), ("grid", False)])
+def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(mesh, symmetric):
+    # Both hands make the same move, so the problem is symmetric about the cloth's centre line
+    # y = START_y + WIDTH / 2: the cloth must be too, at every time. The isotropic mesh is
+    # symmetric itself (only rounding separates the halves); the grid mesh splits every cell
+    # along the same diagonal and goes lopsided by millimetres.
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    run = simulate_cloth(N, N, LINK, t, pos, PhysicsSettings(mesh=mesh), sample_dt_s=0.01)
+    gap = np.linalg.norm(run.cloth - _mirror(run.cloth, START[1] + WIDTH / 2), axis=-1).max()
+    if symmetric:
+        assert gap < 1e-3
+    else:
+        assert gap > 2e-3
+
+
+def _cylinder(points, kappa, angle):
+    """(V, 3) flat rest points (u, w) bent into a cylinder of curvature kappa (1/m) whose
+    generator makes the angle ``angle`` (rad) with the u axis (x: out of plane)."""
+    a = np.array([math.cos(angle), math.sin(angle)])
+    n = np.array([-a[1], a[0]])
+    rel = points - points.mean(axis=0)
+    s, w = rel @ a, rel @ n
+    if kappa == 0:
+        bent, x = w, 0 * w
+    else:
+        bent, x = np.sin(kappa * w) / kappa, (1 - np.cos(kappa * w)) / kappa
+    uv = s[:, None] * a + bent[:, None] * n
+    return np.column_stack([x, uv])
+
+
+def _bending_energy(cloth, kappa, angle, nodes=8):
+    """MuJoCo's bending energy (J) of the cloth bent into a cylinder, from its passive forces.
+
+    The work of the passive forces along the family of cylinders of curvature s kappa,
+    s = 0..1 (Gauss-Legendre in s): E = -int F(q(s)) . dq/ds ds, with dq/ds by central
+    differences. Independent of the hinge formula: only MuJoCo's forces enter.
+    """
+    import mujoco
+
+    m, d = cloth.model, cloth.data
+    pts = cloth.mesh.points
+    xs, ws = np.polynomial.legendre.leggauss(nodes)
+    flat = _cylinder(pts, 0.0, angle)
+    energy = 0.0
+    for x, w in zip(0.5 * (xs + 1), 0.5 * ws, strict=True):
+        q = _cylinder(pts, x * kappa, angle) - flat
+        dq = _cylinder(pts, (x + 1e-6) * kappa, angle) - _cylinder(pts, (x - 1e-6) * kappa, angle)
+        d.qpos[cloth.vert_adr] = q
+        d.qvel[:] = 0
+        mujoco.mj_forward(m, d)
+        energy -= w * d.qfrc_passive[cloth.vert_adr.ravel()] @ (dq / 2e-6).ravel()
+    return energy
+
+
+@pytest.mark.parametrize(("mesh", "isotropic"), [("isotropic", True), ("grid", False)])
+def test_bending_energy_of_cylinders(mesh, isotropic):
+    # A flat cloth bent into a cylinder of curvature kappa stores the plate energy
+    # D kappa^2 A / 2 whatever the direction of the cylinder (an isotropic plate). A near-zero
+    # membrane stiffness (with the same D) keeps the chords' second-order stretch out of it.
+    n, width, kappa = 11, 0.4, 1 / 0.3
+    s = PhysicsSettings(membrane_stiffness=1e-3, damping=0.0, gravity=0.0, mesh=mesh)
+    cloth = _Cloth(n, n, width / (n - 1), np.zeros(3), s, held=False)
+    plate = s.bending_stiffness * kappa**2 * width**2 / 2
+    ratios = [
+        _bending_energy(cloth, kappa, angle) / plate
+        for angle in (0.0, math.pi / 2, math.pi / 4, -math.pi / 4)  # axes, diagonals
+    ]
+    if isotropic:
+        # 15 %: the hinges missing beyond the cloth's edge lower the figure by 5-8 % here.
+        np.testing.assert_allclose(ratios, 1.0, rtol=0.15)
+    else:
+        assert max(ratios) > 2.5  # along the unsplit diagonal: about 3 times the plate value
+
+
+def _fall(settings, gravity_dir, seconds, n=6, width=0.4):
+    """Mean velocity (m/s) of a free cloth (no held corners) released at rest in the y-z plane
+    after ``seconds`` of falling along ``gravity_dir``."""
+    cloth = _Cloth(n, n, width / (n - 1), np.zeros(3), settings, held=False)
+    cloth.model.opt.gravity[:] = settings.gravity * np.asarray(gravity_dir, float)
+    h = np.full(round(seconds / settings.timestep_s), settings.timestep_s)
+    cloth.advance(None, h)
+    x, v = cloth.vertices()
+    return (cloth.vert_mass[:, None] * v).sum(axis=0) / cloth.vert_mass.sum()
+
+
+def test_air_terminal_velocity_face_on_and_edge_on():
+    s = PhysicsSettings()
+    # Face-on (gravity along the cloth's normal x): drag balances weight at
+    # v_t = sqrt(2 m g / (rho C_n A)) = 1.60 m/s, approached as v_t tanh(g t / v_t) (within
+    # 1e-5 after 1 s). The mass is lumped by area, so the flat cloth stays flat and falls as a
+    # plate; 10 % as the issue asks (the measured gap is far smaller).
+    v_t = math.sqrt(2 * s.mass_kg * s.gravity / (s.air_density * s.drag_normal * 0.4**2))
+    assert 1.55 < v_t < 1.65
+    face = _fall(s, [-1, 0, 0], 1.0)
+    assert abs(-face[0] - v_t) < 0.1 * v_t
+    assert np.abs(face[1:]).max() < 1e-6  # straight down
+    # Edge-on (gravity in the plane): only skin friction, the cloth falls almost freely:
+    # after 0.5 s about 4.7 m/s (tanh law with C_t = 0.02) against 1.6 m/s face-on.
+    edge = _fall(s, [0, 0, -1], 0.5)
+    face_half = _fall(s, [-1, 0, 0], 0.5)
+    assert -edge[2] > 2.5 * -face_half[0]
+    # In a vacuum both fall at g t.
+    vacuum = _fall(PhysicsSettings(air=False), [-1, 0, 0], 0.5)
+    assert abs(-vacuum[0] - s.gravity * 0.5) < 1e-9
+
+
+def test_quadratic_drag_decelerates_a_moving_cloth_and_wind_carries_it():
+    # No gravity, a flat free cloth moving face-on at v0: m dv/dt = -rho C_n A v^2 / 2, so
+    # v(t) = v0 / (1 + k v0 t), k = rho C_n A / (2 m). The explicit drag lags by O(h k v):
+    # 1e-3 relative at most here.
+    s = PhysicsSettings(gravity=0.0)
+    v0, seconds = 3.0, 0.5
+    cloth = _Cloth(6, 6, 0.08, np.zeros(3), s, held=False)
+    cloth.data.qvel[cloth.vert_adr[:, 0]] = v0
+    cloth.advance(None, np.full(round(seconds / s.timestep_s), s.timestep_s))
+    k = s.air_density * s.drag_normal * 0.4**2 / (2 * s.mass_kg)
+    _, v = cloth.vertices()
+    np.testing.assert_allclose(v[:, 0], v0 / (1 + k * v0 * seconds), rtol=2e-3)
+    # A wind equal to the cloth's velocity exerts no force: it keeps moving at v0.
+    windy = _Cloth(
+        6, 6, 0.08, np.zeros(3), PhysicsSettings(gravity=0.0, wind=(v0, 0, 0)), held=False
+    )
+    windy.data.qvel[windy.vert_adr[:, 0]] = v0
+    windy.advance(None, np.full(100, s.timestep_s))
+    np.testing.assert_allclose(windy.vertices()[1][:, 0], v0, rtol=1e-9)
+
+
+def test_air_only_removes_energy_during_a_motion():
+    # In still air the drag opposes every element's motion: the power it delivers to the cloth,
+    # measured from the forces MuJoCo actually received, is never positive, and it is nonzero
+    # (the check is not void); the held corners get none.
+    t, pos = min_jerk_hands(5, 0.05, 0.2, 0.1, 0.1)
+    cloth = _Cloth(5, 5, 0.05, START, PhysicsSettings())
+    hands = np.stack(
+        [np.interp(np.arange(401) * 0.0005, t, pos[:, h, c]) for h in range(2) for c in range(3)],
+        -1,
+    ).reshape(-1, 2, 3)
+    power = []
+    for k in range(400):
+        cloth.advance(hands[k : k + 2], np.array([0.0005]))
+        f = cloth.data.qfrc_applied
+        power.append(f @ cloth.data.qvel)
+        assert np.all(f[cloth.corner_adr.ravel()] == 0)
+    power = np.array(power)
+    assert power.max() <= 1e-15 and power.min() < -1e-3
+
+
+@pytest.mark.skipif(
+    not __import__("mujoco").__version__.startswith("4.0.1"), reason="recorded on MuJoCo 4.0.1"
+)
+def test_grid_mesh_without_air_gives_the_previous_figures():
+    # Recorded with the engine before the air, the isotropic mesh and the settle cache existed
+    # (commit 5f86b19): the same model and steps give the same numbers (MuJoCo is
+    # deterministic; 1e-12 m leaves room for another CPU's rounding).
+    t = np.linspace(0, 0.1, 101)
+    sh = 10 * (t / 0.1) ** 3 - 15 * (t / 0.1) ** 4 + 6 * (t / 0.1) ** 5
+    pos = np.empty((t.size, 2, 3))
+    pos[:, 0], pos[:, 1] = START, START + [0, 0.15, 0]
+    pos += (sh[:, None] * [-0.05, 0, 0.05])[:, None, :]
+    s = PhysicsSettings(settle_s=0.1, mesh="grid", air=False)
+    run = simulate_cloth(5, 4, 0.05, t, pos, s, horizon_s=0.05, cache=False)
+    recorded = [
+        [0.10042543630612391, -0.10912690248777324, 0.8868601453869555],
+        [0.10047435421866083, -0.05914111620838122, 0.885999585707061],
+        [0.10009843390216444, -0.00915357187017003, 0.8851441202715404],
+        [0.10005868749356502, 0.04083784206860578, 0.8842994354835297],
+    ]
+    np.testing.assert_allclose(run.cloth[-1, -1], recorded, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        run.cloth[-1, 2, 1],
+        [0.08351040795143057, -0.05649679704559893, 0.9821402452343369],
+        rtol=0,
+        atol=1e-12,
+    )
+
+
+def _short(settings=None, **kw):
+    t, pos = min_jerk_hands(5, 0.05, 0.05, 0.02, 0.02)
+    s = settings or PhysicsSettings(settle_s=0.05)
+    return simulate_cloth(5, 5, 0.05, t, pos, s, horizon_s=0.01, **kw)
+
+
+def test_settled_state_is_cached_and_reuse_is_exact(tmp_path):
+    from foldopt.physics import settle
+
+    settle.clear_memory()
+    cold = _short(cache_dir=tmp_path)
+    files = list((tmp_path / "settle").glob("*.npz"))
+    assert not cold.settle_reused and len(files) == 1
+    warm = _short(cache_dir=tmp_path)  # from memory
+    settle.clear_memory()
+    disk = _short(cache_dir=tmp_path)  # from the file
+    fresh = _short(cache=False)
+    assert warm.settle_reused and disk.settle_reused and not fresh.settle_reused
+    # the whole integration state is stored: reuse is bit-identical to settling anew
+    for run in (warm, disk, fresh):
+        np.testing.assert_array_equal(run.cloth, cold.cloth)
+    # a changed setting, or start point, settles anew
+    other = _short(PhysicsSettings(settle_s=0.05, damping=2e-4), cache_dir=tmp_path)
+    assert not other.settle_reused
+    assert len(list((tmp_path / "settle").glob("*.npz"))) == 2
+    # a corrupt file is not trusted: recomputed (and rewritten), the same result
+    settle.clear_memory()
+    files[0].write_bytes(b"not an npz")
+    again = _short(cache_dir=tmp_path)
+    assert not again.settle_reused
+    np.testing.assert_array_equal(again.cloth, cold.cloth)
+    settle.clear_memory()
+    assert _short(cache_dir=tmp_path).settle_reused
+
+
+def test_settle_key_covers_every_input():
+    from dataclasses import fields
+
+    from foldopt.physics.settle import settle_key
+
+    hand = np.stack([START, START + [0, 0.2, 0]])
+    base = PhysicsSettings()
+    key = settle_key(5, 5, 0.05, hand, base, "mujoco", "4.0.1")
+    changed = {
+        settle_key(6, 5, 0.05, hand, base, "mujoco", "4.0.1"),
+        settle_key(5, 5, 0.0500001, hand, base, "mujoco", "4.0.1"),
+        settle_key(5, 5, 0.05, hand + 1e-12, base, "mujoco", "4.0.1"),
+        settle_key(5, 5, 0.05, hand, base, "mujoco", "4.0.2"),
+    }
+    alt = dict(mesh="grid", grid=(3, 3), wind=(1.0, 0, 0), air=False, self_collision=True)
+    for f in fields(PhysicsSettings):
+        value = getattr(base, f.name)
+        new = alt.get(f.name, value * 1.5 + 0.1 if isinstance(value, float) else value)
+        changed.add(settle_key(5, 5, 0.05, hand, replace(base, **{f.name: new}), "mujoco", "4.0.1"))
+    assert key not in changed and len(changed) == 4 + len(fields(PhysicsSettings))
+
+
+def test_perturbation_has_the_asked_size_and_is_reproducible(tmp_path):
+    hand = np.stack([START, START + [0, 0.35, 0]])[None]
+    s = PhysicsSettings(settle_s=0.0)
+    base = simulate_cloth(8, 8, 0.05, np.zeros(1), hand, s, cache_dir=tmp_path)
+    a = simulate_cloth(8, 8, 0.05, np.zeros(1), hand, s, cache_dir=tmp_path, perturb_m=1e-6, seed=3)
+    b = simulate_cloth(8, 8, 0.05, np.zeros(1), hand, s, cache_dir=tmp_path, perturb_m=1e-6, seed=3)
+    np.testing.assert_array_equal(a.cloth, b.cloth)
+    d = (a.cloth - base.cloth)[0]
+    np.testing.assert_array_equal(d[0, [0, -1]], 0.0)  # the held corners are not moved
+    free = np.ones((8, 8), dtype=bool)
+    free[0, [0, -1]] = False
+    rms = np.sqrt((d[free] ** 2).sum(axis=-1).mean())
+    # 62 joints x 3 components: the sample RMS is within ~5 % (one sigma) of 1e-6 m
+    assert 0.8e-6 < rms < 1.2e-6
+
+
+def test_coarse_grid_maps_back_onto_the_model_grid():
+    rows = cols = 9
+    link = 0.05
+    hand = np.stack([START, START + [0, (cols - 1) * link, 0]])[None]
+    s = PhysicsSettings(settle_s=0.0, grid=(5, 5))
+    run = simulate_cloth(rows, cols, link, np.zeros(1), hand, s)
+    # the rest state is a plane: its bilinear interpolation is exact
+    np.testing.assert_allclose(run.cloth[0], rest_grid(rows, cols, link, START), atol=1e-12)
+    with pytest.raises(PhysicsError, match="non-square"):
+        simulate_cloth(rows, cols, link, np.zeros(1), hand, PhysicsSettings(grid=(5, 4)))
+    # a motion: corners exact, the hanging cloth close to the full grid's
+    t, pos = min_jerk_hands(cols, link, 0.1, 0.03, 0.03)
+    coarse = simulate_cloth(
+        rows, cols, link, t, pos, PhysicsSettings(settle_s=0.1, grid=(5, 5)), sample_dt_s=0.01
+    )
+    full = simulate_cloth(rows, cols, link, t, pos, PhysicsSettings(settle_s=0.1), sample_dt_s=0.01)
+    np.testing.assert_allclose(coarse.cloth[:, 0, [0, -1]], coarse.hands, atol=1e-12)
+    assert coarse.cloth.shape == full.cloth.shape
+    # the same continuum at half the resolution: the sag of the settled cloth and the
+    # short move agree to a small fraction of the 0.4 m cloth (1 cm)
+    assert np.abs(coarse.cloth - full.cloth).max() < 0.01
+
+
 def _good():
     t = np.array([0.0, 0.001])
     return t, np.repeat(np.stack([START, START + [0, 0.1, 0]])[None], 2, axis=0)
@@ -332,6 +652,9 @@ def test_bad_input_raises(change, message):
         dict(poisson=0.5),
         dict(settle_s=float("nan")),
         dict(settle_drag=-1.0),
+        dict(mesh="triangles"),
+        dict(grid=(1, 5)),
+        dict(grid=(5.0, 5)),
     ],
 )
 def test_bad_settings_raise(change):

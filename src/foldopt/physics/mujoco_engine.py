@@ -301,6 +301,30 @@ class _Cloth:
         self.index = flex_of[grid]  # (rows, cols) flex vertex ids of the grid joints
         self.base = self.vert_base[grid]  # (rows, cols, 3) m
         self.qadr = vert_adr[grid]  # (rows, cols, 3)
+        # mirror partner of each mesh vertex about the centre line u = width / 2
+        lattice = {tuple(np.rint(2 * p / link_m).astype(int)): k for k, p in enumerate(mesh.points)}
+        width = mesh.points[grid[0, -1], 0]
+        self.mirror = np.array(
+            [
+                lattice[tuple(np.rint(2 * np.array([width - u, w]) / link_m).astype(int))]
+                for u, w in mesh.points
+            ]
+        )
+
+    def symmetrise(self) -> None:
+        """Average the state with its mirror image about the centre line (y = mid-width).
+
+        For a mirror-symmetric mesh whose held corners are at the same x and z. Used on the
+        settled state: the compressed region under the top edge wrinkles (e-folding time about
+        15 ms on an 8 x 8 cloth), so the settle amplifies rounding into a left-right difference
+        (0.05 mm after 0.5 s) that would keep growing in the motion.
+        """
+        d, adr = self.data, self.vert_adr
+        partner = adr[self.mirror]
+        sign = np.array([1.0, -1.0, 1.0])
+        for field in (d.qpos, d.qvel, d.qacc_warmstart):
+            field[adr] = 0.5 * (field[adr] + sign * field[partner])
+        d.qfrc_applied[:] = 0.0
 
     def positions(self) -> np.ndarray:
         """(rows, cols, 3) grid joint positions (m) from qpos (valid right after a step)."""
@@ -384,13 +408,14 @@ def _to_model_grid(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
     def weights(n_out: int, n_in: int):
         a = np.arange(n_out) * (n_in - 1) / (n_out - 1)
         i0 = np.minimum(np.floor(a).astype(int), n_in - 2)
-        return i0, (a - i0)[:, None]
+        return i0, a - i0
 
     i0, ti = weights(rows, r)
     j0, tj = weights(cols, c)
-    top = x[:, i0][:, :, j0] * (1 - tj[..., None]) + x[:, i0][:, :, j0 + 1] * tj[..., None]
-    low = x[:, i0 + 1][:, :, j0] * (1 - tj[..., None]) + x[:, i0 + 1][:, :, j0 + 1] * tj[..., None]
-    return top * (1 - ti[None, :, :, None]) + low * ti[None, :, :, None]
+    ti, tj = ti[None, :, None, None], tj[None, None, :, None]
+    top = x[:, i0][:, :, j0] * (1 - tj) + x[:, i0][:, :, j0 + 1] * tj
+    low = x[:, i0 + 1][:, :, j0] * (1 - tj) + x[:, i0 + 1][:, :, j0 + 1] * tj
+    return top * (1 - ti) + low * ti
 
 
 def _settle(cloth: _Cloth, hand_start: np.ndarray, s: PhysicsSettings) -> np.ndarray:
@@ -403,6 +428,9 @@ def _settle(cloth: _Cloth, hand_start: np.ndarray, s: PhysicsSettings) -> np.nda
         cloth.set_drag(0.0)
     else:
         cloth.data.qpos[cloth.corner_adr] = hand_start - cloth.corner_base
+    gap = hand_start[1] - hand_start[0]
+    if s.mesh == "isotropic" and abs(gap[0]) < 1e-12 and abs(gap[2]) < 1e-12:
+        cloth.symmetrise()
     state = np.empty(mj.mj_stateSize(cloth.model, mj.mjtState.mjSTATE_INTEGRATION))
     mj.mj_getState(cloth.model, cloth.data, state, mj.mjtState.mjSTATE_INTEGRATION)
     return state
