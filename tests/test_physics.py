@@ -411,43 +411,47 @@ def test_bending_energy_of_cylinders(mesh, isotropic):
         assert max(ratios) > 2.5  # along the unsplit diagonal: about 3 times the plate value
 
 
-def _fall(settings, gravity_dir, seconds, n=6, width=0.4):
-    """Mean velocity (m/s) of a free cloth (no held corners) released at rest in the y-z plane
-    after ``seconds`` of falling along ``gravity_dir``."""
+def _fall(settings, gravity_dir, times, n=6, width=0.4):
+    """Mean velocities (m/s) of a free cloth (no held corners) released at rest in the y-z plane
+    falling along ``gravity_dir``, at the increasing ``times`` (s), (len(times), 3)."""
     cloth = _Cloth(n, n, width / (n - 1), np.zeros(3), settings, held=False)
     cloth.model.opt.gravity[:] = settings.gravity * np.asarray(gravity_dir, float)
-    h = np.full(round(seconds / settings.timestep_s), settings.timestep_s)
-    cloth.advance(None, h)
-    x, v = cloth.vertices()
-    return (cloth.vert_mass[:, None] * v).sum(axis=0) / cloth.vert_mass.sum()
+    out, done = [], 0
+    for t in times:
+        steps = round(t / settings.timestep_s) - done
+        cloth.advance(None, np.full(steps, settings.timestep_s))
+        done += steps
+        _, v = cloth.vertices()
+        out.append((cloth.vert_mass[:, None] * v).sum(axis=0) / cloth.vert_mass.sum())
+    return np.array(out)
 
 
 def test_air_terminal_velocity_face_on_and_edge_on():
-    s = PhysicsSettings()
+    # A flat cloth falling face-on or edge-on does not bend: bending off, for speed.
+    s = PhysicsSettings(bending_stiffness=0.0)
     # Face-on (gravity along the cloth's normal x): drag balances weight at
     # v_t = sqrt(2 m g / (rho C_n A)) = 1.60 m/s, approached as v_t tanh(g t / v_t) (within
-    # 1e-5 after 1 s). The mass is lumped by area, so the flat cloth stays flat and falls as a
-    # plate; 10 % as the issue asks (the measured gap is far smaller).
+    # 1e-4 after 0.8 s). The mass is lumped by area, so the flat cloth stays flat and falls as
+    # a plate; 10 % as the issue asks (the measured gap is far smaller).
     v_t = math.sqrt(2 * s.mass_kg * s.gravity / (s.air_density * s.drag_normal * 0.4**2))
     assert 1.55 < v_t < 1.65
-    face = _fall(s, [-1, 0, 0], 1.0)
-    assert abs(-face[0] - v_t) < 0.1 * v_t
-    assert np.abs(face[1:]).max() < 1e-6  # straight down
+    face = _fall(s, [-1, 0, 0], [0.5, 0.8])
+    assert abs(-face[1, 0] - v_t) < 0.1 * v_t
+    assert np.abs(face[:, 1:]).max() < 1e-6  # straight down
     # Edge-on (gravity in the plane): only skin friction, the cloth falls almost freely:
     # after 0.5 s about 4.7 m/s (tanh law with C_t = 0.02) against 1.6 m/s face-on.
-    edge = _fall(s, [0, 0, -1], 0.5)
-    face_half = _fall(s, [-1, 0, 0], 0.5)
-    assert -edge[2] > 2.5 * -face_half[0]
+    edge = _fall(s, [0, 0, -1], [0.5])
+    assert -edge[0, 2] > 2.5 * -face[0, 0]
     # In a vacuum both fall at g t.
-    vacuum = _fall(PhysicsSettings(air=False), [-1, 0, 0], 0.5)
-    assert abs(-vacuum[0] - s.gravity * 0.5) < 1e-9
+    vacuum = _fall(replace(s, air=False), [-1, 0, 0], [0.5])
+    assert abs(-vacuum[0, 0] - s.gravity * 0.5) < 1e-9
 
 
 def test_quadratic_drag_decelerates_a_moving_cloth_and_wind_carries_it():
     # No gravity, a flat free cloth moving face-on at v0: m dv/dt = -rho C_n A v^2 / 2, so
     # v(t) = v0 / (1 + k v0 t), k = rho C_n A / (2 m). The explicit drag lags by O(h k v):
     # 1e-3 relative at most here.
-    s = PhysicsSettings(gravity=0.0)
+    s = PhysicsSettings(gravity=0.0, bending_stiffness=0.0)  # a flat cloth: no bending
     v0, seconds = 3.0, 0.5
     cloth = _Cloth(6, 6, 0.08, np.zeros(3), s, held=False)
     cloth.data.qvel[cloth.vert_adr[:, 0]] = v0
@@ -456,9 +460,7 @@ def test_quadratic_drag_decelerates_a_moving_cloth_and_wind_carries_it():
     _, v = cloth.vertices()
     np.testing.assert_allclose(v[:, 0], v0 / (1 + k * v0 * seconds), rtol=2e-3)
     # A wind equal to the cloth's velocity exerts no force: it keeps moving at v0.
-    windy = _Cloth(
-        6, 6, 0.08, np.zeros(3), PhysicsSettings(gravity=0.0, wind=(v0, 0, 0)), held=False
-    )
+    windy = _Cloth(6, 6, 0.08, np.zeros(3), replace(s, wind=(v0, 0, 0)), held=False)
     windy.data.qvel[windy.vert_adr[:, 0]] = v0
     windy.advance(None, np.full(100, s.timestep_s))
     np.testing.assert_allclose(windy.vertices()[1][:, 0], v0, rtol=1e-9)

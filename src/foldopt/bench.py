@@ -127,12 +127,70 @@ def _physics(results: dict) -> None:
     problem = problem_from_string(_paper_fold_text())
     plan = planners.solve(problem)
     forward = median_time(lambda: simulate(problem, plan.trajectory, fold=False))
-    v = verify(problem, plan.trajectory)
+    with _FreshSettleCache():
+        v = verify(problem, plan.trajectory)  # settles from scratch
+        warm = verify(problem, plan.trajectory)  # the settled state reused
+        coarse = _coarse_physics(problem, v, (10, 10))
     results["physics_s"] = v.physics.wall_time_s
+    results["physics_warm_s"] = warm.physics.wall_time_s
+    results["physics_warm_over_cold"] = warm.physics.wall_time_s / v.physics.wall_time_s
+    results["physics_coarse_s"] = coarse.wall_time_s
+    results["physics_coarse_over_full"] = coarse.wall_time_s / v.physics.wall_time_s
+    stop = v.model.stop_index
+    gap = np.linalg.norm(coarse.cloth[stop] - v.physics.cloth[stop], axis=-1)
+    results["physics_coarse_stop_rms_m"] = float(np.sqrt(np.mean(gap**2)))
     results["physics_forward_s"] = forward
     results["physics_over_forward"] = v.physics.wall_time_s / forward
     results["physics_profile_rms_m"] = v.physics_profile.rms_m
     results["model_vs_physics_motion_rms_m"] = v.model_vs_physics_motion_rms_m
+
+
+class _FreshSettleCache:
+    """Context: an empty temporary settle cache (disk and memory), so that runs start cold."""
+
+    def __enter__(self):
+        import os
+        import tempfile
+
+        from .physics import settle
+
+        self._dir = tempfile.TemporaryDirectory()
+        self._old = os.environ.get("FOLDOPT_CACHE")
+        os.environ["FOLDOPT_CACHE"] = self._dir.name
+        settle.clear_memory()
+
+    def __exit__(self, *exc):
+        import os
+
+        from .physics import settle
+
+        if self._old is None:
+            os.environ.pop("FOLDOPT_CACHE", None)
+        else:
+            os.environ["FOLDOPT_CACHE"] = self._old
+        settle.clear_memory()
+        self._dir.cleanup()
+
+
+def _coarse_physics(problem, v, grid):
+    """The physics run of verification ``v`` again on a coarser grid (settled from scratch)."""
+    from dataclasses import replace
+
+    from .physics import simulate_cloth
+    from .verify import physics_settings
+
+    cloth = problem.cloth
+    return simulate_cloth(
+        cloth.rows,
+        cloth.cols,
+        cloth.link_m,
+        v.model.t,
+        v.model.hands,
+        settings=replace(physics_settings(problem), grid=grid),
+        horizon_s=float(problem.fold["horizon"]),
+        sample_dt_s=float(np.median(np.diff(v.model.t))),
+        cache=False,
+    )
 
 
 DESCRIPTIONS = {
@@ -148,7 +206,13 @@ DESCRIPTIONS = {
     "solve_cold_profile_rms_m": "model profile error of the cold solve (m)",
     "solve_warm_profile_rms_m": "model profile error of the warm re-solve (m)",
     "solve_warm_over_cold": "ratio, same run",
-    "physics_s": "MuJoCo run of the paper_fold plan: settle 0.5 s, motion 0.4 s, fold 0.5 s",
+    "physics_s": "MuJoCo run of the paper_fold plan from scratch: settle 0.5 s, motion 0.4 s, "
+    "fold 0.5 s",
+    "physics_warm_s": "the same run again, the settled hanging state reused (settle cache)",
+    "physics_warm_over_cold": "ratio warm / from scratch, same run",
+    "physics_coarse_s": "the same run on a 10 x 10 physics grid (same cloth), from scratch",
+    "physics_coarse_over_full": "ratio coarse / full grid, same run",
+    "physics_coarse_stop_rms_m": "coarse vs full physics at the stop, all joints (m)",
     "physics_forward_s": "the model over the same motion, same run",
     "physics_over_forward": "ratio physics / model, same run",
     "physics_profile_rms_m": "physics hand column at the stop vs the target (m)",
