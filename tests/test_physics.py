@@ -277,13 +277,13 @@ def test_motion_converges_with_the_timestep(motion):
         t,
         pos,
         PhysicsSettings(timestep_s=0.00025),
-        horizon_s=HORIZON,
+        horizon_s=0.0,  # only the motion is compared
         sample_dt_s=0.0005,
     )
-    com_fine = fine.cloth.mean(axis=(1, 2))
-    com = motion.cloth.mean(axis=(1, 2))
     moving = motion.t <= T_MOVE + 1e-9
-    gap = np.linalg.norm(com - com_fine, axis=-1)[moving].max()
+    com_fine = fine.cloth.mean(axis=(1, 2))
+    com = motion.cloth[moving].mean(axis=(1, 2))
+    gap = np.linalg.norm(com - com_fine, axis=-1).max()
     assert gap < 0.01 * math.hypot(UP, BACK)
 
 

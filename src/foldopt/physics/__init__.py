@@ -3,6 +3,8 @@
 - :mod:`~foldopt.physics.settings`: :class:`PhysicsSettings` (material, numerics, air) and
   :class:`PhysicsRun`, shared by every engine.
 - :mod:`~foldopt.physics.air`: aerodynamic forces on a triangulated cloth.
+- :mod:`~foldopt.physics.mesh`: triangulations of the cloth (mirror-symmetric, isotropic).
+- :mod:`~foldopt.physics.settle`: the settled hanging state, computed once and cached.
 - :mod:`~foldopt.physics.mujoco_engine`: the MuJoCo flex cloth, :func:`simulate_cloth`.
 """
 

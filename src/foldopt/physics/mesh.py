@@ -37,7 +37,7 @@ import numpy as np
 
 from ..errors import PhysicsError
 
-__all__ = ["MESHES", "ClothMesh", "cloth_mesh"]
+__all__ = ["MESHES", "ClothMesh", "cloth_mesh", "simulated_grid", "to_model_grid"]
 
 #: Triangulations understood by :func:`cloth_mesh` and ``PhysicsSettings.mesh``.
 MESHES = ("isotropic", "grid")
@@ -129,3 +129,38 @@ def cloth_mesh(rows: int, cols: int, link_m: float, kind: str, mass_kg: float) -
     )
     masses = _lumped_masses(points, tri, mass_kg)
     return ClothMesh(points, gid, tri, CENTRED_BENDING_SHARE, bending, masses)
+
+
+def simulated_grid(rows: int, cols: int, link_m: float, s) -> tuple[int, int, float]:
+    """(rows', cols', link' (m)) of the simulated cloth: the model's grid, or ``s.grid`` of the
+    :class:`~foldopt.physics.PhysicsSettings` ``s``, over the same cloth size."""
+    if s.grid is None or tuple(s.grid) == (rows, cols):
+        return rows, cols, link_m
+    r, c = s.grid
+    link_r, link_c = (rows - 1) * link_m / (r - 1), (cols - 1) * link_m / (c - 1)
+    if abs(link_r - link_c) > 1e-9 * link_c:
+        raise PhysicsError(
+            f"PhysicsSettings.grid {r} x {c} gives non-square cells on a {rows} x {cols} cloth "
+            f"({link_r:.5g} m x {link_c:.5g} m); keep (rows - 1) / (cols - 1)"
+        )
+    return r, c, link_c
+
+
+def to_model_grid(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Bilinear interpolation of (K, r, c, 3) joint positions onto a (rows, cols) grid of the
+    same cloth (joint (i, j) sits at the cloth coordinates (i / (rows - 1), j / (cols - 1)))."""
+    _, r, c, _ = x.shape
+    if (r, c) == (rows, cols):
+        return x
+
+    def weights(n_out: int, n_in: int):
+        a = np.arange(n_out) * (n_in - 1) / (n_out - 1)
+        i0 = np.minimum(np.floor(a).astype(int), n_in - 2)
+        return i0, a - i0
+
+    i0, ti = weights(rows, r)
+    j0, tj = weights(cols, c)
+    ti, tj = ti[None, :, None, None], tj[None, None, :, None]
+    top = x[:, i0][:, :, j0] * (1 - tj) + x[:, i0][:, :, j0 + 1] * tj
+    low = x[:, i0 + 1][:, :, j0] * (1 - tj) + x[:, i0 + 1][:, :, j0 + 1] * tj
+    return top * (1 - ti) + low * ti

@@ -1,15 +1,19 @@
 """Independent cloth physics in MuJoCo, used to check the algebraic cloth model.
 
-The cloth is a MuJoCo 2-D ``flexcomp`` grid, one point-mass body with three world-aligned slide
-joints per grid joint, with continuum elasticity (a Saint Venant-Kirchhoff membrane plus a
-discrete-hinge bending model) integrated by MuJoCo's ``discrete`` integrator, which is implicit in
-position and therefore stable for the stiff membrane at a 0.5 ms step. Requires MuJoCo >= 4.
+The cloth is a MuJoCo 2-D flex, one point-mass body with three world-aligned slide joints per
+vertex, with continuum elasticity (a Saint Venant-Kirchhoff membrane plus a discrete-hinge
+bending model) integrated by MuJoCo's ``discrete`` integrator, which is implicit in position and
+therefore stable for the stiff membrane at a 0.5 ms step. Requires MuJoCo >= 4. The triangulation
+is ``PhysicsSettings.mesh`` (:mod:`foldopt.physics.mesh`): by default mirror-symmetric and
+isotropic in bending (raw ``<flex>`` elements with cell-centre vertices), or MuJoCo's grid
+``flexcomp`` (``"grid"``, the engine before the mesh choice existed).
 
 Grid convention (0-based arrays, 1-based names): joint (i, j) is ``cloth[k, i-1, j-1]``; row i
 counts away from the grasped edge (i = 1 is the grasped edge) and column j runs along it. Hand 1
 holds joint (1, 1), hand 2 holds joint (1, cols). World z is up, gravity is -z. The rest (and
 initial) position of joint (i, j) is ``hand1_start + [0, (j-1) link, -(i-1) link]``: the grasped
-edge runs along +y and the cloth hangs straight down.
+edge runs along +y and the cloth hangs straight down. Only the grid joints are output (cell
+centres are not).
 
 Driving the corners: the two grasped joints are prescribed kinematically. Their slide dofs get a
 huge armature (``_CORNER_ARMATURE``), so inside a step the cloth cannot accelerate them (drift
@@ -25,14 +29,21 @@ Parameter mapping, for a 2-D flex of Young's modulus E, Poisson ratio nu and she
 MuJoCo's ``flex/elasticity`` reference): membrane stiffness ``Y = E h`` (N/m; the tension of a
 uniaxially stretched strip is ``Y * strain`` for nu = 0), bending rigidity
 ``D = E h^3 / (12 (1 - nu^2))`` (N m). Given Y and D, ``h = sqrt(12 (1 - nu^2) D / Y)`` and
-``E = Y / h``. The cloth mass is lumped equally on the ``rows * cols`` joints. Material damping is
-MuJoCo's Rayleigh stiffness-proportional coefficient (s). There is no air drag during the motion.
-Each grid square is split into two triangles along the same diagonal (MuJoCo's triangulation), so
-the membrane's shear response is slightly anisotropic.
+``E = Y / h``. Material damping is MuJoCo's Rayleigh stiffness-proportional coefficient (s), the
+same on every flex.
+
+Air (issue #10): MuJoCo's own fluid models act on bodies (their equivalent inertia box) or on
+geoms with ``fluidshape="ellipsoid"``; flex vertices are point-mass bodies without geoms, so they
+see no drag from it that depends on the cloth's surface. The engine therefore applies
+:func:`foldopt.physics.air.aero_forces` on the membrane flex's own triangles before every step,
+through ``qfrc_applied`` on the free vertices (explicit; stable at the engine's steps, see
+:mod:`foldopt.physics.air`). The held corners get none: they are prescribed.
 
 Physics note: a sheet hung from two corners is in compression just below its top edge and, having
 almost no bending stiffness, buckles out of plane (a few mm for a 0.2 m cloth) once round-off has
-grown; the perfectly planar hanging state is an unstable equilibrium.
+grown; the perfectly planar hanging state is an unstable equilibrium. The wrinkling grows fast
+(e-folding time about 15 ms), so it also amplifies rounding into left-right differences; the
+settled state of a symmetric start is therefore symmetrised (see :meth:`_Cloth.symmetrise`).
 """
 
 from __future__ import annotations
@@ -45,7 +56,7 @@ import numpy as np
 
 from ..errors import PhysicsError
 from .air import aero_forces
-from .mesh import ClothMesh, cloth_mesh
+from .mesh import ClothMesh, cloth_mesh, simulated_grid, to_model_grid
 from .settings import PhysicsRun, PhysicsSettings
 from .settle import settle_key, settled_state
 
@@ -384,40 +395,6 @@ def _steps(t0: float, t1: float, h_max: float) -> np.ndarray:
     return np.full(n, (t1 - t0) / n)
 
 
-def _simulated_grid(rows: int, cols: int, link_m: float, s: PhysicsSettings):
-    """(rows', cols', link') of the simulated cloth: the model's grid, or ``s.grid``."""
-    if s.grid is None or tuple(s.grid) == (rows, cols):
-        return rows, cols, link_m
-    r, c = s.grid
-    link_r, link_c = (rows - 1) * link_m / (r - 1), (cols - 1) * link_m / (c - 1)
-    if abs(link_r - link_c) > 1e-9 * link_c:
-        raise PhysicsError(
-            f"PhysicsSettings.grid {r} x {c} gives non-square cells on a {rows} x {cols} cloth "
-            f"({link_r:.5g} m x {link_c:.5g} m); keep (rows - 1) / (cols - 1)"
-        )
-    return r, c, link_c
-
-
-def _to_model_grid(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """Bilinear interpolation of (K, r, c, 3) joint positions onto a (rows, cols) grid of the
-    same cloth (joint (i, j) sits at the cloth coordinates (i / (rows - 1), j / (cols - 1)))."""
-    _, r, c, _ = x.shape
-    if (r, c) == (rows, cols):
-        return x
-
-    def weights(n_out: int, n_in: int):
-        a = np.arange(n_out) * (n_in - 1) / (n_out - 1)
-        i0 = np.minimum(np.floor(a).astype(int), n_in - 2)
-        return i0, a - i0
-
-    i0, ti = weights(rows, r)
-    j0, tj = weights(cols, c)
-    ti, tj = ti[None, :, None, None], tj[None, None, :, None]
-    top = x[:, i0][:, :, j0] * (1 - tj) + x[:, i0][:, :, j0 + 1] * tj
-    low = x[:, i0 + 1][:, :, j0] * (1 - tj) + x[:, i0 + 1][:, :, j0 + 1] * tj
-    return top * (1 - ti) + low * ti
-
-
 def _settle(cloth: _Cloth, hand_start: np.ndarray, s: PhysicsSettings) -> np.ndarray:
     """Settle the cloth with its corners at ``hand_start`` (2, 3); its integration state."""
     mj = cloth.mujoco
@@ -540,7 +517,7 @@ def simulate_cloth(
         return out
 
     hands = hands_at(t)
-    sim_rows, sim_cols, sim_link = _simulated_grid(rows, cols, link_m, settings)
+    sim_rows, sim_cols, sim_link = simulated_grid(rows, cols, link_m, settings)
     cloth = _Cloth(sim_rows, sim_cols, sim_link, hand_pos[0, 0], settings)
     reach = _DIVERGE_M + (rows + cols) * link_m
     out = np.empty((t.size, sim_rows, sim_cols, 3))
@@ -580,7 +557,7 @@ def simulate_cloth(
             bar.close()
     return PhysicsRun(
         t=t,
-        cloth=_to_model_grid(out, rows, cols),
+        cloth=to_model_grid(out, rows, cols),
         hands=hands,
         wall_time_s=time.perf_counter() - start,
         engine="mujoco",
