@@ -352,6 +352,15 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(mesh, symmetric)
         assert gap > 2e-3
 
 
+def test_settled_corners_sit_at_the_hands_for_any_spacing():
+    # A grasped edge held compressed (spacing 0.9 of the width) is a symmetric start too, but
+    # not the rest grid's: the corners must still be exactly at the hands after the settle.
+    rows, cols, link = 4, 5, 0.05
+    hand = np.stack([START, START + [0, 0.9 * (cols - 1) * link, 0]])[None]
+    run = simulate_cloth(rows, cols, link, np.zeros(1), hand, PhysicsSettings(settle_s=0.05))
+    np.testing.assert_allclose(run.cloth[0, 0, [0, -1]], hand[0], rtol=0, atol=1e-12)
+
+
 def _cylinder(points, kappa, angle):
     """(V, 3) flat rest points (u, w) bent into a cylinder of curvature kappa (1/m) whose
     generator makes the angle ``angle`` (rad) with the u axis (x: out of plane)."""

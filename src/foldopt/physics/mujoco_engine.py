@@ -405,9 +405,11 @@ def _settle(cloth: _Cloth, hand_start: np.ndarray, s: PhysicsSettings) -> np.nda
         cloth.set_drag(0.0)
     else:
         cloth.data.qpos[cloth.corner_adr] = hand_start - cloth.corner_base
-    gap = hand_start[1] - hand_start[0]
-    if s.mesh == "isotropic" and abs(gap[0]) < 1e-12 and abs(gap[2]) < 1e-12:
+    # a symmetric start: corner 2 where the rest grid has it (hand 1 + width along y)
+    width = cloth.rest[0, -1] - cloth.rest[0, 0]
+    if s.mesh == "isotropic" and np.allclose(hand_start[1] - hand_start[0], width, atol=1e-9):
         cloth.symmetrise()
+        cloth.data.qpos[cloth.corner_adr] = hand_start - cloth.corner_base
     state = np.empty(mj.mj_stateSize(cloth.model, mj.mjtState.mjSTATE_INTEGRATION))
     mj.mj_getState(cloth.model, cloth.data, state, mj.mjtState.mjSTATE_INTEGRATION)
     return state

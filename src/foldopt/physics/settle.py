@@ -40,7 +40,7 @@ from .settings import PhysicsSettings
 __all__ = ["SettledState", "cache_folder", "settle_key", "settled_state"]
 
 #: Bump when the settle procedure changes: older cache files then no longer match.
-CACHE_FORMAT = 2
+CACHE_FORMAT = 3
 #: Number of settled states kept in memory.
 MEMORY_SIZE = 8
 _MEMORY: OrderedDict[str, np.ndarray] = OrderedDict()
