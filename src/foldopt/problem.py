@@ -233,6 +233,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
             _non_negative,
         ),
         "wind": Key("triple", list(_PHYSICS.wind), "constant wind velocity [x, y, z] (m/s)"),
+        "mesh": Key(
+            "str",
+            _PHYSICS.mesh,
+            "triangulation: isotropic (mirror-symmetric, isotropic bending) or grid (MuJoCo's "
+            "grid flexcomp, one diagonal per cell)",
+            choices=("isotropic", "grid"),
+        ),
+        "grid": Key(
+            "intpair",
+            None,
+            "[rows, cols] of a coarser simulated cloth of the same size (square cells), "
+            "mapped back onto the model's grid; default the model's grid",
+        ),
     },
 }
 
@@ -252,6 +265,13 @@ def _kind_ok(kind: str, v: Any) -> tuple[bool, Any]:
         return isinstance(v, str), v
     if kind == "bool":
         return isinstance(v, bool), v
+    if kind == "intpair":
+        ok = (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) and x >= 2 for x in v)
+        )
+        return ok, tuple(v) if ok else v
     if kind in ("pair", "triple"):
         ok = (
             isinstance(v, list)
@@ -275,6 +295,7 @@ _KIND_TEXT = {
     "bool": "true or false",
     "pair": "a pair of numbers [a, b]",
     "triple": "three numbers [x, y, z]",
+    "intpair": "two integers >= 2 [rows, cols]",
     "points": "a list of at least 2 pairs [[x, z], ...]",
     "float|free": 'a positive number or "free"',
 }
