@@ -9,6 +9,9 @@ import numpy as np
 
 from ..errors import PhysicsError
 
+#: Names of the cloth engines (``foldopt.physics.ENGINES`` maps each to its function).
+ENGINE_NAMES = ("mujoco", "springs")
+
 
 @dataclass(frozen=True)
 class PhysicsSettings:
@@ -39,6 +42,9 @@ class PhysicsSettings:
             (a flat plate: about 1.2).
         drag_tangential: Tangential (skin-friction) coefficient ``C_t`` (about 0.02).
         wind: Constant wind velocity (m/s), world frame; the air is still by default.
+        engine: The cloth engine, one of :data:`ENGINE_NAMES`: ``"mujoco"`` (MuJoCo flex,
+            :mod:`~foldopt.physics.mujoco_engine`) or ``"springs"`` (numpy mass-spring
+            lattice, :mod:`~foldopt.physics.springs`).
     """
 
     mass_kg: float = 0.03
@@ -57,6 +63,7 @@ class PhysicsSettings:
     drag_normal: float = 1.2
     drag_tangential: float = 0.02
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    engine: str = "mujoco"
 
     def __post_init__(self) -> None:
         def check(name: str, ok, rule: str) -> None:
@@ -90,6 +97,11 @@ class PhysicsSettings:
         ):
             raise PhysicsError(f"PhysicsSettings.wind must be 3 finite numbers (m/s), got {wind!r}")
         object.__setattr__(self, "wind", tuple(float(w) for w in wind))
+        if not isinstance(self.engine, str) or self.engine not in ENGINE_NAMES:
+            raise PhysicsError(
+                f"PhysicsSettings.engine must be one of {', '.join(ENGINE_NAMES)}, "
+                f"got {self.engine!r}"
+            )
 
     @property
     def thickness_m(self) -> float:

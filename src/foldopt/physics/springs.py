@@ -1,0 +1,273 @@
+"""The ``"springs"`` cloth engine: a numpy mass-spring cloth, independent of MuJoCo.
+
+Same interface, grid convention, driving and outputs as :func:`~foldopt.physics.simulate_cloth`
+(see :mod:`foldopt.physics.mujoco_engine`): joint (i, j) is ``cloth[k, i-1, j-1]``, row 1 is the
+grasped edge, hand 1 holds joint (1, 1) and hand 2 joint (1, cols), the cloth starts hanging
+straight down from hand 1's start, settles for ``settle_s`` with the corners held and a drag
+``settle_drag`` on every free joint, then the corners follow the linear interpolation of the
+hand path exactly (at every substep), and the samples are at 0, dt, 2 dt, ... and at the end.
+The lattice (membrane springs from ``E t``, bending from ``D``, Rayleigh damping, air drag) is
+:mod:`foldopt.physics.lattice`; its Poisson ratio is 1/3 whatever ``settings.poisson``.
+
+Integration (chosen by measurement, see ``docs`` and the tests): each sample interval is split
+into equal outer steps ``H <= settings.timestep_s``; each outer step is a kick with the slow
+forces, ``v += H F_slow(x, v) / m`` (gravity, bending, air, and the settle drag), followed by
+``n`` substeps ``h = H / n`` of symplectic Euler with the membrane springs and their damping,
+``v += h F_m(x, v) / m; x += h v``, the held joints set to the hand path at every substep (their
+velocity the secant over the substep). ``h`` is the largest stable substep of the stiffest
+membrane mode times 0.8 (:meth:`SpringLattice.stable_step`): 83 us for the default 20 x 20,
+0.03 kg, E t = 2000 N/m cloth (6 substeps per 0.5 ms step). Kick-then-drift is symplectic for
+the conservative slow forces (bending is stable for ``w_bend H < 2``; 0.05 by default), and
+the membrane, whose stiffest mode has ``w = 1.1e4 rad/s``, is never integrated with ``H``.
+Explicit in velocity, the air and damping forces only remove energy while ``rate * h`` is small
+(about 0.01 per 0.5 ms at 5 m/s).
+
+All of it runs in a frame whose origin is the middle of the grasped edge at rest (hand 1's
+start + (cols - 1) link / 2 along +y) and whose y = 0 is the cloth's mirror plane, and every
+force is mirror-equivariant bit for bit: a mirror-symmetric motion gives a mirror-symmetric
+cloth up to the rounding of the hand positions in that frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import PhysicsError
+from .lattice import SpringLattice, cm_to_grid
+from .settings import PhysicsRun, PhysicsSettings
+
+__all__ = ["ENGINE_VERSION", "SpringCloth", "simulate_springs"]
+
+#: ``PhysicsRun.version`` of this engine; bump it when its results change.
+ENGINE_VERSION = "foldopt-springs 1"
+#: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
+_DIVERGE_M = 10.0
+
+
+def check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s):
+    """Validate :func:`simulate_springs`' inputs; return float arrays (hand_t, hand_pos)."""
+    for name, n in (("rows", rows), ("cols", cols)):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise PhysicsError(f"{name} must be an integer >= 2, got {n!r}")
+    for name, value, positive in (
+        ("link_m", link_m, True),
+        ("sample_dt_s", sample_dt_s, True),
+        ("horizon_s", horizon_s, False),
+    ):
+        number = isinstance(value, (int, float, np.integer, np.floating))
+        if (
+            not number
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+            or value < 0
+            or (positive and value == 0)
+        ):
+            bound = "> 0" if positive else ">= 0"
+            raise PhysicsError(f"{name} must be a finite number {bound}, got {value!r}")
+    hand_t = np.asarray(hand_t, dtype=float)
+    hand_pos = np.asarray(hand_pos, dtype=float)
+    if hand_t.ndim != 1 or hand_t.size < 1:
+        raise PhysicsError(f"hand_t must have shape (K,) with K >= 1, got {hand_t.shape}")
+    if hand_pos.shape != (hand_t.size, 2, 3):
+        raise PhysicsError(f"hand_pos must have shape ({hand_t.size}, 2, 3), got {hand_pos.shape}")
+    if not np.all(np.isfinite(hand_t)):
+        raise PhysicsError("hand_t contains NaN or inf")
+    if not np.all(np.isfinite(hand_pos)):
+        raise PhysicsError("hand_pos contains NaN or inf")
+    if hand_t[0] != 0.0:
+        raise PhysicsError(f"hand_t[0] must be 0, got {hand_t[0]!r}")
+    if np.any(np.diff(hand_t) <= 0):
+        raise PhysicsError("hand_t must be strictly increasing")
+    return hand_t, hand_pos
+
+
+class SpringCloth:
+    """A spring-lattice cloth in motion: state, held joints, and the integrator.
+
+    Args:
+        rows, cols, link_m: The grid (link in m).
+        settings: Material and numerical settings.
+        positions: (rows, cols, 3) initial positions (m) in the engine's frame (see ``origin``).
+        held: Grid indices (i, j) (0-based, negative allowed) of the joints that follow a
+            prescribed path; may be empty (a free cloth).
+        origin: (3,) position (m) of the engine frame's origin in the world; outputs are
+            ``positions + origin``.
+    """
+
+    def __init__(self, rows, cols, link_m, settings, positions, held=(), origin=(0, 0, 0)):
+        self.lattice = SpringLattice(rows, cols, link_m, settings)
+        self.settings = settings
+        self.origin = np.asarray(origin, float)
+        self.q = np.zeros((6, rows, cols))
+        self.q[:3] = np.moveaxis(np.asarray(positions, float), -1, 0)
+        held = [(i % rows, j % cols) for i, j in held]
+        self.held = (np.array([h[0] for h in held], int), np.array([h[1] for h in held], int))
+        self.t = 0.0
+        weight = np.zeros((3, rows, cols))
+        weight[2] = -settings.gravity * self.lattice.vertex_mass
+        self._gravity = weight
+
+    def positions(self) -> np.ndarray:
+        """(rows, cols, 3) world positions (m)."""
+        return cm_to_grid(self.q[:3]) + self.origin
+
+    def slow_force(self, drag_rate: float) -> np.ndarray:
+        """Gravity, bending, air and drag (``drag_rate`` 1/s times the joint mass) (N)."""
+        q, lat = self.q, self.lattice
+        f = self._gravity + lat.bending_force(q[:3])
+        f += lat.air_force(q)
+        if drag_rate > 0:
+            f -= (drag_rate * lat.vertex_mass) * q[3:]
+        return f
+
+    def advance(self, t1: float, held_path, drag_rate: float = 0.0) -> None:
+        """Integrate from ``self.t`` to ``t1`` (s).
+
+        Args:
+            t1: End time (s), > ``self.t``.
+            held_path: Callable ``times (n,) -> (n, len(held), 3)`` positions (m, engine frame)
+                of the held joints; called once with every substep time of the interval.
+            drag_rate: Drag (1/s) on every joint, times its mass.
+        """
+        lat, q = self.lattice, self.q
+        span = t1 - self.t
+        n_outer = max(1, math.ceil(span / self.settings.timestep_s - 1e-9))
+        big = span / n_outer
+        n_sub = max(1, math.ceil(big / lat.stable_step(drag_rate) - 1e-9))
+        n = n_outer * n_sub
+        times = self.t + span * (np.arange(n + 1) / n)
+        times[-1] = t1
+        path = held_path(times)
+        hi, hj = self.held
+        inv_m = 1.0 / lat.vertex_mass
+        x, v = q[:3], q[3:]
+        for s in range(n):
+            h = times[s + 1] - times[s]
+            if s % n_sub == 0:
+                v += (big * inv_m) * self.slow_force(drag_rate)
+            f = lat.membrane_force(q)
+            f *= h * inv_m
+            v += f
+            x += h * v
+            if hi.size:
+                x[:, hi, hj] = path[s + 1].T
+                v[:, hi, hj] = ((path[s + 1] - path[s]) / h).T
+        self.t = t1
+
+
+def _sample_times(t_end: float, dt: float) -> np.ndarray:
+    """0, dt, 2 dt, ... up to ``t_end`` (s), plus ``t_end`` itself if off that grid."""
+    t = np.arange(math.floor(t_end / dt + 1e-9) + 1) * dt
+    if t_end - t[-1] > 1e-9 * max(1.0, t_end):
+        t = np.append(t, t_end)
+    return t
+
+
+def _interp_hands(times: np.ndarray, hand_t: np.ndarray, hand_pos: np.ndarray) -> np.ndarray:
+    """(n, 2, 3) linear interpolation of the hand path at ``times`` (s), held past the end."""
+    out = np.empty((times.size, 2, 3))
+    for h in range(2):
+        for c in range(3):
+            out[:, h, c] = np.interp(times, hand_t, hand_pos[:, h, c])
+    return out
+
+
+def simulate_springs(
+    rows: int,
+    cols: int,
+    link_m: float,
+    hand_t: np.ndarray,
+    hand_pos: np.ndarray,
+    settings: PhysicsSettings | None = None,
+    horizon_s: float = 0.0,
+    sample_dt_s: float = 0.001,
+    progress: bool = False,
+) -> PhysicsRun:
+    """Simulate a hanging cloth whose two grasped corners follow a hand trajectory.
+
+    The spring-lattice twin of :func:`~foldopt.physics.simulate_cloth`: same arguments, same
+    semantics, same outputs (``engine="springs"``, ``version=ENGINE_VERSION``).
+
+    Args:
+        rows: Number of grid rows (>= 2); row 1 is the grasped edge.
+        cols: Number of grid columns (>= 2) along the grasped edge.
+        link_m: Grid spacing (m) of the unstretched cloth.
+        hand_t: (K,) strictly increasing sample times (s) of the hand trajectory, hand_t[0] = 0.
+        hand_pos: (K, 2, 3) positions (m) of the corners held by hand 1 (joint (1, 1)) and
+            hand 2 (joint (1, cols)).
+        settings: Material and numerical settings (default :class:`PhysicsSettings`).
+        horizon_s: Simulated time (s) after the end of the motion, hands at rest.
+        sample_dt_s: Output sample spacing (s).
+        progress: Show a tqdm progress bar over simulated time, if tqdm is importable.
+
+    Raises:
+        PhysicsError: On invalid input or divergence (NaN, or a joint more than 10 m plus the
+            cloth's size from the midpoint of the hands).
+    """
+    start = time.perf_counter()
+    settings = PhysicsSettings() if settings is None else settings
+    if not isinstance(settings, PhysicsSettings):
+        raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
+    hand_t, hand_pos = check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
+    link_m, sample_dt_s = float(link_m), float(sample_dt_s)
+    t = _sample_times(float(hand_t[-1]) + float(horizon_s), sample_dt_s)
+    hands = _interp_hands(t, hand_t, hand_pos)
+    # the engine frame: origin mid-edge at rest, y = 0 the mirror plane
+    origin = hand_pos[0, 0] + [0.0, 0.5 * (cols - 1) * link_m, 0.0]
+    i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    rest = np.stack([0.0 * i, (j - 0.5 * (cols - 1)) * link_m, -i * link_m], axis=-1)
+    cloth = SpringCloth(rows, cols, link_m, settings, rest, ((0, 0), (0, -1)), origin)
+    start_pos = hand_pos[0] - origin
+    reach = _DIVERGE_M + (rows + cols) * link_m
+    out = np.empty((t.size, rows, cols, 3))
+
+    def sample(k: int, when: str) -> None:
+        x = cloth.positions()
+        far = np.linalg.norm(x - 0.5 * (hands[k, 0] + hands[k, 1]), axis=-1).max()
+        if not np.isfinite(far) or far > reach:
+            raise PhysicsError(
+                f"springs cloth simulation diverged {when} t = {t[k]:.4f} s "
+                f"(try a smaller timestep_s)"
+            )
+        out[k] = x
+
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+        except ImportError:
+            pass
+        else:
+            total = round(settings.settle_s + t[-1], 9)
+            bar = tqdm(total=total, unit="sim s", desc="springs cloth")
+    try:
+        held_still = lambda times: np.broadcast_to(start_pos, (times.size, 2, 3))  # noqa: E731
+        cloth.q[:3, 0, [0, -1]] = start_pos.T
+        cloth.t = -settings.settle_s
+        if settings.settle_s > 0:
+            cloth.advance(0.0, held_still, settings.settle_drag)
+            cloth.t = 0.0
+            if bar is not None:
+                bar.update(settings.settle_s)
+        sample(0, "while settling, at")
+        moving = lambda times: _interp_hands(times, hand_t, hand_pos) - origin  # noqa: E731
+        for k in range(1, t.size):
+            cloth.advance(t[k], moving)
+            sample(k, "at")
+            if bar is not None:
+                bar.update(max(0.0, min(t[k] - t[k - 1], bar.total - bar.n)))
+    finally:
+        if bar is not None:
+            bar.close()
+    return PhysicsRun(
+        t=t,
+        cloth=out,
+        hands=hands,
+        wall_time_s=time.perf_counter() - start,
+        engine="springs",
+        version=ENGINE_VERSION,
+        settings=settings,
+    )
