@@ -85,7 +85,7 @@ def _strained_energy_density(theta, eps, rows=7, cols=9, link=0.02):
 
 
 @pytest.mark.parametrize("theta_deg", [0.0, 90.0, 45.0, 30.0])
-def test_membrane_is_isotropic_with_stiffness_E_t(theta_deg):
+def test_membrane_is_isotropic_with_stiffness_et(theta_deg):
     # Uniaxial stress (lateral strain -nu eps) stores Y eps^2 / 2 per area in any direction;
     # springs linear in length add a relative O(eps) = 1e-4 to that.
     eps = 1e-4
@@ -124,7 +124,7 @@ def _cylinder(rows, cols, link, kappa, axis_deg):
 
 
 @pytest.mark.parametrize("axis_deg", [0.0, 90.0, 45.0, -45.0])
-def test_cylinder_bend_stores_D_kappa2_A_over_2(axis_deg):
+def test_cylinder_bend_stores_d_kappa2_area_over_2(axis_deg):
     # The bulk energy per cell is the mixed difference of the total over grid sizes (edge
     # terms cancel exactly). Exact arcs: the discrete model is low by (kappa l)^2 / 12 = 1e-4
     # (l <= 0.028 m the triple spacing). The chords of the arc are shorter than the links by
@@ -176,27 +176,28 @@ def test_damping_and_air_only_remove_power():
 
 
 def test_hanging_strain_matches_statics():
-    # A cloth held along its whole top edge: at mid-height the vertical strain, averaged over
-    # the width, is the weight below over Y W (exact force balance; the clamp's effect on the
-    # lateral contraction has decayed). Just below the clamp the lateral contraction is
-    # blocked, plane strain: (1 - nu^2) of that, nu = 1/3.
-    rows, cols, link = 12, 8, 0.02
+    # A cloth held along its whole top edge, settled under a heavy drag (300 1/s, to rest in
+    # 0.1 s): at mid-height the vertical strain averaged over the width is the weight below
+    # over Y W (exact force balance; the clamp's hold on the lateral contraction has decayed;
+    # 1.4e-3 measured). Just below the clamp the lateral contraction is partly blocked: the
+    # strain lies between the plane-strain (1 - nu^2) and the uniaxial values (0.95 measured).
+    rows, cols, link = 10, 6, 0.02
     s = PhysicsSettings(mass_kg=0.03 * rows * cols / 400)
     rest = flat_grid(rows, cols, link)
     cloth = SpringCloth(rows, cols, link, s, rest, [(0, j) for j in range(cols)])
-    cloth.advance(0.3, lambda t: np.broadcast_to(rest[0], (t.size, cols, 3)), drag_rate=20.0)
+    cloth.advance(0.1, lambda t: np.broadcast_to(rest[0], (t.size, cols, 3)), drag_rate=300.0)
+    assert np.abs(cloth.q[3:]).max() < 1e-6  # at rest (m/s)
     x = cloth.positions()
     strain = (x[:-1, :, 2] - x[1:, :, 2]) / link - 1.0  # per gap between rows
     width = (cols - 1) * link
 
     def statics(gap):
-        return (rows - 1 - gap) * cols * cloth.lattice.vertex_mass * G / (
-            s.membrane_stiffness * width
-        )
+        weight = (rows - 1 - gap) * cols * cloth.lattice.vertex_mass * G
+        return weight / (s.membrane_stiffness * width)
 
     mid = rows // 2
-    assert strain[mid].mean() == pytest.approx(statics(mid), rel=0.02)
-    assert strain[0].mean() == pytest.approx((1 - NU**2) * statics(0), rel=0.05)
+    assert strain[mid].mean() == pytest.approx(statics(mid), rel=0.01)
+    assert (1 - NU**2) * statics(0) < strain[0].mean() < statics(0)
 
 
 def _fall(face_on: bool, duration: float):
@@ -260,9 +261,9 @@ def _shadow_energies(settings, duration=0.2, rows=6, cols=6, link=0.04):
         total = ke + m * settings.gravity * np.sum(x[2]) + lat.elastic_energy(x)
         # Kick-then-drift holds velocities half a step behind positions: to first order the
         # conserved quantity is H + (h / 2) v . F for each force integrated with step h.
-        f_fast = elastic.membrane_force(np.concatenate([x, 0 * v]))
-        f_slow = lat.bending_force(x)
-        f_slow[2] -= m * settings.gravity
+        f_fast = elastic.membrane_force(np.concatenate([x, 0 * v])).copy()
+        f_fast[2] -= m * settings.gravity
+        f_slow = lat.bending_force(x)  # kicked once per outer step
         total += 0.5 * small * np.sum((v * f_fast)[:, free])
         total += 0.5 * big * np.sum((v * f_slow)[:, free])
         energy.append(total)
@@ -346,7 +347,8 @@ def test_initial_state_is_the_rest_grid_and_stays_without_gravity():
         PhysicsSettings(gravity=0.0, settle_s=0.05),
         horizon_s=0.05,
     )
-    np.testing.assert_allclose(still.cloth, np.broadcast_to(expected, still.cloth.shape), atol=1e-14)
+    expected = np.broadcast_to(expected, still.cloth.shape)
+    np.testing.assert_allclose(still.cloth, expected, rtol=0, atol=1e-14)
 
 
 def test_default_cloth_is_stable_at_the_default_step():

@@ -18,6 +18,7 @@ import numpy as np
 
 from .cloth import ClothModel
 from .errors import ProblemError
+from .physics.settings import ENGINE_NAMES
 from .robot import BUILTIN_MODELS, DEFAULT_LIMITS, Limits, Robot, load_robot
 
 if sys.version_info >= (3, 11):
@@ -186,6 +187,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "damping": Key("float", None, "damping (engine default when omitted)", _non_negative),
         "timestep": Key("float", 0.0005, "time step (s)", _positive),
         "settle": Key("float", 0.5, "settling time before the motion (s)", _non_negative),
+        "engine": Key("str", "mujoco", "cloth engine", choices=ENGINE_NAMES),
     },
 }
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import FoldoptWarning, PhysicsError
 from .fold import FoldResult, grasp_timing
-from .physics import PhysicsRun, PhysicsSettings, simulate_cloth
+from .physics import PhysicsRun, PhysicsSettings, simulate_physics
 from .plan import ProfileError, compare_profile
 from .problem import Problem
 from .simulate import Simulation, simulate
@@ -37,6 +37,7 @@ def physics_settings(problem: Problem) -> PhysicsSettings:
         "timestep_s": ph["timestep"],
         "settle_s": ph["settle"],
         "gravity": problem.cloth.gravity,
+        "engine": ph["engine"],
     }
     if ph["damping"] is not None:
         kw["damping"] = ph["damping"]
@@ -153,7 +154,7 @@ def verify(
     model = Simulation(full.t[:K], full.cloth[:K], full.hands[:K], full.stop_index)
     model_fold = full.fold
     dt = float(np.median(np.diff(trajectory.t)))
-    run = simulate_cloth(
+    run = simulate_physics(
         cloth.rows,
         cloth.cols,
         cloth.link_m,

@@ -117,6 +117,7 @@ class SpringLattice:
             [np.full(k_row.size + k_col.size, h), np.full(k_dia.size, math.sqrt(2.0) * h)]
         )
         self._buf = np.empty((6, self._k.size))
+        self._length, self._rate = np.empty(self._k.size), np.empty(self._k.size)
         sizes = np.cumsum([0, k_row.size, k_col.size, k_dia.size // 2, k_dia.size // 2])
         shapes = [(r, c - 1), (r - 1, c), (r - 1, c - 1), (r - 1, c - 1)]
 
@@ -134,36 +135,9 @@ class SpringLattice:
         c_col = np.full((1, c), self.c_axis)
         c_col[:, [0, -1]] *= 0.5
         self._c_row, self._c_col = c_row, c_col
-        self._bend = self._bending_matrix()
-        idx = np.arange(r * c).reshape(r, c)
-        self._perm = idx[:, ::-1].ravel()  # the mirror image of each joint
-        self._sign = np.array([[1.0], [-1.0], [1.0]])
         self.triangles, self._groups = self._triangulate()
         self._half_air = replace(settings, air_density=0.5 * settings.air_density)
         self._wind = np.asarray(settings.wind, float).reshape(3, 1, 1, 1)
-
-    def _bending_matrix(self):
-        """``B = sum_triples c D2^T D2`` (N/m), (rows cols)^2 sparse, symmetric."""
-        import scipy.sparse as sp
-
-        r, c = self.rows, self.cols
-        idx = np.arange(r * c).reshape(r, c)
-        fam = [  # (first, centre, last) joint indices and weight of each family of triples
-            (idx[:, :-2], idx[:, 1:-1], idx[:, 2:], np.broadcast_to(self._c_row, (r, c - 2))),
-            (idx[:-2], idx[1:-1], idx[2:], np.broadcast_to(self._c_col, (r - 2, c))),
-            (idx[:-2, :-2], idx[1:-1, 1:-1], idx[2:, 2:], self.c_diag),
-            (idx[:-2, 2:], idx[1:-1, 1:-1], idx[2:, :-2], self.c_diag),
-        ]
-        first = np.concatenate([f[0].ravel() for f in fam])
-        mid = np.concatenate([f[1].ravel() for f in fam])
-        last = np.concatenate([f[2].ravel() for f in fam])
-        weight = np.concatenate([np.broadcast_to(f[3], f[0].shape).ravel() for f in fam])
-        n = first.size
-        rows_ = np.repeat(np.arange(n), 3)
-        cols_ = np.stack([first, mid, last], 1).ravel()
-        vals = np.tile([1.0, -2.0, 1.0], n)
-        d2 = sp.csr_matrix((vals, (rows_, cols_)), shape=(n, r * c))
-        return (d2.T @ sp.diags(weight) @ d2).tocsr()
 
     def _triangulate(self):
         """Both triangulations, as four groups whose mirror images are each other's."""
@@ -194,13 +168,10 @@ class SpringLattice:
         np.subtract(q[:, 1:, 1:], q[:, :-1, :-1], out=v1)
         np.subtract(q[:, 1:, :-1], q[:, :-1, 1:], out=v2)
         d = self._buf
-        length = d[0] * d[0]
-        length += d[1] * d[1]
-        length += d[2] * d[2]
+        length, rate = self._length, self._rate
+        np.einsum("ij,ij->j", d[:3], d[:3], out=length)
         np.sqrt(length, out=length)
-        rate = d[3] * d[0]
-        rate += d[4] * d[1]
-        rate += d[5] * d[2]
+        np.einsum("ij,ij->j", d[3:], d[:3], out=rate)
         rate /= length  # (dv . dx) / |dx|, the stretch rate (m/s)
         rate *= self.beta
         rate += length
@@ -230,15 +201,26 @@ class SpringLattice:
     def bending_force(self, x: np.ndarray) -> np.ndarray:
         """Bending force (N), (3, rows, cols), of positions ``x`` (3, rows, cols) (m).
 
-        ``-B x`` with ``B = sum c D2^T D2`` over the triples (a constant sparse matrix),
-        evaluated as ``-(B x + M B M x) / 2`` with ``M`` the mirror ``j -> cols - 1 - j``,
-        ``y -> -y``: the same value, and exactly mirror-equivariant in floating point (the two
-        products swap under the mirror and ``+`` is commutative).
+        Linear in ``x``: with ``P`` the weighted second differences of a family of triples,
+        joint b gets ``2 P_b - (P_a + P_c)`` from the triple centred on it and those centred on
+        its two neighbours along the family's direction; the two diagonal families (mirror
+        images of each other) are added as a pair.
         """
-        flat = x.reshape(3, -1)
-        mirrored = flat[:, self._perm] * self._sign
-        back = (mirrored @ self._bend)[:, self._perm] * self._sign
-        return (-0.5 * ((flat @ self._bend) + back)).reshape(x.shape)
+        shape = x.shape
+        p = self._c_row * ((x[:, :, :-2] + x[:, :, 2:]) - 2.0 * x[:, :, 1:-1])
+        centre, side = _triples(shape, p, (0, 1), (0, 0), (0, 2))
+        f = centre - side
+        p = self._c_col * ((x[:, :-2] + x[:, 2:]) - 2.0 * x[:, 1:-1])
+        centre, side = _triples(shape, p, (1, 0), (0, 0), (2, 0))
+        f += centre - side
+        if self.rows > 2 and self.cols > 2:
+            mid = 2.0 * x[:, 1:-1, 1:-1]
+            p = self.c_diag * ((x[:, :-2, :-2] + x[:, 2:, 2:]) - mid)
+            centre1, side1 = _triples(shape, p, (1, 1), (0, 0), (2, 2))
+            p = self.c_diag * ((x[:, :-2, 2:] + x[:, 2:, :-2]) - mid)
+            centre2, side2 = _triples(shape, p, (1, 1), (0, 2), (2, 0))
+            f += (centre1 + centre2) - (side1 + side2)
+        return f
 
     def internal_force(self, q: np.ndarray) -> np.ndarray:
         """Membrane, damping and bending force (N), (3, rows, cols), of the state ``q``."""
@@ -331,3 +313,20 @@ class SpringLattice:
         w2 = self.max_stiffness() / self.vertex_mass
         c = self.beta * w2 + drag_rate
         return safety * 4.0 / (c + math.sqrt(c * c + 4.0 * w2))
+
+
+def _triples(shape, p: np.ndarray, centre, first, second) -> tuple[np.ndarray, np.ndarray]:
+    """``2 P`` at the triples' centres, and the sum of ``P`` over each joint's two neighbours.
+
+    ``p`` (3, a, b) holds one value per triple; joint (i, j) takes ``p[i - o0, j - o1]`` for an
+    offset ``(o0, o1)``: ``centre`` for its own triple, ``first`` and ``second`` for the two
+    triples it ends. The two are summed as a pair (one ``+``), so that the mirror, which swaps
+    them, gives bit for bit the mirrored sum.
+    """
+    a, b = p.shape[1:]
+    mid = np.zeros(shape)
+    mid[:, centre[0] : centre[0] + a, centre[1] : centre[1] + b] = 2.0 * p
+    side = np.zeros(shape)
+    side[:, first[0] : first[0] + a, first[1] : first[1] + b] = p
+    side[:, second[0] : second[0] + a, second[1] : second[1] + b] += p
+    return mid, side

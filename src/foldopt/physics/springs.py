@@ -9,18 +9,20 @@ hand path exactly (at every substep), and the samples are at 0, dt, 2 dt, ... an
 The lattice (membrane springs from ``E t``, bending from ``D``, Rayleigh damping, air drag) is
 :mod:`foldopt.physics.lattice`; its Poisson ratio is 1/3 whatever ``settings.poisson``.
 
-Integration (chosen by measurement, see ``docs`` and the tests): each sample interval is split
-into equal outer steps ``H <= settings.timestep_s``; each outer step is a kick with the slow
-forces, ``v += H F_slow(x, v) / m`` (gravity, bending, air, and the settle drag), followed by
-``n`` substeps ``h = H / n`` of symplectic Euler with the membrane springs and their damping,
-``v += h F_m(x, v) / m; x += h v``, the held joints set to the hand path at every substep (their
-velocity the secant over the substep). ``h`` is the largest stable substep of the stiffest
-membrane mode times 0.8 (:meth:`SpringLattice.stable_step`): 83 us for the default 20 x 20,
-0.03 kg, E t = 2000 N/m cloth (6 substeps per 0.5 ms step). Kick-then-drift is symplectic for
-the conservative slow forces (bending is stable for ``w_bend H < 2``; 0.05 by default), and
-the membrane, whose stiffest mode has ``w = 1.1e4 rad/s``, is never integrated with ``H``.
-Explicit in velocity, the air and damping forces only remove energy while ``rate * h`` is small
-(about 0.01 per 0.5 ms at 5 m/s).
+Integration (chosen by measurement, see the report in ``docs`` and the tests): each sample
+interval is split into equal outer steps ``H <= settings.timestep_s``. Each outer step starts
+with a bending kick, ``v += H F_bend(x) / m`` (bending is soft: its stiffest mode has
+``w H = 0.05`` by default, stable below 2, and kick-then-drift keeps it symplectic), and
+evaluates the air and the settle drag once; then ``n`` substeps ``h = H / n`` of symplectic
+Euler with the membrane springs and their damping, gravity, and the air and drag held from the
+step's start: ``v += h F(x, v) / m; x += h v``, the held joints set to the hand path at every
+substep (their velocity the secant over the substep). ``h`` is the largest stable substep of
+the stiffest membrane mode times 0.8 (:meth:`SpringLattice.stable_step`): 83 us for the default
+20 x 20, 0.03 kg, E t = 2000 N/m cloth (6 substeps per 0.5 ms step, stiffest mode
+1.1e4 rad/s). Gravity and the air act at every substep: as impulses once per outer step they
+would ring the membrane at the step's period and bias the sampled stretch by ``(w H)^2 / 12``
+(1 % for the lowest stretch mode of a 0.2 m cloth). Explicit in velocity, air and damping only
+remove energy while ``rate * H`` is small (air: about 0.01 per 0.5 ms at 5 m/s).
 
 All of it runs in a frame whose origin is the middle of the grasped edge at rest (hand 1's
 start + (cols - 1) link / 2 along +y) and whose y = 0 is the cloth's mirror plane, and every
@@ -114,11 +116,11 @@ class SpringCloth:
         """(rows, cols, 3) world positions (m)."""
         return cm_to_grid(self.q[:3]) + self.origin
 
-    def slow_force(self, drag_rate: float) -> np.ndarray:
-        """Gravity, bending, air and drag (``drag_rate`` 1/s times the joint mass) (N)."""
+    def held_force(self, drag_rate: float) -> np.ndarray:
+        """Gravity, air and drag (``drag_rate`` 1/s times the joint mass) (N), (3, rows, cols):
+        held constant over an outer step."""
         q, lat = self.q, self.lattice
-        f = self._gravity + lat.bending_force(q[:3])
-        f += lat.air_force(q)
+        f = self._gravity + lat.air_force(q)
         if drag_rate > 0:
             f -= (drag_rate * lat.vertex_mass) * q[3:]
         return f
@@ -136,7 +138,7 @@ class SpringCloth:
         span = t1 - self.t
         n_outer = max(1, math.ceil(span / self.settings.timestep_s - 1e-9))
         big = span / n_outer
-        n_sub = max(1, math.ceil(big / lat.stable_step(drag_rate) - 1e-9))
+        n_sub = max(1, math.ceil(big / lat.stable_step() - 1e-9))
         n = n_outer * n_sub
         times = self.t + span * (np.arange(n + 1) / n)
         times[-1] = t1
@@ -144,11 +146,14 @@ class SpringCloth:
         hi, hj = self.held
         inv_m = 1.0 / lat.vertex_mass
         x, v = q[:3], q[3:]
+        held = None
         for s in range(n):
             h = times[s + 1] - times[s]
             if s % n_sub == 0:
-                v += (big * inv_m) * self.slow_force(drag_rate)
+                held = self.held_force(drag_rate)
+                v += (big * inv_m) * lat.bending_force(x)  # the bending kick
             f = lat.membrane_force(q)
+            f += held
             f *= h * inv_m
             v += f
             x += h * v
