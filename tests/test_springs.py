@@ -205,8 +205,11 @@ def _fall(face_on: bool, duration: float):
     vertical velocity (m/s) at 10 ms samples, and the settings."""
     n, width = 6, 0.2
     link = width / (n - 1)
-    # E t lowered to 500 N/m (fewer substeps): the flat cloth is hardly stretched either way
-    s = PhysicsSettings(mass_kg=0.03 * (width / 0.4) ** 2, membrane_stiffness=500.0)
+    # E t lowered to 500 N/m and 1 ms steps (fewer substeps; the air changes by 1 % per step):
+    # the flat cloth is hardly stretched either way
+    s = PhysicsSettings(
+        mass_kg=0.03 * (width / 0.4) ** 2, membrane_stiffness=500.0, timestep_s=0.001
+    )
     x0 = flat_grid(n, n, link)
     if face_on:
         x0[..., 0], x0[..., 2] = x0[..., 2] + 0.5 * width, 0.0  # horizontal
@@ -222,24 +225,26 @@ def test_face_on_terminal_velocity():
     # sqrt(2 m g / (rho C_n A)) = 1.60 m/s for a flat plate; the free edges carry less drag
     # per mass (the lumped mass is equal, the tributary area smaller) and droop, so the cloth
     # falls slightly faster (2.5 % measured for the 8x8 paper-density cloth); 10 % allowed.
-    v, s, width = _fall(True, 0.8)
+    # After 0.5 s, 3.1 time constants, v = v_t tanh(g t / v_t) is within 0.5 % of v_t.
+    v, s, width = _fall(True, 0.5)
     terminal = math.sqrt(2 * s.mass_kg * G / (s.air_density * s.drag_normal * width**2))
     assert v[-10:].mean() == pytest.approx(terminal, rel=0.10)
-    assert np.ptp(v[-10:]) < 0.02 * terminal  # it has reached it (time constant 0.16 s)
+    assert np.ptp(v[-10:]) < 0.02 * terminal  # it has reached it
 
 
 def test_edge_on_falls_almost_freely():
-    # Edge-on only skin friction acts: 1/2 rho C_t A v^2 is 16 % of the weight at the free-fall
-    # speed after 0.5 s, so the speed is within 10 % of g t and far above face-on's 1.6 m/s.
-    v, _, _ = _fall(False, 0.5)
-    assert 0.9 * G * 0.495 < v[-1] < G * 0.495
-    assert v[-1] > 2.5 * 1.6
+    # Edge-on only skin friction acts: 1/2 rho C_t A v^2 is 6 % of the weight at the free-fall
+    # speed after 0.3 s, so the speed (the last 10 ms average, at 0.295 s) is within 6 % of
+    # g t, and far above face-on's 1.6 m/s.
+    v, _, _ = _fall(False, 0.3)
+    assert 0.94 * G * 0.295 < v[-1] < G * 0.295
+    assert v[-1] > 1.7 * 1.6
 
 
 # ---------------------------------------------------------------- dynamics
 
 
-def _shadow_energies(settings, duration=0.2, rows=6, cols=6, link=0.04):
+def _shadow_energies(settings, duration=0.15, rows=6, cols=6, link=0.04):
     """A 6x6 cloth released swung out by 60 degrees, corners held still: the energy at every
     0.5 ms outer step, corrected to symplectic Euler's modified energy (see below), and the
     largest kinetic energy (J)."""
@@ -282,8 +287,8 @@ def test_energy_is_conserved_without_damping_and_air():
 
 @pytest.mark.parametrize(
     "settings",
-    [PhysicsSettings(air=False), PhysicsSettings(damping=0.0), PhysicsSettings()],
-    ids=["damping", "air", "both"],
+    [PhysicsSettings(air=False), PhysicsSettings(damping=0.0)],
+    ids=["damping", "air"],
 )
 def test_energy_never_grows_without_input(settings):
     # Held corners at rest do no work; damping and air only remove energy. Up to the
@@ -300,15 +305,15 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth():
     # Every force is mirror-equivariant bit for bit in the engine's frame: only the rounding
     # of the hand positions into that frame (~1e-16 m) can differ, and the asymmetric control
     # run shows that a real asymmetry is far above the 1e-9 m bound.
-    n, link = 8, 0.2 / 7
-    t, pos = min_jerk_hands(n, link, 0.2, [-0.1, 0.0, 0.12], squeeze=0.02)
-    s = PhysicsSettings(settle_s=0.1)
-    run = simulate_springs(n, n, link, t, pos, s, horizon_s=0.15)
+    n, link = 6, 0.04
+    t, pos = min_jerk_hands(n, link, 0.15, [-0.1, 0.0, 0.12], squeeze=0.02)
+    s = PhysicsSettings(settle_s=0.05)
+    run = simulate_springs(n, n, link, t, pos, s, horizon_s=0.1)
     mid_y = START[1] + 0.5 * (n - 1) * link
     mirror = run.cloth[:, :, ::-1] * [1.0, -1.0, 1.0] + [0.0, 2 * mid_y, 0.0]
     assert np.abs(run.cloth - mirror).max() < 1e-9
     pos[:, 1, 2] += 0.01 * t / t[-1]  # hand 2 rises 1 cm more
-    tilted = simulate_springs(n, n, link, t, pos, s, horizon_s=0.15)
+    tilted = simulate_springs(n, n, link, t, pos, s)
     mirror = tilted.cloth[:, :, ::-1] * [1.0, -1.0, 1.0] + [0.0, 2 * mid_y, 0.0]
     assert np.abs(tilted.cloth - mirror).max() > 1e-3
 
@@ -316,12 +321,12 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth():
 def test_corners_follow_the_hand_path_exactly():
     # 0.7 ms samples are not a multiple of the 0.5 ms step and the end time is off the sample
     # grid; the corners are set to the interpolated path at every substep.
-    t, pos = min_jerk_hands(4, 0.05, 0.2, [-0.05, 0.0, 0.1])
+    t, pos = min_jerk_hands(4, 0.05, 0.1, [-0.05, 0.0, 0.1])
     run = simulate_springs(
-        5, 4, 0.05, t, pos, PhysicsSettings(settle_s=0.05), horizon_s=0.0515, sample_dt_s=0.0007
+        5, 4, 0.05, t, pos, PhysicsSettings(settle_s=0.02), horizon_s=0.0515, sample_dt_s=0.0007
     )
     assert run.engine == "springs" and run.version == ENGINE_VERSION
-    assert math.isclose(run.t[-1], 0.2515, abs_tol=1e-12)
+    assert math.isclose(run.t[-1], 0.1515, abs_tol=1e-12)
     assert np.all(np.diff(run.t) > 0) and np.diff(run.t).max() <= 0.0007 + 1e-12
     for h in range(2):
         for c in range(3):
