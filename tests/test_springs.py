@@ -423,3 +423,15 @@ def test_bad_input_raises_one_line(change, message):
     with pytest.raises(PhysicsError, match=message) as err:
         simulate_springs(**args)
     assert "\n" not in str(err.value)
+
+
+def test_problem_physics_engine_key():
+    from foldopt import ProblemError, problem_from_string
+    from foldopt.verify import physics_settings
+
+    base = "[cloth]\nrows = 4\ncols = 4\nlink = 0.05\n[motion]\nduration = 0.2\n"
+    problem = problem_from_string(base + '[physics]\nengine = "springs"\n')
+    assert physics_settings(problem).engine == "springs"
+    assert physics_settings(problem_from_string(base)).engine == "mujoco"
+    with pytest.raises(ProblemError, match="engine"):
+        problem_from_string(base + '[physics]\nengine = "bullet"\n')

@@ -135,6 +135,33 @@ def _physics(results: dict) -> None:
     results["model_vs_physics_motion_rms_m"] = v.model_vs_physics_motion_rms_m
 
 
+@bench("engines")
+def _engines(results: dict) -> None:
+    """The paper_fold plan on both cloth engines, side by side in the same run."""
+    import warnings
+
+    from . import planners
+    from .errors import FoldoptWarning
+    from .problem import problem_from_string
+    from .verify import verify
+
+    warnings.simplefilter("ignore", FoldoptWarning)
+    runs = {}
+    for engine in ("mujoco", "springs"):
+        problem = problem_from_string(_paper_fold_text() + f'\n[physics]\nengine = "{engine}"\n')
+        plan = planners.solve(problem)
+        runs[engine] = verify(problem, plan.trajectory)
+    mj, sp = runs["mujoco"], runs["springs"]
+    stop = mj.model.stop_index
+    gap = mj.physics.cloth[stop] - sp.physics.cloth[stop]
+    results["engines_mujoco_s"] = mj.physics.wall_time_s
+    results["engines_springs_s"] = sp.physics.wall_time_s
+    results["engines_springs_over_mujoco"] = sp.physics.wall_time_s / mj.physics.wall_time_s
+    results["engines_stop_rms_m"] = float(np.sqrt(np.mean(np.sum(gap**2, axis=-1))))
+    results["engines_springs_profile_rms_m"] = sp.physics_profile.rms_m
+    results["engines_mujoco_profile_rms_m"] = mj.physics_profile.rms_m
+
+
 DESCRIPTIONS = {
     "forward_s": "model, 20 x 20 cloth at all 401 samples of a 0.4 s motion (numpy fast path)",
     "forward_casadi_s": "the same through the symbolic CasADi Function, mapped",
@@ -153,6 +180,12 @@ DESCRIPTIONS = {
     "physics_over_forward": "ratio physics / model, same run",
     "physics_profile_rms_m": "physics hand column at the stop vs the target (m)",
     "model_vs_physics_motion_rms_m": "model vs physics over the motion, all joints (m)",
+    "engines_mujoco_s": "paper_fold plan verified on the MuJoCo engine (settle, motion, fold)",
+    "engines_springs_s": "the same on the springs engine (numpy mass-spring, air on)",
+    "engines_springs_over_mujoco": "ratio springs / MuJoCo, same run",
+    "engines_stop_rms_m": "MuJoCo vs springs at the stop, all joints (m)",
+    "engines_springs_profile_rms_m": "springs hand column at the stop vs the target (m)",
+    "engines_mujoco_profile_rms_m": "MuJoCo hand column at the stop vs the target (m)",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }
