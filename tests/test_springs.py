@@ -371,6 +371,19 @@ def test_default_cloth_is_stable_at_the_default_step():
     assert 0.2 * estimate < np.abs(edge).max() < 2 * estimate
 
 
+def test_a_heavy_settle_drag_only_slows_the_cloth():
+    # The drag is held over a step; steps are shortened so that drag * step <= 1/2, where the
+    # explicit update still only shrinks velocities: 1e4 1/s (a 0.1 ms time constant) settles.
+    t, pos = min_jerk_hands(4, 0.05, 0.02, [0.0, 0.0, 0.02])
+    settings = PhysicsSettings(settle_s=0.02, settle_drag=1e4, air=False)
+    run = simulate_springs(4, 4, 0.05, t, pos, settings)
+    assert np.all(np.isfinite(run.cloth))
+    # so heavily damped the cloth has barely started to fall in the 20 ms settle: the sag is
+    # about g / drag * t = 2e-5 m (the drag's terminal speed times t), free fall's is 2 mm
+    sag = (run.cloth[0, -1, :, 2] - (START[2] - 3 * 0.05)).min()
+    assert -1e-4 < sag <= 0.0
+
+
 def test_engines_registry_and_dispatch():
     assert tuple(ENGINES) == ENGINE_NAMES == ("mujoco", "springs")
     assert ENGINES["springs"] is simulate_springs

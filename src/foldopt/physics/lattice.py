@@ -303,15 +303,15 @@ class SpringLattice:
         """
         return 4.0 * (self.k_edge + self.k_diag) + 32.0 * (self.c_axis + self.c_diag)
 
-    def stable_step(self, drag_rate: float = 0.0, safety: float = 0.8) -> float:
-        """Largest stable substep (s) of symplectic Euler, times ``safety``.
+    def stable_step(self, safety: float = 0.8) -> float:
+        """Largest stable substep (s) of symplectic Euler for the membrane, times ``safety``.
 
-        A mode ``x'' = -w^2 x - (beta w^2 + gamma) x'`` integrated by symplectic Euler (velocity
-        first, damping explicit) is stable iff ``w^2 h^2 + 2 h (beta w^2 + gamma) <= 4``; with
-        ``w^2 = max_stiffness / m_v`` and ``gamma = drag_rate`` (1/s) this gives ``h``.
+        A mode ``x'' = -w^2 x - beta w^2 x'`` integrated by symplectic Euler (velocity first,
+        damping explicit) is stable iff ``w^2 h^2 + 2 h beta w^2 <= 4``; with
+        ``w^2 = max_stiffness / m_v`` this gives ``h``.
         """
         w2 = self.max_stiffness() / self.vertex_mass
-        c = self.beta * w2 + drag_rate
+        c = self.beta * w2
         return safety * 4.0 / (c + math.sqrt(c * c + 4.0 * w2))
 
 

@@ -137,6 +137,8 @@ class SpringCloth:
         lat, q = self.lattice, self.q
         span = t1 - self.t
         n_outer = max(1, math.ceil(span / self.settings.timestep_s - 1e-9))
+        # the drag is held over an outer step: keep drag_rate * H <= 1/2 (stable, monotone)
+        n_outer = max(n_outer, math.ceil(2.0 * drag_rate * span - 1e-9))
         big = span / n_outer
         n_sub = max(1, math.ceil(big / lat.stable_step() - 1e-9))
         n = n_outer * n_sub
