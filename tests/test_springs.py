@@ -428,6 +428,7 @@ def _good():
         (dict(horizon_s=-1.0), "horizon_s"),
         (dict(sample_dt_s=0.0), "sample_dt_s"),
         (dict(settings="fast"), "PhysicsSettings"),
+        (dict(settings=PhysicsSettings(self_collision=True)), "self-collision"),
     ],
 )
 def test_bad_input_raises_one_line(change, message):

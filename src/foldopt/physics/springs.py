@@ -210,14 +210,23 @@ def simulate_springs(
         sample_dt_s: Output sample spacing (s).
         progress: Show a tqdm progress bar over simulated time, if tqdm is importable.
 
+    Settings: every field of :class:`PhysicsSettings` is honoured except ``poisson`` (the
+    lattice's Poisson ratio is 1/3, see :mod:`foldopt.physics.lattice`) and
+    ``collision_radius_m``; ``self_collision`` must be False (not modelled).
+
     Raises:
-        PhysicsError: On invalid input or divergence (NaN, or a joint more than 10 m plus the
-            cloth's size from the midpoint of the hands).
+        PhysicsError: On invalid input, ``self_collision``, or divergence (NaN, or a joint more
+            than 10 m plus the cloth's size from the midpoint of the hands).
     """
     start = time.perf_counter()
     settings = PhysicsSettings() if settings is None else settings
     if not isinstance(settings, PhysicsSettings):
         raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
+    if settings.self_collision:
+        raise PhysicsError(
+            "the springs engine has no self-collision: PhysicsSettings.self_collision must be "
+            "False with engine 'springs'"
+        )
     hand_t, hand_pos = check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)
     t = _sample_times(float(hand_t[-1]) + float(horizon_s), sample_dt_s)
