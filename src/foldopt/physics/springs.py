@@ -9,8 +9,7 @@ hand path exactly (at every substep), and the samples are at 0, dt, 2 dt, ... an
 The lattice (membrane springs from ``E t``, bending from ``D``, Rayleigh damping, air drag) is
 :mod:`foldopt.physics.lattice`; its Poisson ratio is 1/3 whatever ``settings.poisson``.
 
-Integration (chosen by measurement, see the report in ``docs`` and the tests): each sample
-interval is split into equal outer steps ``H <= settings.timestep_s``. Each outer step starts
+Integration (chosen by measurement, numbers below): each sample interval is split into equal outer steps ``H <= settings.timestep_s``. Each outer step starts
 with a bending kick, ``v += H F_bend(x) / m`` (bending is soft: its stiffest mode has
 ``w H = 0.05`` by default, stable below 2, and kick-then-drift keeps it symplectic), and
 evaluates the air and the settle drag once; then ``n`` substeps ``h = H / n`` of symplectic
@@ -23,6 +22,16 @@ the stiffest membrane mode times 0.8 (:meth:`SpringLattice.stable_step`): 83 us 
 would ring the membrane at the step's period and bias the sampled stretch by ``(w H)^2 / 12``
 (1 % for the lowest stretch mode of a 0.2 m cloth). Explicit in velocity, air and damping only
 remove energy while ``rate * H`` is small (air: about 0.01 per 0.5 ms at 5 m/s).
+
+Measured on a paper-like motion (20 x 20, min-jerk 0.36 m in 0.4 s, 0.5 s after the stop, in
+vacuum), against a reference with 0.1 ms steps and substeps of 0.4 of the stable limit: RMS
+over all joints 0.26 mm at the stop with the defaults (0.18 mm with 0.25 ms steps, 0.06 mm
+with the bending kicked at every substep), for 14 s, 23 s and 51 s of wall time on the loaded
+machine (reference 71 s); 5 mm for all of them 0.5 s after the stop, where the free swing
+amplifies any difference. Symplectic Euler keeps a modified energy (``H + (h / 2) v . F``) to
+1e-5 of the kinetic energy without damping and air (tests). An implicit (backward-Euler) step
+at 0.5 ms would need a sparse factorisation per step and damps every mode with ``w H > 1``;
+the explicit substeps cost less here and add no numerical damping.
 
 All of it runs in a frame whose origin is the middle of the grasped edge at rest (hand 1's
 start + (cols - 1) link / 2 along +y) and whose y = 0 is the cloth's mirror plane, and every
