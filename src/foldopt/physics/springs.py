@@ -9,7 +9,8 @@ hand path exactly (at every substep), and the samples are at 0, dt, 2 dt, ... an
 The lattice (membrane springs from ``E t``, bending from ``D``, Rayleigh damping, air drag) is
 :mod:`foldopt.physics.lattice`; its Poisson ratio is 1/3 whatever ``settings.poisson``.
 
-Integration (chosen by measurement, numbers below): each sample interval is split into equal outer steps ``H <= settings.timestep_s``. Each outer step starts
+Integration (chosen by measurement, numbers below): each sample interval is split into
+equal outer steps ``H <= settings.timestep_s``. Each outer step starts
 with a bending kick, ``v += H F_bend(x) / m`` (bending is soft: its stiffest mode has
 ``w H = 0.05`` by default, stable below 2, and kick-then-drift keeps it symplectic), and
 evaluates the air and the settle drag once; then ``n`` substeps ``h = H / n`` of symplectic
