@@ -45,9 +45,13 @@ Damping (Rayleigh, stiffness-proportional, ``damping = beta``, s): each spring's
 ``K_m`` the springs' material stiffness, a mode of angular frequency w gets damping ratio
 ``beta w / 2``, as MuJoCo's. It only removes energy (power ``-beta k (dv . n)^2`` per spring).
 
-Air: :func:`foldopt.physics.air.aero_forces` on both triangulations of every cell (the two
-triangles along each diagonal), each at half the air density: the same drag as one triangulation
-for a flat cloth, mirror-symmetric by construction.
+Air: the law of :func:`foldopt.physics.air.aero_forces` (quadratic normal drag, skin friction)
+on both triangulations of every cell (the two triangles along each diagonal), each at half the
+air density: the same drag as one triangulation for a flat cloth, mirror-symmetric by
+construction. It is evaluated cell-wise in the engine's array layout rather than by calling
+``aero_forces`` on a triangle list (whose ``np.cross`` and ``np.add.at`` cost 2 ms per call
+here, and whose accumulation order is not mirror-symmetric); a test holds the two equal to
+rounding.
 
 Mirror symmetry: every force a joint receives is summed as ``(a + b)`` pairs whose members swap
 under the mirror ``j -> cols - 1 - j`` (left/right edge springs, the two diagonals, ...), and
@@ -233,8 +237,8 @@ class SpringLattice:
 
         :func:`foldopt.physics.air.aero_forces`' law on the four triangles of every cell (both
         triangulations) at half the air density, computed cell-wise in the component-major
-        layout (about 10x faster than the general triangle list here, and summed in
-        mirror-swapped pairs; the tests check it against ``aero_forces``).
+        layout and summed in mirror-swapped pairs (module docstring; a test checks it against
+        ``aero_forces``).
         """
         s = self.settings
         if not s.air:
