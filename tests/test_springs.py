@@ -23,7 +23,7 @@ from foldopt.physics import (
 )
 from foldopt.physics.air import aero_forces
 from foldopt.physics.lattice import SpringLattice, cm_to_grid, grid_to_cm
-from foldopt.physics.springs import ENGINE_VERSION, SpringCloth
+from foldopt.physics.springs import ENGINE_VERSION, SUBSTEP_SAFETY, SpringCloth
 
 G = 9.81
 NU = 1.0 / 3.0  # the lattice's Poisson ratio (module docstring of foldopt.physics.lattice)
@@ -256,7 +256,7 @@ def _shadow_energies(settings, duration=0.15, rows=6, cols=6, link=0.04):
     lat, m = cloth.lattice, cloth.lattice.vertex_mass
     elastic = SpringLattice(rows, cols, link, replace(settings, damping=0.0))
     big = settings.timestep_s
-    small = big / math.ceil(big / lat.stable_step() - 1e-9)
+    small = big / math.ceil(big / lat.stable_step(SUBSTEP_SAFETY) - 1e-9)
     free = np.ones((rows, cols), bool)
     free[0, 0] = free[0, -1] = False
     energy, kinetic = [], 0.0
@@ -357,12 +357,16 @@ def test_initial_state_is_the_rest_grid_and_stays_without_gravity():
 
 
 def test_default_cloth_is_stable_at_the_default_step():
-    # 20 x 20, 0.03 kg, E t = 2000 N/m: the stiffest membrane mode (1.1e4 rad/s) needs
-    # substeps below 0.11 ms. A violent 50 ms min-jerk of the hands (0.28 m, peak 650 m/s^2)
-    # must run without divergence: the link at each corner carries about half the cloth's
-    # inertial load over about one link of width, m (g + a) / (2 Y l) = 25 %; allow twice.
+    # 20 x 20, 0.03 kg, E t = 2000 N/m: the stiffest membrane mode (1.1e4 rad/s, Rayleigh rate
+    # beta w^2 = 1.2e4 1/s) needs substeps with w^2 h^2 + 2 beta w^2 h <= 4: 0.108 ms. A
+    # violent 50 ms min-jerk of the hands (0.28 m, peak 650 m/s^2) must run without divergence:
+    # the link at each corner carries about half the cloth's inertial load over about one link
+    # of width, m (g + a) / (2 Y l) = 25 %; allow twice.
     lat = SpringLattice(20, 20, 0.02, PhysicsSettings())
-    assert 5e-5 < lat.stable_step() < 1.1e-4
+    w2 = 4.5 * 2000.0 / (0.03 / 400)
+    limit = (-1e-4 * w2 + math.sqrt((1e-4 * w2) ** 2 + 4 * w2)) / w2
+    # (the bending adds 32 (c_a + c_d) = 0.7 N/m to the 9000 N/m of the membrane bound)
+    assert lat.stable_step() == pytest.approx(limit, rel=1e-4) and 1.0e-4 < limit < 1.1e-4
     t, pos = min_jerk_hands(20, 0.02, 0.05, [-0.2, 0.0, 0.2])
     run = simulate_springs(20, 20, 0.02, t, pos, PhysicsSettings(settle_s=0.02), horizon_s=0.02)
     edge = np.linalg.norm(np.diff(run.cloth[:, 0], axis=1), axis=-1) / 0.02 - 1.0

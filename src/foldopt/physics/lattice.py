@@ -307,7 +307,7 @@ class SpringLattice:
         """
         return 4.0 * (self.k_edge + self.k_diag) + 32.0 * (self.c_axis + self.c_diag)
 
-    def stable_step(self, safety: float = 0.8) -> float:
+    def stable_step(self, safety: float = 1.0) -> float:
         """Largest stable substep (s) of symplectic Euler for the membrane, times ``safety``.
 
         A mode ``x'' = -w^2 x - beta w^2 x'`` integrated by symplectic Euler (velocity first,

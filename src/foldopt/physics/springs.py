@@ -9,30 +9,33 @@ hand path exactly (at every substep), and the samples are at 0, dt, 2 dt, ... an
 The lattice (membrane springs from ``E t``, bending from ``D``, Rayleigh damping, air drag) is
 :mod:`foldopt.physics.lattice`; its Poisson ratio is 1/3 whatever ``settings.poisson``.
 
-Integration (chosen by measurement, numbers below): each sample interval is split into
-equal outer steps ``H <= settings.timestep_s``. Each outer step starts
-with a bending kick, ``v += H F_bend(x) / m`` (bending is soft: its stiffest mode has
-``w H = 0.05`` by default, stable below 2, and kick-then-drift keeps it symplectic), and
-evaluates the air and the settle drag once; then ``n`` substeps ``h = H / n`` of symplectic
-Euler with the membrane springs and their damping, gravity, and the air and drag held from the
-step's start: ``v += h F(x, v) / m; x += h v``, the held joints set to the hand path at every
-substep (their velocity the secant over the substep). ``h`` is the largest stable substep of
-the stiffest membrane mode times 0.8 (:meth:`SpringLattice.stable_step`): 83 us for the default
-20 x 20, 0.03 kg, E t = 2000 N/m cloth (6 substeps per 0.5 ms step, stiffest mode
-1.1e4 rad/s). Gravity and the air act at every substep: as impulses once per outer step they
-would ring the membrane at the step's period and bias the sampled stretch by ``(w H)^2 / 12``
-(1 % for the lowest stretch mode of a 0.2 m cloth). Explicit in velocity, air and damping only
+Integration (chosen by measurement, numbers below): each sample interval is split into equal outer
+steps ``H <= settings.timestep_s``. Each outer step starts with a bending kick, ``v += H F_bend(x)
+/ m`` (bending is soft: its stiffest mode has ``w H = 0.05`` by default, stable below 2, and
+kick-then-drift keeps it symplectic), and evaluates the air and the settle drag once; then ``n``
+substeps ``h = H / n`` of symplectic Euler with the membrane springs and their damping, gravity,
+and the air and drag held from the step's start: ``v += h F(x, v) / m; x += h v``, the held joints
+set to the hand path at every substep (their velocity the secant over the substep). ``h`` is the
+largest stable substep of the stiffest membrane mode times :data:`SUBSTEP_SAFETY` = 0.4
+(:meth:`SpringLattice.stable_step`): 43 us for the default 20 x 20, 0.03 kg, E t = 2000 N/m cloth
+(12 substeps per 0.5 ms step; stiffest mode 1.1e4 rad/s, its Rayleigh damping rate ``beta w^2 =
+1.2e4 1/s``). Near the stability limit (0.8 of it) the explicit damping of the stiff modes is too
+strong: on the violent hook plan the cloth then holds 5 % less energy 0.1 s into the motion than
+with 0.4 or 0.2 (1 % apart). Gravity and the air act at every substep: as impulses once per outer
+step they would ring the membrane at the step's period and bias the sampled stretch by ``(w H)^2 /
+12`` (1 % for the lowest stretch mode of a 0.2 m cloth). Explicit in velocity, air and damping only
 remove energy while ``rate * H`` is small (air: about 0.01 per 0.5 ms at 5 m/s).
 
-Measured on a paper-like motion (20 x 20, min-jerk 0.36 m in 0.4 s, 0.5 s after the stop, in
-vacuum), against a reference with 0.1 ms steps and substeps of 0.4 of the stable limit: RMS
-over all joints 0.26 mm at the stop with the defaults (0.18 mm with 0.25 ms steps, 0.06 mm
-with the bending kicked at every substep), for 14 s, 23 s and 51 s of wall time on the loaded
-machine (reference 71 s); 5 mm for all of them 0.5 s after the stop, where the free swing
-amplifies any difference. Symplectic Euler keeps a modified energy (``H + (h / 2) v . F``) to
-1e-5 of the kinetic energy without damping and air (tests). An implicit (backward-Euler) step
-at 0.5 ms would need a sparse factorisation per step and damps every mode with ``w H > 1``;
-the explicit substeps cost less here and add no numerical damping.
+Measured (20 x 20, in vacuum; wall times on the loaded shared machine): on a paper-like motion
+(min-jerk 0.36 m in 0.4 s, 0.5 s after the stop) with substeps at 0.8 of the limit, against a
+reference with 0.1 ms steps and 0.4: RMS over all joints 0.26 mm at the stop with 0.5 ms steps
+(0.18 mm with 0.25 ms steps, 0.06 mm with the bending kicked at every substep), 5 mm for all of
+them 0.5 s after the stop, where the free swing amplifies any difference; on the paper_fold plan
+0.8 and 0.2 differ by 0.9 mm at the stop, on the hook plan by 5 % of the energy (above). Symplectic
+Euler keeps a modified energy (``H + (h / 2) v . F``) to 1e-5 of the kinetic energy without damping
+and air (tests). An implicit (backward-Euler) step at 0.5 ms would need a sparse factorisation per
+step and damps every mode with ``w H > 1``; the explicit substeps cost less here and add no
+numerical damping.
 
 All of it runs in a frame whose origin is the middle of the grasped edge at rest (hand 1's
 start + (cols - 1) link / 2 along +y) and whose y = 0 is the cloth's mirror plane, and every
@@ -51,10 +54,12 @@ from ..errors import PhysicsError
 from .lattice import SpringLattice, cm_to_grid
 from .settings import PhysicsRun, PhysicsSettings
 
-__all__ = ["ENGINE_VERSION", "SpringCloth", "simulate_springs"]
+__all__ = ["ENGINE_VERSION", "SUBSTEP_SAFETY", "SpringCloth", "simulate_springs"]
 
 #: ``PhysicsRun.version`` of this engine; bump it when its results change.
 ENGINE_VERSION = "foldopt-springs 1"
+#: Substep as a fraction of the membrane's stability limit (module docstring).
+SUBSTEP_SAFETY = 0.4
 #: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
 _DIVERGE_M = 10.0
 
@@ -150,7 +155,7 @@ class SpringCloth:
         # the drag is held over an outer step: keep drag_rate * H <= 1/2 (stable, monotone)
         n_outer = max(n_outer, math.ceil(2.0 * drag_rate * span - 1e-9))
         big = span / n_outer
-        n_sub = max(1, math.ceil(big / lat.stable_step() - 1e-9))
+        n_sub = max(1, math.ceil(big / lat.stable_step(SUBSTEP_SAFETY) - 1e-9))
         n = n_outer * n_sub
         times = self.t + span * (np.arange(n + 1) / n)
         times[-1] = t1
