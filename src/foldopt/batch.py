@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import FoldoptError, FoldoptWarning, PhysicsError
-from .physics.settings import PhysicsRun, PhysicsSettings
+from .physics.settings import ENGINE_NAMES, PhysicsRun, PhysicsSettings
 
 __all__ = [
     "ENGINES",
@@ -52,13 +52,10 @@ __all__ = [
     "run_job",
 ]
 
-#: Engines by name: ``"module:function"`` with the signature of
-#: :func:`foldopt.physics.mujoco_engine.simulate_cloth`. A job may also name any importable
-#: ``"package.module:function"`` of that signature.
-ENGINES = {
-    "mujoco": "foldopt.physics.mujoco_engine:simulate_cloth",
-    "springs": "foldopt.physics.springs:simulate_cloth",
-}
+#: The built-in engines' names (:data:`foldopt.physics.ENGINES`, the one registry). A job may
+#: also name any importable ``"package.module:function"`` of
+#: :func:`foldopt.physics.mujoco_engine.simulate_cloth`'s signature.
+ENGINES = ENGINE_NAMES
 
 #: How long (s) connecting to a scheduler by address may take.
 CONNECT_TIMEOUT_S = 20
@@ -72,8 +69,11 @@ def resolve_engine(engine: str) -> Callable[..., PhysicsRun]:
     """
     if not isinstance(engine, str) or not engine:
         raise PhysicsError(f"engine must be a name ({', '.join(ENGINES)}), got {engine!r}")
-    path = ENGINES.get(engine, engine)
-    module_name, _, func_name = path.partition(":")
+    if engine in ENGINES:
+        from .physics import ENGINES as BUILT_IN
+
+        return BUILT_IN[engine]
+    module_name, _, func_name = engine.partition(":")
     if not func_name:
         raise PhysicsError(f"unknown physics engine {engine!r} (one of {', '.join(ENGINES)})")
     try:
@@ -118,7 +118,8 @@ class PhysicsJob:
         sample_dt_s: Output sample spacing (s).
         perturb_m: RMS displacement (m) of every free joint after the settle (0: none).
         seed: Seed of that perturbation (None: a fresh one, not reproducible).
-        engine: A name in :data:`ENGINES` or a ``"module:function"`` path.
+        engine: A name in :data:`ENGINES` or a ``"module:function"`` path; default the one
+            ``settings.engine`` names.
         keep_from_s: Send back only the samples at or after this time (s); 0 keeps all.
         keep_every: Of those, every k-th (the first and the last always).
         label: Free text naming the job in messages (e.g. ``"member 3"``).
@@ -137,7 +138,7 @@ class PhysicsJob:
     sample_dt_s: float = 0.001
     perturb_m: float = 0.0
     seed: int | None = None
-    engine: str = "mujoco"
+    engine: str | None = None
     keep_from_s: float = 0.0
     keep_every: int = 1
     label: str = ""
@@ -158,6 +159,8 @@ class PhysicsJob:
             raise PhysicsError(
                 f"PhysicsJob.settings must be a PhysicsSettings, got {type(self.settings).__name__}"
             )
+        if self.engine is None:  # the engine the settings name
+            set_(self, "engine", (self.settings or PhysicsSettings()).engine)
         if not isinstance(self.engine, str) or (
             self.engine not in ENGINES and ":" not in self.engine
         ):

@@ -196,7 +196,7 @@ def run_ensemble(
         seed: Member k's perturbation seed is ``seed + k``.
         workers, scheduler, client: Where the runs go (:func:`foldopt.batch.run_batch`).
         progress: A progress bar over the members.
-        engine: The physics engine (:data:`foldopt.batch.ENGINES`).
+        engine: The physics engine (:data:`foldopt.batch.ENGINES`); default the problem's.
         target: The target profile (N, 2) (m); default the problem's.
 
     Raises:

@@ -192,7 +192,8 @@ class PhysicsExecutor:
     Args:
         settings: Overrides of the problem's ``[physics]`` settings, by
             :class:`~foldopt.physics.PhysicsSettings` field name (e.g. ``{"air": False}``).
-        engine: A name in :data:`foldopt.batch.ENGINES` or a ``"module:function"``.
+        engine: A name in :data:`foldopt.batch.ENGINES` or a ``"module:function"``; default
+            the one the problem's ``[physics] engine`` names.
         workers, scheduler, client: Where the runs go (:func:`foldopt.batch.run_batch`); with
             none given, a single run goes in this process, more on a new local cluster. A
             loop that calls it again and again should pass ``client=`` (from
@@ -212,7 +213,7 @@ class PhysicsExecutor:
     def __init__(
         self,
         settings: Mapping | None = None,
-        engine: str = "mujoco",
+        engine: str | None = None,
         workers: int | None = None,
         scheduler: str | None = None,
         client=None,

@@ -18,7 +18,7 @@ import numpy as np
 
 from .cloth import ClothModel
 from .errors import PhysicsError, ProblemError
-from .physics.settings import PhysicsSettings
+from .physics.settings import ENGINE_NAMES, PhysicsSettings
 from .robot import BUILTIN_MODELS, DEFAULT_LIMITS, Limits, Robot, load_robot
 
 if sys.version_info >= (3, 11):
@@ -245,6 +245,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
             None,
             "[rows, cols] of a coarser simulated cloth of the same size (square cells), "
             "mapped back onto the model's grid; default the model's grid",
+        ),
+        "engine": Key(
+            "str",
+            _PHYSICS.engine,
+            "cloth engine: mujoco (MuJoCo flex) or springs (numpy mass-spring lattice)",
+            choices=ENGINE_NAMES,
         ),
     },
 }

@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import PhysicsError
 from .fold import FoldResult, grasp_timing
-from .physics import PhysicsRun, simulate_cloth
+from .physics import PhysicsRun, simulate_physics
 from .plan import ProfileError, compare_profile
 from .problem import Problem
 from .simulate import Simulation, simulate
@@ -127,7 +127,7 @@ def verify(
     model_time = time.perf_counter() - t0
     K = model.stop_index + 1
     dt = float(np.median(np.diff(trajectory.t)))
-    run = simulate_cloth(
+    run = simulate_physics(
         cloth.rows,
         cloth.cols,
         cloth.link_m,

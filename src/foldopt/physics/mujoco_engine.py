@@ -57,7 +57,7 @@ import numpy as np
 from ..errors import PhysicsError
 from .air import aero_forces
 from .mesh import ClothMesh, cloth_mesh, simulated_grid, to_model_grid
-from .settings import PhysicsRun, PhysicsSettings
+from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 from .settle import settle_key, settled_state
 
 __all__ = ["simulate_cloth"]
@@ -500,9 +500,7 @@ def simulate_cloth(
     if not isinstance(settings, PhysicsSettings):
         raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
     hand_t, hand_pos = _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
-    number = isinstance(perturb_m, (int, float, np.integer, np.floating))
-    if isinstance(perturb_m, bool) or not number or not (0 <= perturb_m < math.inf):
-        raise PhysicsError(f"perturb_m must be a finite number >= 0 (m), got {perturb_m!r}")
+    perturb_m = check_perturbation(perturb_m)
     import mujoco
 
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)

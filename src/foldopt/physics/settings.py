@@ -9,6 +9,9 @@ import numpy as np
 
 from ..errors import PhysicsError
 
+#: Names of the cloth engines (``foldopt.physics.ENGINES`` maps each to its function).
+ENGINE_NAMES = ("mujoco", "springs")
+
 
 @dataclass(frozen=True)
 class PhysicsSettings:
@@ -48,6 +51,9 @@ class PhysicsSettings:
             simulates the same cloth (size, total mass, material) with fewer joints, and the
             result is interpolated bilinearly back onto the model's grid; the cells must stay
             square.
+        engine: The cloth engine, one of :data:`ENGINE_NAMES`: ``"mujoco"`` (MuJoCo flex,
+            :mod:`~foldopt.physics.mujoco_engine`) or ``"springs"`` (numpy mass-spring
+            lattice, :mod:`~foldopt.physics.springs`).
     """
 
     mass_kg: float = 0.03
@@ -68,6 +74,7 @@ class PhysicsSettings:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mesh: str = "isotropic"
     grid: tuple[int, int] | None = None
+    engine: str = "mujoco"
 
     def __post_init__(self) -> None:
         def check(name: str, ok, rule: str) -> None:
@@ -115,6 +122,11 @@ class PhysicsSettings:
                     f"PhysicsSettings.grid must be None or 2 integers >= 2, got {self.grid!r}"
                 )
             object.__setattr__(self, "grid", tuple(int(n) for n in grid))
+        if not isinstance(self.engine, str) or self.engine not in ENGINE_NAMES:
+            raise PhysicsError(
+                f"PhysicsSettings.engine must be one of {', '.join(ENGINE_NAMES)}, "
+                f"got {self.engine!r}"
+            )
 
     @property
     def thickness_m(self) -> float:
@@ -158,3 +170,15 @@ class PhysicsRun:
     version: str
     settings: PhysicsSettings
     settle_reused: bool = False
+
+
+def check_perturbation(perturb_m) -> float:
+    """``perturb_m`` (m) of an engine call, checked: a finite number >= 0.
+
+    Raises:
+        PhysicsError: Anything else.
+    """
+    number = isinstance(perturb_m, (int, float, np.integer, np.floating))
+    if isinstance(perturb_m, bool) or not number or not (0 <= perturb_m < math.inf):
+        raise PhysicsError(f"perturb_m must be a finite number >= 0 (m), got {perturb_m!r}")
+    return float(perturb_m)
