@@ -445,11 +445,29 @@ def test_bad_input_raises_one_line(change, message):
 
 def test_problem_physics_engine_key():
     from foldopt import ProblemError, problem_from_string
-    from foldopt.verify import physics_settings
 
     base = "[cloth]\nrows = 4\ncols = 4\nlink = 0.05\n[motion]\nduration = 0.2\n"
     problem = problem_from_string(base + '[physics]\nengine = "springs"\n')
-    assert physics_settings(problem).engine == "springs"
-    assert physics_settings(problem_from_string(base)).engine == "mujoco"
+    assert problem.physics.engine == "springs"
+    assert problem_from_string(base).physics.engine == "mujoco"
     with pytest.raises(ProblemError, match="engine"):
         problem_from_string(base + '[physics]\nengine = "bullet"\n')
+
+
+def test_perturbation_of_the_settled_state():
+    # as the MuJoCo engine: every free joint displaced after the settle by an RMS of perturb_m,
+    # the corners untouched, reproducible per seed; 6 x 6 = 34 free joints, so the sample RMS
+    # is within 25 % of perturb_m (chi^2 with 102 degrees of freedom: ~3.5 standard deviations)
+    n, link = 6, 0.04
+    t, pos = min_jerk_hands(n, link, 0.05, [-0.02, 0.0, 0.02])
+    s = PhysicsSettings(settle_s=0.02)
+    base = simulate_springs(n, n, link, t, pos, s)
+    a = simulate_springs(n, n, link, t, pos, s, perturb_m=1e-4, seed=3)
+    b = simulate_springs(n, n, link, t, pos, s, perturb_m=1e-4, seed=3)
+    np.testing.assert_array_equal(a.cloth, b.cloth)
+    d = a.cloth[0] - base.cloth[0]
+    assert np.abs(d[0, [0, -1]]).max() == 0.0
+    rms = np.sqrt(np.sum(d**2) / (n * n - 2))
+    assert 0.75e-4 < rms < 1.25e-4
+    with pytest.raises(PhysicsError, match="perturb_m"):
+        simulate_springs(n, n, link, t, pos, s, perturb_m=-1.0)
