@@ -573,7 +573,9 @@ def test_settle_key_covers_every_input():
         settle_key(5, 5, 0.05, hand + 1e-12, base, "mujoco", "4.0.1"),
         settle_key(5, 5, 0.05, hand, base, "mujoco", "4.0.2"),
     }
-    alt = dict(mesh="grid", grid=(3, 3), wind=(1.0, 0, 0), air=False, self_collision=True)
+    alt = dict(
+        mesh="grid", grid=(3, 3), wind=(1.0, 0, 0), air=False, self_collision=True, engine="springs"
+    )
     for f in fields(PhysicsSettings):
         value = getattr(base, f.name)
         new = alt.get(f.name, value * 1.5 + 0.1 if isinstance(value, float) else value)

@@ -241,14 +241,11 @@ def refine_to_folder(
         DataError: A trial that does not match the plan, or a malformed history.
     """
     from . import plots
-    from .errors import DataError
     from .refine import (
         RefineRecord,
         as_refined,
         check_settings,
         refine,
-        restore_loop,
-        start_loop,
         trajectory_file,
     )
 
@@ -261,7 +258,6 @@ def refine_to_folder(
         raise ProblemError(f"{problem_path}: refine needs a [target] profile")
     check_settings(iterations, tol_m, gain, min(0.1, gain), law)
     plan = folder_plan(problem, plan_dir)
-    history_path = plan_dir / "refine.json"
     pending = None
     if markers is None:
         if executor is None:
@@ -276,37 +272,9 @@ def refine_to_folder(
             problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
         )
     else:
-        from .executor import RecordedExecutor
-
-        if history_path.exists():
-            try:
-                state = json.loads(history_path.read_text())
-                nxt = state["next"]
-            except (OSError, ValueError, KeyError, TypeError):
-                raise DataError(f"{history_path}: not a refine history") from None
-            loop = restore_loop(problem, plan, state, plan_dir)
-            aim, g = np.asarray(nxt["aim"], float), float(nxt["gain"])
-            if nxt["solution"] is not None:
-                plan = replace(plan, solution=np.asarray(nxt["solution"], float))
-        else:
-            loop = start_loop(problem, plan, law, gain, min(0.1, gain))
-            aim, g = problem.target, 0.0
-        executed = RecordedExecutor(markers).execute(problem, plan.trajectory)
-        columns = executed.cloth[executed.stop_index][:, [0, -1]]
-        if not np.isfinite(columns).all():
-            raise DataError(f"{markers}: the hand columns have missing markers at the stop")
-        loop.add(plan, aim, g, executed)
-        reason = loop.stop_reason(len(loop.history) + 1, tol_m)
-        best = loop.best
-        if reason is None or best is None:  # go on: the next plan to execute
-            aim, next_plan, g = loop.propose()
-            pending = {"aim": aim, "gain": g, "solution": next_plan.solution}
-            record = RefineRecord(len(loop.history), False, loop.law, aim, None)
-            out_plan = as_refined(problem, next_plan, record)
-        else:
-            record = RefineRecord(best.index, True, loop.law, best.aim, best.rms_m)
-            out_plan = as_refined(problem, best.plan, record)
-        result = loop.result(reason or "next plan written")
+        result, out_plan, pending = _refine_from_trial(
+            problem, plan, plan_dir, Path(markers), law, gain, tol_m
+        )
     summary = result.summary()
     summary["next"] = pending
     with staged_output(plan_dir) as stage:
@@ -319,6 +287,53 @@ def refine_to_folder(
         write_json(stage / "refine.json", summary)
         plots.refinement(result, stage / "refine.png")
     return result
+
+
+def _refine_from_trial(problem, plan: Plan, plan_dir: Path, markers: Path, law, gain, tol_m):
+    """The markers workflow: the trial (a recorded execution of the folder's plan) added to
+    the history in ``refine.json``, and the next plan to execute (or the best, at the
+    tolerance). Returns the refinement, the plan to write and the pending update (or None)."""
+    from .errors import DataError
+    from .executor import RecordedExecutor
+    from .refine import RefineRecord, as_refined, restore_loop, start_loop
+
+    history_path = plan_dir / "refine.json"
+    pending = None
+    if history_path.exists():
+        try:
+            state = json.loads(history_path.read_text())
+            nxt = state["next"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise DataError(f"{history_path}: not a refine history") from None
+        if not isinstance(nxt, dict):
+            raise DataError(
+                f"{history_path}: no plan waits for a trial (the loop ended: "
+                f"{state.get('stop_reason')}); the folder holds the best plan"
+            )
+        loop = restore_loop(problem, plan, state, plan_dir)
+        aim, g = np.asarray(nxt["aim"], float), float(nxt["gain"])
+        if nxt["solution"] is not None:
+            plan = replace(plan, solution=np.asarray(nxt["solution"], float))
+    else:
+        loop = start_loop(problem, plan, law, gain, min(0.1, gain))
+        aim, g = problem.target, 0.0
+    executed = RecordedExecutor(markers).execute(problem, plan.trajectory)
+    columns = executed.cloth[executed.stop_index][:, [0, -1]]
+    if not np.isfinite(columns).all():
+        raise DataError(f"{markers}: the hand columns have missing markers at the stop")
+    loop.add(plan, aim, g, executed)
+    reason = loop.stop_reason(len(loop.history) + 1, tol_m)
+    best = loop.best
+    if reason is None or best is None:  # go on: the next plan to execute
+        aim, next_plan, g = loop.propose()
+        pending = {"aim": aim, "gain": g, "solution": next_plan.solution}
+        record = RefineRecord(len(loop.history), False, loop.law, aim, None)
+        out_plan = as_refined(problem, next_plan, record)
+    else:
+        record = RefineRecord(best.index, True, loop.law, best.aim, best.rms_m)
+        out_plan = as_refined(problem, best.plan, record)
+    result = loop.result(reason or "next plan written")
+    return result, out_plan, pending
 
 
 def with_fold_of(problem, plan: Plan) -> Plan:

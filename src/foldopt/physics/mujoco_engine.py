@@ -57,6 +57,7 @@ import numpy as np
 from ..errors import PhysicsError
 from .air import aero_forces
 from .mesh import ClothMesh, cloth_mesh, simulated_grid, to_model_grid
+from .run import Progress, Samples, check_inputs, hands_at, sample_times
 from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 from .settle import settle_key, settled_state
 
@@ -64,45 +65,6 @@ __all__ = ["simulate_cloth"]
 
 #: Armature (kg) of each slide dof of the two held corners: effectively infinite mass in a step.
 _CORNER_ARMATURE = 1.0e6
-#: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
-_DIVERGE_M = 10.0
-
-
-def _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s):
-    """Validate the inputs of :func:`simulate_cloth`; return float arrays (hand_t, hand_pos)."""
-    for name, n in (("rows", rows), ("cols", cols)):
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-            raise PhysicsError(f"{name} must be an integer >= 2, got {n!r}")
-    for name, value, positive in (
-        ("link_m", link_m, True),
-        ("sample_dt_s", sample_dt_s, True),
-        ("horizon_s", horizon_s, False),
-    ):
-        number = isinstance(value, (int, float, np.integer, np.floating))
-        if (
-            not number
-            or isinstance(value, bool)
-            or not math.isfinite(value)
-            or value < 0
-            or (positive and value == 0)
-        ):
-            bound = "> 0" if positive else ">= 0"
-            raise PhysicsError(f"{name} must be a finite number {bound}, got {value!r}")
-    hand_t = np.asarray(hand_t, dtype=float)
-    hand_pos = np.asarray(hand_pos, dtype=float)
-    if hand_t.ndim != 1 or hand_t.size < 1:
-        raise PhysicsError(f"hand_t must have shape (K,) with K >= 1, got {hand_t.shape}")
-    if hand_pos.shape != (hand_t.size, 2, 3):
-        raise PhysicsError(f"hand_pos must have shape ({hand_t.size}, 2, 3), got {hand_pos.shape}")
-    if not np.all(np.isfinite(hand_t)):
-        raise PhysicsError("hand_t contains NaN or inf")
-    if not np.all(np.isfinite(hand_pos)):
-        raise PhysicsError("hand_pos contains NaN or inf")
-    if hand_t[0] != 0.0:
-        raise PhysicsError(f"hand_t[0] must be 0, got {hand_t[0]!r}")
-    if np.any(np.diff(hand_t) <= 0):
-        raise PhysicsError("hand_t must be strictly increasing")
-    return hand_t, hand_pos
 
 
 def _rest_grid(rows: int, cols: int, link_m: float, origin: np.ndarray) -> np.ndarray:
@@ -499,62 +461,30 @@ def simulate_cloth(
     settings = PhysicsSettings() if settings is None else settings
     if not isinstance(settings, PhysicsSettings):
         raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
-    hand_t, hand_pos = _check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
+    hand_t, hand_pos = check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
     perturb_m = check_perturbation(perturb_m)
     import mujoco
 
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)
-    t_end = float(hand_t[-1]) + float(horizon_s)
-    t = np.arange(math.floor(t_end / sample_dt_s + 1e-9) + 1) * sample_dt_s
-    if t_end - t[-1] > 1e-9 * max(1.0, t_end):
-        t = np.append(t, t_end)
-
-    def hands_at(times: np.ndarray) -> np.ndarray:
-        out = np.empty((times.size, 2, 3))
-        for h in range(2):
-            for c in range(3):
-                out[:, h, c] = np.interp(times, hand_t, hand_pos[:, h, c])
-        return out
-
-    hands = hands_at(t)
+    t = sample_times(float(hand_t[-1]) + float(horizon_s), sample_dt_s)
+    hands = hands_at(t, hand_t, hand_pos)
     sim_rows, sim_cols, sim_link = simulated_grid(rows, cols, link_m, settings)
     cloth = _Cloth(sim_rows, sim_cols, sim_link, hand_pos[0, 0], settings)
-    reach = _DIVERGE_M + (rows + cols) * link_m
-    out = np.empty((t.size, sim_rows, sim_cols, 3))
-
-    def sample(k: int, when: str) -> None:
-        x = cloth.positions()
-        far = np.linalg.norm(x - 0.5 * (hands[k, 0] + hands[k, 1]), axis=-1).max()
-        if cloth.unstable() or not np.isfinite(far) or far > reach:
-            raise PhysicsError(
-                f"MuJoCo cloth simulation diverged {when} t = {t[k]:.4f} s "
-                f"(try a smaller timestep_s)"
-            )
-        out[k] = x
-
-    bar = None
-    if progress:
-        try:
-            from tqdm import tqdm
-        except ImportError:
-            pass
-        else:
-            bar = tqdm(total=round(settings.settle_s + t_end, 9), unit="sim s", desc="MuJoCo cloth")
+    samples = Samples(t, hands, (sim_rows, sim_cols), (rows + cols) * link_m, "MuJoCo")
+    bar = Progress(progress, settings.settle_s + t[-1], "MuJoCo cloth")
     try:
         reused = _start_state(cloth, hand_pos[0], settings, cache, cache_dir, perturb_m, seed)
-        if bar is not None:
-            bar.update(settings.settle_s)
-        sample(0, "while settling, at")
+        bar.update(settings.settle_s)
+        samples.put(0, cloth.positions(), "while settling, at", cloth.unstable())
         for k in range(1, t.size):
             h = _steps(t[k - 1], t[k], settings.timestep_s)
             times = np.append(t[k - 1] + np.cumsum(np.append(0.0, h[:-1])), t[k])
-            cloth.advance(hands_at(times), h)
-            sample(k, "at")
-            if bar is not None:
-                bar.update(max(0.0, min(t[k] - t[k - 1], bar.total - bar.n)))
+            cloth.advance(hands_at(times, hand_t, hand_pos), h)
+            samples.put(k, cloth.positions(), "at", cloth.unstable())
+            bar.update(t[k] - t[k - 1])
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
+    out = samples.out
     return PhysicsRun(
         t=t,
         cloth=to_model_grid(out, rows, cols),

@@ -52,6 +52,7 @@ import numpy as np
 
 from ..errors import PhysicsError
 from .lattice import SpringLattice, cm_to_grid
+from .run import Progress, Samples, check_inputs, hands_at, sample_times
 from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 
 __all__ = ["ENGINE_VERSION", "SUBSTEP_SAFETY", "SpringCloth", "simulate_springs"]
@@ -60,45 +61,6 @@ __all__ = ["ENGINE_VERSION", "SUBSTEP_SAFETY", "SpringCloth", "simulate_springs"
 ENGINE_VERSION = "foldopt-springs 1"
 #: Substep as a fraction of the membrane's stability limit (module docstring).
 SUBSTEP_SAFETY = 0.4
-#: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
-_DIVERGE_M = 10.0
-
-
-def check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s):
-    """Validate :func:`simulate_springs`' inputs; return float arrays (hand_t, hand_pos)."""
-    for name, n in (("rows", rows), ("cols", cols)):
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-            raise PhysicsError(f"{name} must be an integer >= 2, got {n!r}")
-    for name, value, positive in (
-        ("link_m", link_m, True),
-        ("sample_dt_s", sample_dt_s, True),
-        ("horizon_s", horizon_s, False),
-    ):
-        number = isinstance(value, (int, float, np.integer, np.floating))
-        if (
-            not number
-            or isinstance(value, bool)
-            or not math.isfinite(value)
-            or value < 0
-            or (positive and value == 0)
-        ):
-            bound = "> 0" if positive else ">= 0"
-            raise PhysicsError(f"{name} must be a finite number {bound}, got {value!r}")
-    hand_t = np.asarray(hand_t, dtype=float)
-    hand_pos = np.asarray(hand_pos, dtype=float)
-    if hand_t.ndim != 1 or hand_t.size < 1:
-        raise PhysicsError(f"hand_t must have shape (K,) with K >= 1, got {hand_t.shape}")
-    if hand_pos.shape != (hand_t.size, 2, 3):
-        raise PhysicsError(f"hand_pos must have shape ({hand_t.size}, 2, 3), got {hand_pos.shape}")
-    if not np.all(np.isfinite(hand_t)):
-        raise PhysicsError("hand_t contains NaN or inf")
-    if not np.all(np.isfinite(hand_pos)):
-        raise PhysicsError("hand_pos contains NaN or inf")
-    if hand_t[0] != 0.0:
-        raise PhysicsError(f"hand_t[0] must be 0, got {hand_t[0]!r}")
-    if np.any(np.diff(hand_t) <= 0):
-        raise PhysicsError("hand_t must be strictly increasing")
-    return hand_t, hand_pos
 
 
 class SpringCloth:
@@ -180,23 +142,6 @@ class SpringCloth:
         self.t = t1
 
 
-def _sample_times(t_end: float, dt: float) -> np.ndarray:
-    """0, dt, 2 dt, ... up to ``t_end`` (s), plus ``t_end`` itself if off that grid."""
-    t = np.arange(math.floor(t_end / dt + 1e-9) + 1) * dt
-    if t_end - t[-1] > 1e-9 * max(1.0, t_end):
-        t = np.append(t, t_end)
-    return t
-
-
-def _interp_hands(times: np.ndarray, hand_t: np.ndarray, hand_pos: np.ndarray) -> np.ndarray:
-    """(n, 2, 3) linear interpolation of the hand path at ``times`` (s), held past the end."""
-    out = np.empty((times.size, 2, 3))
-    for h in range(2):
-        for c in range(3):
-            out[:, h, c] = np.interp(times, hand_t, hand_pos[:, h, c])
-    return out
-
-
 def simulate_springs(
     rows: int,
     cols: int,
@@ -252,36 +197,16 @@ def simulate_springs(
         )
     hand_t, hand_pos = check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)
-    t = _sample_times(float(hand_t[-1]) + float(horizon_s), sample_dt_s)
-    hands = _interp_hands(t, hand_t, hand_pos)
+    t = sample_times(float(hand_t[-1]) + float(horizon_s), sample_dt_s)
+    hands = hands_at(t, hand_t, hand_pos)
     # the engine frame: origin mid-edge at rest, y = 0 the mirror plane
     origin = hand_pos[0, 0] + [0.0, 0.5 * (cols - 1) * link_m, 0.0]
     i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     rest = np.stack([0.0 * i, (j - 0.5 * (cols - 1)) * link_m, -i * link_m], axis=-1)
     cloth = SpringCloth(rows, cols, link_m, settings, rest, ((0, 0), (0, -1)), origin)
     start_pos = hand_pos[0] - origin
-    reach = _DIVERGE_M + (rows + cols) * link_m
-    out = np.empty((t.size, rows, cols, 3))
-
-    def sample(k: int, when: str) -> None:
-        x = cloth.positions()
-        far = np.linalg.norm(x - 0.5 * (hands[k, 0] + hands[k, 1]), axis=-1).max()
-        if not np.isfinite(far) or far > reach:
-            raise PhysicsError(
-                f"springs cloth simulation diverged {when} t = {t[k]:.4f} s "
-                f"(try a smaller timestep_s)"
-            )
-        out[k] = x
-
-    bar = None
-    if progress:
-        try:
-            from tqdm import tqdm
-        except ImportError:
-            pass
-        else:
-            total = round(settings.settle_s + t[-1], 9)
-            bar = tqdm(total=total, unit="sim s", desc="springs cloth")
+    samples = Samples(t, hands, (rows, cols), (rows + cols) * link_m, "springs")
+    bar = Progress(progress, settings.settle_s + t[-1], "springs cloth")
     try:
         held_still = lambda times: np.broadcast_to(start_pos, (times.size, 2, 3))  # noqa: E731
         cloth.q[:3, 0, [0, -1]] = start_pos.T
@@ -289,24 +214,22 @@ def simulate_springs(
         if settings.settle_s > 0:
             cloth.advance(0.0, held_still, settings.settle_drag)
             cloth.t = 0.0
-            if bar is not None:
-                bar.update(settings.settle_s)
+            bar.update(settings.settle_s)
         if perturb_m > 0:
             noise = np.random.default_rng(seed).normal(
                 scale=perturb_m / math.sqrt(3.0), size=(3, rows, cols)
             )
             noise[:, 0, 0] = noise[:, 0, -1] = 0.0
             cloth.q[:3] += noise
-        sample(0, "while settling, at")
-        moving = lambda times: _interp_hands(times, hand_t, hand_pos) - origin  # noqa: E731
+        samples.put(0, cloth.positions(), "while settling, at")
+        moving = lambda times: hands_at(times, hand_t, hand_pos) - origin  # noqa: E731
         for k in range(1, t.size):
             cloth.advance(t[k], moving)
-            sample(k, "at")
-            if bar is not None:
-                bar.update(max(0.0, min(t[k] - t[k - 1], bar.total - bar.n)))
+            samples.put(k, cloth.positions(), "at")
+            bar.update(t[k] - t[k - 1])
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
+    out = samples.out
     return PhysicsRun(
         t=t,
         cloth=out,

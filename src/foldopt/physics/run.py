@@ -1,0 +1,108 @@
+"""What every cloth engine's run shares: input checks, output times, the hand path, the
+divergence check and the progress bar (the engines differ only in the cloth they step)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import PhysicsError
+
+#: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
+DIVERGE_M = 10.0
+
+
+def check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s):
+    """Validate an engine's ``simulate_cloth`` inputs; return float arrays (hand_t, hand_pos)."""
+    for name, n in (("rows", rows), ("cols", cols)):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise PhysicsError(f"{name} must be an integer >= 2, got {n!r}")
+    for name, value, positive in (
+        ("link_m", link_m, True),
+        ("sample_dt_s", sample_dt_s, True),
+        ("horizon_s", horizon_s, False),
+    ):
+        number = isinstance(value, (int, float, np.integer, np.floating))
+        if (
+            not number
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+            or value < 0
+            or (positive and value == 0)
+        ):
+            bound = "> 0" if positive else ">= 0"
+            raise PhysicsError(f"{name} must be a finite number {bound}, got {value!r}")
+    hand_t = np.asarray(hand_t, dtype=float)
+    hand_pos = np.asarray(hand_pos, dtype=float)
+    if hand_t.ndim != 1 or hand_t.size < 1:
+        raise PhysicsError(f"hand_t must have shape (K,) with K >= 1, got {hand_t.shape}")
+    if hand_pos.shape != (hand_t.size, 2, 3):
+        raise PhysicsError(f"hand_pos must have shape ({hand_t.size}, 2, 3), got {hand_pos.shape}")
+    if not np.all(np.isfinite(hand_t)):
+        raise PhysicsError("hand_t contains NaN or inf")
+    if not np.all(np.isfinite(hand_pos)):
+        raise PhysicsError("hand_pos contains NaN or inf")
+    if hand_t[0] != 0.0:
+        raise PhysicsError(f"hand_t[0] must be 0, got {hand_t[0]!r}")
+    if np.any(np.diff(hand_t) <= 0):
+        raise PhysicsError("hand_t must be strictly increasing")
+    return hand_t, hand_pos
+
+
+def sample_times(t_end: float, dt: float) -> np.ndarray:
+    """0, dt, 2 dt, ... up to ``t_end`` (s), plus ``t_end`` itself if off that grid."""
+    t = np.arange(math.floor(t_end / dt + 1e-9) + 1) * dt
+    if t_end - t[-1] > 1e-9 * max(1.0, t_end):
+        t = np.append(t, t_end)
+    return t
+
+
+def hands_at(times: np.ndarray, hand_t: np.ndarray, hand_pos: np.ndarray) -> np.ndarray:
+    """(n, 2, 3) linear interpolation of the hand path at ``times`` (s), held past the end."""
+    out = np.empty((times.size, 2, 3))
+    for h in range(2):
+        for c in range(3):
+            out[:, h, c] = np.interp(times, hand_t, hand_pos[:, h, c])
+    return out
+
+
+class Samples:
+    """The output array of a run, filled sample by sample with a divergence check: NaN, or a
+    joint more than :data:`DIVERGE_M` plus the cloth's size from the hands' midpoint."""
+
+    def __init__(self, t, hands, shape, size_m: float, engine: str) -> None:
+        self.t, self.hands, self.engine = t, hands, engine
+        self.reach = DIVERGE_M + size_m
+        self.out = np.empty((t.size, *shape, 3))
+
+    def put(self, k: int, x: np.ndarray, when: str, unstable: bool = False) -> None:
+        """Store sample ``k``; raise :class:`PhysicsError` if the cloth diverged."""
+        far = np.linalg.norm(x - 0.5 * (self.hands[k, 0] + self.hands[k, 1]), axis=-1).max()
+        if unstable or not np.isfinite(far) or far > self.reach:
+            raise PhysicsError(
+                f"{self.engine} cloth simulation diverged {when} t = {self.t[k]:.4f} s "
+                f"(try a smaller timestep_s)"
+            )
+        self.out[k] = x
+
+
+class Progress:
+    """A tqdm bar over simulated time (s), or nothing (no ``progress``, or no tqdm)."""
+
+    def __init__(self, progress: bool, total_s: float, desc: str) -> None:
+        self.bar = None
+        if progress:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                return
+            self.bar = tqdm(total=round(total_s, 9), unit="sim s", desc=desc)
+
+    def update(self, seconds: float) -> None:
+        if self.bar is not None:
+            self.bar.update(max(0.0, min(seconds, self.bar.total - self.bar.n)))
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
