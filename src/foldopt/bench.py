@@ -194,6 +194,27 @@ def _physics(results: dict) -> None:
     results["model_vs_physics_motion_rms_m"] = v.model_vs_physics_motion_rms_m
 
 
+@bench("refine")
+def _refine(results: dict) -> None:
+    import warnings
+
+    from . import planners
+    from .errors import FoldoptWarning
+    from .executor import PhysicsExecutor
+    from .problem import problem_from_string
+    from .refine import refine
+
+    warnings.simplefilter("ignore", FoldoptWarning)
+    problem = problem_from_string(_paper_fold_text())
+    plan = planners.solve(problem, fold=False)
+    t0 = time.perf_counter()
+    r = refine(problem, plan, PhysicsExecutor(horizon_s=0.0), iterations=10)
+    results["refine_s"] = time.perf_counter() - t0
+    results["refine_iterations"] = float(len(r.iterations))
+    results["refine_start_rms_m"] = r.iterations[0].rms_m
+    results["refine_best_rms_m"] = r.best.rms_m
+
+
 def _batch_jobs(count: int, rows: int = 10, link_m: float = 0.04) -> list:
     """``count`` physics runs of a paper-like swing (0.4 s, then a 0.3 s fold), each with its
     settled state perturbed by 1e-6 m (seed k): a 10 x 10 cloth of 0.36 m, default settings."""
@@ -346,6 +367,11 @@ DESCRIPTIONS = {
     "physics_batch_serial_cpu_s": "CPU time of the 16 serial runs",
     "physics_batch_speedup_cpu": "serial CPU / the busiest worker's CPU: the speedup with a core "
     "per worker (dispatch not counted), for a machine shared with other work",
+    "refine_s": "refine paper_fold on the physics (default law, stop profile only: "
+    "PhysicsExecutor(horizon_s=0.0)), at most 10 executions, from the plan to the best",
+    "refine_iterations": "physics executions refine used (iteration 0 included)",
+    "refine_start_rms_m": "physics hand 1 profile error at the stop of the unrefined plan (m)",
+    "refine_best_rms_m": "the same for refine's best plan (m)",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }
