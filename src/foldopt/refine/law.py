@@ -72,7 +72,14 @@ def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:
 
 LAWS = ("ilc", "identify", "shift")
 #: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
-ILC_PROXIMITY = 100.0
+#: Measured on paper_fold with the default physics (air, isotropic mesh; issue #11): at 100 the
+#: first step made the stop profile worse (54.1 -> 57.9 mm RMS, best 40.4 mm in 7 runs); at
+#: 2000 the motion stays near the one executed, where the physics answers the model's step
+#: consistently (54.1 -> 15.1 mm in one run).
+ILC_PROXIMITY = 2000.0
+#: The ``identify`` law's: its re-fitted model explains the execution, so its step is trusted
+#: further (in the model family one identified step reaches the target, tests/test_refine.py).
+IDENTIFY_PROXIMITY = 100.0
 
 
 def aimed_problem(problem: Problem, aim: np.ndarray, start_xz: np.ndarray) -> Problem:
@@ -134,7 +141,7 @@ def propose(
     link = model.cloth.link_m
     if law in ("ilc", "identify") and base.plan.solution is not None:
         aim = predicted - gain * error
-        proximity = ILC_PROXIMITY
+        proximity = ILC_PROXIMITY if law == "ilc" else IDENTIFY_PROXIMITY
     else:
         # what the planning model does not explain of the base execution, taken off the target
         full = correct_links(target - (base.measured.profile - predicted), link)
