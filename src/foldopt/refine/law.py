@@ -74,9 +74,10 @@ LAWS = ("ilc", "identify", "shift")
 #: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
 #: Measured on paper_fold with the default physics (air, isotropic mesh; issue #11): at 100 the
 #: first step made the stop profile worse (54.1 -> 57.9 mm RMS, best 40.4 mm in 7 runs); at
-#: 2000 the motion stays near the one executed, where the physics answers the model's step
-#: consistently (54.1 -> 15.1 mm in one run).
-ILC_PROXIMITY = 2000.0
+#: 2000, 54.1 -> 15.1 mm at once, then no better (21.5, 17.9, 15.3, 15.4); at 10000 the motion
+#: stays nearer the one executed, where the physics answers the model's step consistently:
+#: 54.1 -> 23.1 -> 16.3 -> 14.9 -> 13.0 mm, each at gain 1.
+ILC_PROXIMITY = 10000.0
 #: The ``identify`` law's: its re-fitted model explains the execution, so its step is trusted
 #: further (in the model family one identified step reaches the target, tests/test_refine.py).
 IDENTIFY_PROXIMITY = 100.0
