@@ -51,6 +51,8 @@ def test_never_worse_never_beyond_a_limit(small, law):
     for it in r.iterations:  # every plan it made is within every limit on its 1 kHz samples
         assert it.plan.limits.ok, (it.index, it.plan.limits)
     assert r.plan.limits.ok
+    # each entry's wall time covers its re-plan and execution (a plan takes milliseconds at least)
+    assert all(it.wall_time_s > 1e-3 for it in r.iterations)
 
 
 def test_a_plan_beyond_the_limits_is_executed_but_never_returned(small):

@@ -210,9 +210,16 @@ class Loop:
         lam, sag = (self.lam, self.sag) if best is None else (best.lam, best.sag)
         return planning_model(self.problem, self.duration_s, lam, sag)
 
-    def add(self, plan: Plan, aim: np.ndarray, gain: float, executed: Execution) -> Iteration:
+    def add(
+        self,
+        plan: Plan,
+        aim: np.ndarray,
+        gain: float,
+        executed: Execution,
+        started: float | None = None,
+    ) -> Iteration:
         """Record an execution of ``plan`` (made for ``aim`` with ``gain``); update the gain."""
-        t0 = time.perf_counter()
+        t0 = time.perf_counter() if started is None else started  # the re-plan's start
         before = self.best
         model = self.model()
         base_aim = self.problem.target if before is None else before.aim
@@ -320,13 +327,15 @@ def refine(
     loop = start_loop(problem, plan, law, gain, min_gain)
     bar = _bar(iterations, progress)
     aim, current, g = problem.target, plan, 0.0
+    started = time.perf_counter()
     try:
         while True:
-            loop.add(current, aim, g, executor.execute(problem, current.trajectory))
+            loop.add(current, aim, g, executor.execute(problem, current.trajectory), started)
             _tick(bar, loop)
             reason = loop.stop_reason(iterations, tol_m)
             if reason is not None:
                 break
+            started = time.perf_counter()
             try:
                 aim, current, g = loop.propose()
             except SolverError:
