@@ -181,6 +181,49 @@ def fit_lambda_to_folder(
     return fit
 
 
+def fit_physics_to_folder(
+    data_paths,
+    problem_path,
+    out: Path,
+    fit=None,
+    budget: int | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = False,
+):
+    """``foldopt fit-physics``: calibrate ``[physics]`` on marker CSVs (issue #13).
+
+    Writes ``physics.json`` (:meth:`~foldopt.fit_physics.PhysicsFit.as_dict` with the data and
+    problem paths) and ``physics_fit.png`` into ``out``, only if everything succeeds (staged).
+
+    Raises:
+        ProblemError: The problem file is bad.
+        DataError: A marker file is bad or cannot calibrate anything.
+        SolverError: A bad ``fit`` or ``budget``.
+    """
+    from .fit_physics import DEFAULT_BUDGET, DEFAULT_FIT, fit_physics, prepare_trial
+    from .identify import read_markers
+
+    problem = load_problem(problem_path)
+    paths = [data_paths] if isinstance(data_paths, (str, Path)) else list(data_paths)
+    c = problem.cloth
+    trials = [prepare_trial(read_markers(p, c.rows, c.cols), c.link_m) for p in paths]
+    result = fit_physics(
+        problem,
+        trials,
+        fit=DEFAULT_FIT if fit is None else fit,
+        budget=DEFAULT_BUDGET if budget is None else budget,
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+    )
+    summary = {"data": [str(p) for p in paths], "problem": str(problem_path), **result.as_dict()}
+    with staged_output(Path(out)) as stage:
+        write_json(stage / "physics.json", summary)
+        plots.physics_fit(result, trials, stage / "physics_fit.png")
+    return result
+
+
 class _NoRecord:
     """A plan read back from a folder: its planner's record is in its ``plan.json``."""
 

@@ -64,6 +64,30 @@ def _cmd_fit_lambda(args) -> None:
     )
 
 
+def _cmd_fit_physics(args) -> None:  # issue #13
+    from . import api
+
+    fit = api.fit_physics_to_folder(
+        args.data,
+        args.problem,
+        Path(args.out),
+        fit=tuple(args.fit.split(",")) if args.fit else None,
+        budget=args.budget,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+    )
+    for k in fit.keys:
+        lo, hi = fit.intervals[k]
+        flag = "" if fit.identified[k] else "  NOT IDENTIFIED by these data (keep your own value)"
+        print(f"{k} = {fit.values[k]:.4g} (95 % [{lo:.4g}, {hi:.4g}]){flag}")
+    rms = ", ".join(
+        f"{a * 1e3:.2f} -> {b * 1e3:.2f} mm"
+        for a, b in zip(fit.rms_before_m, fit.rms_after_m, strict=True)
+    )
+    print(f"RMS per trial {rms}; {fit.runs_used} runs; wrote {args.out}/physics.json, .png")
+
+
 def _cmd_verify(args) -> None:
     from . import api
 
@@ -174,6 +198,22 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--fit-sag", action="store_true", help="fit the gravity gain kappa too")
     s.set_defaults(func=_cmd_fit_lambda)
+    s = sub.add_parser("fit-physics", help="calibrate [physics] on recorded marker data")
+    s.add_argument("data", nargs="+", help="marker CSV(s): t,i,j,x,y,z, as for fit-lambda")
+    s.add_argument("--problem", required=True, help="problem file: cloth, [physics] start")
+    s.add_argument("-o", "--out", required=True, help="output folder")
+    s.add_argument(
+        "--fit",
+        metavar="KEYS",
+        help="comma-separated [physics] keys (default drag_normal,membrane_stiffness,"
+        "bending_stiffness,damping; also drag_tangential, mass)",
+    )
+    s.add_argument("--budget", type=_count, metavar="RUNS", help="most physics runs (200)")
+    where = s.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_count, metavar="N", help="local workers (0: serial)")
+    where.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler's address")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_fit_physics)
     s = sub.add_parser("verify", help="run a plan on an independent cloth physics (MuJoCo)")
     s.add_argument("plan", help="plan folder (with trajectory.csv, plan.json)")
     s.add_argument("--problem", help="problem file (default: the one plan.json names)")

@@ -276,3 +276,64 @@ def refinement(result, path: Path):
     fig.tight_layout()
     _save(fig, path)
     return fig
+
+
+def physics_fit(fit, trials, path: Path, count: int = 4, most_trials: int = 3):
+    """Figure of a physics calibration: markers against the calibrated and the start physics.
+
+    One row per trial (at most ``most_trials``): side views (x-z) at ``count`` instants spread
+    over the trial, the markers (red), the calibrated physics (blue: hand 1's column as a line,
+    the other joints as dots) and the physics at the start values, the problem's (grey); then
+    the RMS marker error over time of both.
+
+    Args:
+        fit: The fit (:class:`~foldopt.fit_physics.PhysicsFit`, with its runs).
+        trials: The :class:`~foldopt.fit_physics.Trial` list it was fitted to.
+        path: PNG file.
+        count: Instants shown in side view per trial.
+        most_trials: Trials shown.
+
+    Returns:
+        The (closed) matplotlib Figure.
+    """
+    plt = _plt()
+    shown = list(zip(trials, fit.runs_before, fit.runs_after, strict=True))[:most_trials]
+    fig, axes = plt.subplots(
+        len(shown), count + 1, figsize=(3.0 * count + 4.2, 3.2 * len(shown)), squeeze=False
+    )
+    for row, (tr, before, after) in zip(axes, shown, strict=True):
+        times = np.unique(tr.k)
+        show = times[np.unique(np.linspace(0, len(times) - 1, count).round().astype(int))]
+        for ax, k in zip(row[:count], show, strict=False):
+            obs = tr.k == k
+            for run, color, label in ((before, "grey", "start"), (after, "tab:blue", "fitted")):
+                c = run.cloth[int(np.argmin(np.abs(run.t - tr.t[k])))]
+                ax.plot(c[..., 0].ravel(), c[..., 2].ravel(), ".", color=color, ms=2, alpha=0.4)
+                ax.plot(c[:, 0, 0], c[:, 0, 2], "-", color=color, lw=1, label=label)
+            ax.plot(tr.xyz[obs, 0], tr.xyz[obs, 2], "x", color="tab:red", ms=3, label="markers")
+            ax.plot(tr.hands[k, :, 0], tr.hands[k, :, 2], "ko", ms=4)
+            ax.set_title(f"{Path(tr.source).name}, t = {tr.t[k]:.3f} s", fontsize=8)
+            ax.set_xlabel("x (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel("z (m)")
+        row[0].legend(fontsize=7)
+        ax = row[count]
+        for run, color, label in ((before, "grey", "start"), (after, "tab:blue", "fitted")):
+            d2 = np.sum((tr.physics_at(run) - tr.xyz) ** 2, axis=1)
+            ssr = np.bincount(tr.k, d2, minlength=tr.t.size)
+            n = np.bincount(tr.k, minlength=tr.t.size)
+            ok = n > 0
+            ax.plot(tr.t[ok], np.sqrt(ssr[ok] / n[ok]) * 1000, color=color, lw=1, label=label)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("RMS marker error (mm)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    values = ", ".join(
+        f"{k} {fit.values[k]:.3g}{'' if fit.identified[k] else ' (not identified)'}"
+        for k in fit.keys
+    )
+    fig.suptitle(f"physics fit: {values}", fontsize=9)
+    fig.tight_layout()
+    _save(fig, Path(path))
+    return fig
