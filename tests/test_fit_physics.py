@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from foldopt.cli import main
-from foldopt.errors import DataError, SolverError
-from foldopt.fit_physics import BOUNDS, fit_physics, prepare_trial
+from foldopt.errors import DataError, FoldoptWarning, SolverError
+from foldopt.fit_physics import BOUNDS, HAND_NOISE_WARN_M, fit_physics, prepare_trial
 from foldopt.identify import markers_from_cloth, write_markers
 from foldopt.physics import simulate_cloth
 from foldopt.problem import problem_from_string
@@ -185,3 +186,20 @@ def test_cli_bad_files_are_one_line_errors(files, tmp_path, capsys):
         assert status == 1
         assert message in err and err.count("\n") == 1
         assert not out.exists()
+
+
+def test_noisy_hands_are_warned_about():
+    problem = _problem()
+    t, cloth = _trial_cloth(problem, {})
+    noisy = cloth.copy()
+    # 1 mm of noise on the hands' markers: the physics driven by them is off by millimetres
+    noisy[:, 0, [0, -1]] += np.random.default_rng(0).normal(scale=1e-3, size=(t.size, 2, 3))
+    with pytest.warns(FoldoptWarning, match="hands' markers are noisy"):
+        trial = prepare_trial(markers_from_cloth(t, noisy), LINK)
+    # the estimate (fit-lambda's smoother residual) finds the noise it was given, to ~20 %
+    # (a robust median estimate over 2 x 3 x 101 numbers)
+    assert trial.hand_noise_m == pytest.approx(1e-3, rel=0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # exact hands: no warning (what is left is the cubic smoother's misfit of the quintic)
+        assert prepare_trial(markers_from_cloth(t, cloth), LINK).hand_noise_m < HAND_NOISE_WARN_M

@@ -262,6 +262,49 @@ def _physics_batch(results: dict) -> None:
     )
 
 
+def fit_physics_case(rows: int = 6, link_m: float = 0.04, duration_s: float = 0.15):
+    """(problem, trial) of the fit-physics benchmark: a coarse cloth (6 x 6, 0.04 m links,
+    settle 0.1 s, 1 ms steps) swung 0.15 m back and up in 0.15 s, exported from the physics
+    with membrane 1200 N/m, 1 mm noise on the non-corner markers (seed 0)."""
+    from dataclasses import replace
+
+    from .identify import markers_from_cloth
+    from .physics import simulate_cloth
+    from .problem import problem_from_string
+
+    problem = problem_from_string(
+        f"[cloth]\nrows = {rows}\ncols = {rows}\nlink = {link_m}\n[motion]\nduration = 0.4\n"
+        "[physics]\nsettle = 0.1\ntimestep = 0.001\n"
+    )
+    t = np.arange(round(duration_s * 1000) + 1) / 1000.0
+    s = t / duration_s
+    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    pos = np.zeros((t.size, 2, 3))
+    pos[:, 1, 1] = (rows - 1) * link_m
+    pos[:, :, 0] = (-0.15 * blend)[:, None]
+    pos[:, :, 2] = (0.15 * blend)[:, None]
+    settings = replace(problem.physics, membrane_stiffness=1200.0)
+    run = simulate_cloth(rows, rows, link_m, t, pos, settings, sample_dt_s=1e-3)
+    noise = np.random.default_rng(0).normal(scale=1e-3, size=run.cloth.shape)
+    noise[:, 0, [0, -1]] = 0.0
+    return problem, markers_from_cloth(run.t, run.cloth + noise, source="bench")
+
+
+@bench("fit_physics")
+def _fit_physics(results: dict) -> None:
+    """One parameter (membrane) on one trial, on a warm local cluster of 2 workers."""
+    from .batch import local_cluster
+    from .fit_physics import fit_physics
+
+    problem, trial = fit_physics_case()
+    with local_cluster(2) as client:
+        t0 = time.perf_counter()
+        fit = fit_physics(problem, [trial], fit=("membrane_stiffness",), client=client)
+        results["fit_physics_s"] = time.perf_counter() - t0
+    results["fit_physics_runs"] = float(fit.runs_used)
+    results["fit_physics_error"] = fit.values["membrane_stiffness"] / 1200.0 - 1
+
+
 class _FreshSettleCache:
     """Context: an empty temporary settle cache (disk and memory), so that runs start cold."""
 
@@ -346,6 +389,10 @@ DESCRIPTIONS = {
     "physics_batch_serial_cpu_s": "CPU time of the 16 serial runs",
     "physics_batch_speedup_cpu": "serial CPU / the busiest worker's CPU: the speedup with a core "
     "per worker (dispatch not counted), for a machine shared with other work",
+    "fit_physics_s": "fit-physics, membrane stiffness on one trial (6 x 6 cloth, 0.15 s swing, "
+    "1 mm marker noise), 2 local Dask workers (cluster start not included)",
+    "fit_physics_runs": "physics runs that fit used",
+    "fit_physics_error": "fitted / true membrane stiffness - 1",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }

@@ -14,7 +14,14 @@ Method (:func:`fit_physics`):
    default 10 ms) and drive the physics from the trial's first sample (``t = 0``), the cloth
    settled with its corners at the hands' first position. A trial whose hands do not move
    (:func:`~foldopt.identify.motion_window`, or less than one link of travel) is a
-   :class:`~foldopt.errors.DataError`.
+   :class:`~foldopt.errors.DataError`. The physics is very sensitive to errors of the hand
+   path (measured on an 8 x 8 cloth, 0.4 s swing: 1 um of white noise on the hands moves the
+   cloth by 0.09 mm RMS, 1 mm of noise smoothed over 10 ms / 30 ms by 4.4 / 1.6 mm RMS, more
+   than a 40 % change of the membrane stiffness does); hand noise above
+   :data:`HAND_NOISE_WARN_M` (estimated as ``fit-lambda`` does,
+   :func:`~foldopt.identify.hand_noise_m`) is therefore a
+   :class:`~foldopt.errors.FoldoptWarning`: the fit is then biased, and its intervals, which
+   leave hand noise out, too narrow. Give the hands as precisely as they were executed.
 2. Residuals: every present non-corner marker sample minus the physics joint at the recorded
    time (the physics samples, at the trial's median sample step, linearly interpolated onto the
    recorded times); the trials' residuals are concatenated. The RMS of a trial is
@@ -46,12 +53,20 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .errors import DataError, FoldoptError, SolverError
-from .identify import MIN_MARKERS, SMOOTH_S, MarkerData, motion_window, smooth_trajectory
+from .errors import DataError, FoldoptError, FoldoptWarning, SolverError
+from .identify import (
+    MIN_MARKERS,
+    SMOOTH_S,
+    MarkerData,
+    hand_noise_m,
+    motion_window,
+    smooth_trajectory,
+)
 from .identify import uncertainty as unc
 
 __all__ = [
@@ -93,6 +108,7 @@ SD_STEP = 0.05  #: central-difference step in log parameters for the uncertainty
 IDENTIFIED_FACTOR = 1.5  #: identified: 95 % interval within this factor of the estimate
 DIVERGED_M = 1.0  #: residual (m) per coordinate of a run that diverged
 MIN_TIMES = 3  #: fewest time samples with markers in a trial
+HAND_NOISE_WARN_M = 1e-4  #: estimated hand noise sd (m) above which the fit warns
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,6 +125,7 @@ class Trial:
         xyz: (P, 3) marker positions (m).
         sample_dt_s: Physics output step (s): the median recorded step.
         skipped: Samples skipped on reading.
+        hand_noise_m: Estimated sd (m) of the measured hands' noise.
     """
 
     source: str
@@ -120,6 +137,7 @@ class Trial:
     xyz: np.ndarray
     sample_dt_s: float
     skipped: int
+    hand_noise_m: float = 0.0
 
     def physics_at(self, run) -> np.ndarray:
         """(P, 3) joints (m) of a physics run at the marker samples (linear in time)."""
@@ -156,6 +174,15 @@ def prepare_trial(data: MarkerData, link_m: float, smooth_s: float = SMOOTH_S) -
             f"{src}: {markers} non-corner marker(s) at {times} time(s), need at least "
             f"{MIN_MARKERS} markers at {MIN_TIMES} times"
         )
+    noise = hand_noise_m(t, data.hands, smooth_s)
+    if noise > HAND_NOISE_WARN_M:
+        warnings.warn(
+            f"{src}: the hands' markers are noisy (sd {noise * 1000:.2f} mm): the physics is "
+            "sensitive to errors of the hand path, so the fit is biased and its intervals too "
+            "narrow",
+            FoldoptWarning,
+            stacklevel=2,
+        )
     return Trial(
         source=src,
         t=t,
@@ -166,6 +193,7 @@ def prepare_trial(data: MarkerData, link_m: float, smooth_s: float = SMOOTH_S) -
         xyz=data.xyz,
         sample_dt_s=float(np.median(np.diff(t))),
         skipped=data.skipped,
+        hand_noise_m=noise,
     )
 
 
@@ -186,6 +214,7 @@ class PhysicsFit:
         rms_before_m: Per trial, RMS (m) at the start values (the problem's physics).
         rms_after_m: Per trial, RMS (m) at the fitted values.
         samples: Per trial, marker samples fitted.
+        hand_noise_m: Per trial, estimated sd (m) of the hands' noise.
         runs_used: Physics runs the fit made.
         budget: The run budget.
         budget_spent: True if the search stopped on the budget, not on its tolerances.
@@ -208,6 +237,7 @@ class PhysicsFit:
     rms_before_m: tuple[float, ...]
     rms_after_m: tuple[float, ...]
     samples: tuple[int, ...]
+    hand_noise_m: tuple[float, ...]
     runs_used: int
     budget: int
     budget_spent: bool
@@ -245,9 +275,14 @@ class PhysicsFit:
             },
             "not_identified": [k for k in self.keys if not self.identified[k]],
             "trials": [
-                {"data": s, "samples": n, "rms_before_m": a, "rms_after_m": b}
-                for s, n, a, b in zip(
-                    self.sources, self.samples, self.rms_before_m, self.rms_after_m, strict=True
+                {"data": s, "samples": n, "hand_noise_m": h, "rms_before_m": a, "rms_after_m": b}
+                for s, n, h, a, b in zip(
+                    self.sources,
+                    self.samples,
+                    self.hand_noise_m,
+                    self.rms_before_m,
+                    self.rms_after_m,
+                    strict=True,
                 )
             ],
             "runs_used": self.runs_used,
@@ -526,6 +561,7 @@ def _result(ev, keys, z, z0, r0, sd, effect, lo, hi, message, spent, start_time)
         rms_before_m=rms(r0),
         rms_after_m=rms(r),
         samples=tuple(s // 3 for s in sizes),
+        hand_noise_m=tuple(tr.hand_noise_m for tr in ev.trials),
         runs_used=ev.used,
         budget=ev.budget,
         budget_spent=spent,
