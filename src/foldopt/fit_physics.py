@@ -498,8 +498,10 @@ def fit_physics(
     lo = np.log([BOUNDS[k][0] for k in keys])
     hi = np.log([BOUNDS[k][1] for k in keys])
     phys = problem.physics
-    start = {k: float(getattr(phys, KEYS[k][0])) for k in keys}
-    z0 = np.clip(np.log([max(start[k], 1e-300) for k in keys]), lo, hi)
+    start = {
+        k: min(max(float(getattr(phys, KEYS[k][0])), BOUNDS[k][0]), BOUNDS[k][1]) for k in keys
+    }
+    z0 = np.log([start[k] for k in keys])
     with contextlib.ExitStack() as stack:
         runner = _local_runner(workers, scheduler, client, stack)
         bar = _progress_bar(budget, progress, stack)
@@ -515,7 +517,7 @@ def fit_physics(
         r0 = ev.batch([z0])[0]
         z, message, spent = _search(ev, z0, lo, hi, reserve=2 * p * n)
         sd, effect = _uncertainty(ev, z)
-    return _result(ev, keys, z, z0, r0, sd, effect, lo, hi, message, spent, start_time)
+    return _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, start_time)
 
 
 def _progress_bar(total: int, progress: bool, stack: contextlib.ExitStack):
@@ -530,7 +532,7 @@ def _progress_bar(total: int, progress: bool, stack: contextlib.ExitStack):
     return bar
 
 
-def _result(ev, keys, z, z0, r0, sd, effect, lo, hi, message, spent, start_time) -> PhysicsFit:
+def _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, t0) -> PhysicsFit:
     values = {k: float(math.exp(v)) for k, v in zip(keys, z, strict=True)}
     intervals, identified, sd_log = {}, {}, {}
     for a, k in enumerate(keys):
@@ -551,7 +553,7 @@ def _result(ev, keys, z, z0, r0, sd, effect, lo, hi, message, spent, start_time)
     return PhysicsFit(
         keys=keys,
         values=values,
-        start={k: float(math.exp(v)) for k, v in zip(keys, z0, strict=True)},
+        start=start,
         intervals=intervals,
         sd_log=sd_log,
         identified=identified,
@@ -566,7 +568,7 @@ def _result(ev, keys, z, z0, r0, sd, effect, lo, hi, message, spent, start_time)
         budget=ev.budget,
         budget_spent=spent,
         message=message,
-        fit_time_s=time.perf_counter() - start_time,
+        fit_time_s=time.perf_counter() - t0,
         settings=ev.settings(z),
         runs_before=tuple(ev.runs(z0)),
         runs_after=tuple(ev.runs(z)),
