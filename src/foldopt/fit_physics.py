@@ -33,6 +33,12 @@ Method (:func:`fit_physics`):
    (:func:`foldopt.batch.run_batch`: in this process, or in parallel on Dask). The search stops
    at SciPy's tolerances or when the run budget is spent (then at the best point evaluated).
    A run that diverges counts as a residual of :data:`DIVERGED_M` per coordinate.
+   Continuation (:data:`STAGES`): the search first fits the trials' first halves (hands and
+   markers up to half the duration), then the whole trials from there. The cloth's response
+   to the parameters grows ever more nonlinear with time (wrinkles, the fold's whip), and a
+   search on the whole trial can stop in a local minimum (measured: a 0.3 s swing, 8 x 8
+   cloth, stopped at 1716 N/m for 1200, RMS 3.0 mm against 1.73 mm of noise; with the
+   continuation it reaches 1200 N/m and the noise floor).
 4. Uncertainty at the optimum, from a central-difference Jacobian ``J`` (step
    :data:`SD_STEP` in the log parameters, one batch): the variance of the log parameters is the
    larger of the Gauss-Newton ``s^2 (J^T J)^-1`` (``s^2 = SSR / (N - p)``) and the time-block
@@ -107,6 +113,8 @@ FD_STEP = 0.02  #: forward-difference step in log parameters during the search (
 SD_STEP = 0.05  #: central-difference step in log parameters for the uncertainty (5 %)
 IDENTIFIED_FACTOR = 1.5  #: identified: 95 % interval within this factor of the estimate
 DIVERGED_M = 1.0  #: residual (m) per coordinate of a run that diverged
+#: continuation: fit the trials' first halves, then the whole (fractions of each duration)
+STAGES = (0.5, 1.0)
 MIN_TIMES = 3  #: fewest time samples with markers in a trial
 HAND_NOISE_WARN_M = 1e-4  #: estimated hand noise sd (m) above which the fit warns
 
@@ -138,6 +146,20 @@ class Trial:
     sample_dt_s: float
     skipped: int
     hand_noise_m: float = 0.0
+
+    def until(self, fraction: float) -> Trial:
+        """The trial's first ``fraction`` of its duration: hands and markers up to then."""
+        end = fraction * float(self.t[-1])
+        K = max(int(np.searchsorted(self.t, end, side="right")), MIN_TIMES)
+        keep = self.k < K
+        return replace(
+            self,
+            t=self.t[:K],
+            hands=self.hands[:K],
+            k=self.k[keep],
+            ij=self.ij[keep],
+            xyz=self.xyz[keep],
+        )
 
     def physics_at(self, run) -> np.ndarray:
         """(P, 3) joints (m) of a physics run at the marker samples (linear in time)."""
@@ -295,7 +317,8 @@ class PhysicsFit:
 
 
 METHOD = (
-    "scipy least_squares (trust-region reflective) on log parameters within the bounds, "
+    "scipy least_squares (trust-region reflective) on log parameters within the bounds, on "
+    "the trials' first halves, then on the whole trials; "
     f"forward-difference Jacobian (step {FD_STEP} in log), its columns run as one batch; "
     "residuals: markers minus physics joints at the recorded times, hands smoothed as fit-lambda "
     f"does; 95 % interval exp(log x +- 1.96 sd) from a central-difference Jacobian (step "
@@ -393,7 +416,8 @@ def _search(ev: _Evaluator, z0, lo, hi, reserve: int):
     try:
         res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0)
     except _BudgetSpentError as exc:
-        return ev.best[1], f"stopped: {exc}", True
+        best = np.asarray(z0, float) if ev.best is None else ev.best[1]
+        return best, f"stopped: {exc}", True
     z = np.asarray(res.x, float)
     if z.tobytes() not in ev.cache or unc.sumsq(fun(z)) > ev.best[0]:
         z = ev.best[1]
@@ -515,7 +539,16 @@ def fit_physics(
 
         ev = _Evaluator(problem, trials, keys, budget, runner)
         r0 = ev.batch([z0])[0]
-        z, message, spent = _search(ev, z0, lo, hi, reserve=2 * p * n)
+        z, spent = z0, False
+        for fraction in STAGES[:-1]:  # continuation: the trials' beginnings first
+            part = [tr.until(fraction) for tr in trials]
+            early = _Evaluator(problem, part, keys, budget - ev.used, runner)
+            z, _, spent = _search(early, z, lo, hi, reserve=n * (2 + 3 * p))
+            ev.used += early.used
+            if spent:
+                break
+        z, message, spent_now = _search(ev, z, lo, hi, reserve=2 * p * n)
+        spent = spent or spent_now
         sd, effect = _uncertainty(ev, z)
     return _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, start_time)
 
