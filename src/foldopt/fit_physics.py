@@ -14,14 +14,11 @@ Method (:func:`fit_physics`):
    default 10 ms) and drive the physics from the trial's first sample (``t = 0``), the cloth
    settled with its corners at the hands' first position. A trial whose hands do not move
    (:func:`~foldopt.identify.motion_window`, or less than one link of travel) is a
-   :class:`~foldopt.errors.DataError`. The physics is very sensitive to errors of the hand
-   path (measured on an 8 x 8 cloth, 0.4 s swing: 1 um of white noise on the hands moves the
-   cloth by 0.09 mm RMS, 1 mm of noise smoothed over 10 ms / 30 ms by 4.4 / 1.6 mm RMS, more
-   than a 40 % change of the membrane stiffness does); hand noise above
-   :data:`HAND_NOISE_WARN_M` (estimated as ``fit-lambda`` does,
-   :func:`~foldopt.identify.hand_noise_m`) is therefore a
-   :class:`~foldopt.errors.FoldoptWarning`: the fit is then biased, and its intervals, which
-   leave hand noise out, too narrow. Give the hands as precisely as they were executed.
+   :class:`~foldopt.errors.DataError`. The physics is very sensitive to hand-path errors (8 x 8
+   cloth, 0.4 s swing: 1 mm of hand noise smoothed over 10 / 30 ms moves the cloth by 4.4 / 1.6
+   mm RMS, more than a 40 % change of the membrane does), so hand noise above
+   :data:`HAND_NOISE_WARN_M` (:func:`~foldopt.identify.hand_noise_m`) is a
+   :class:`~foldopt.errors.FoldoptWarning`: the fit is then biased, its intervals too narrow.
 2. Residuals: every present non-corner marker sample minus the physics joint at the recorded
    time (the physics samples, at the trial's median sample step, linearly interpolated onto the
    recorded times); the trials' residuals are concatenated. The RMS of a trial is
@@ -36,9 +33,8 @@ Method (:func:`fit_physics`):
    Continuation (:data:`STAGES`): the search first fits the trials' first halves (hands and
    markers up to half the duration), then the whole trials from there. The cloth's response
    to the parameters grows ever more nonlinear with time (wrinkles, the fold's whip), and a
-   search on the whole trial can stop in a local minimum (measured: a 0.3 s swing, 8 x 8
-   cloth, stopped at 1716 N/m for 1200, RMS 3.0 mm against 1.73 mm of noise; with the
-   continuation it reaches 1200 N/m and the noise floor).
+   search on the whole trial can stop in a local minimum (a 0.3 s swing, 8 x 8 cloth: 1716 N/m
+   for 1200, RMS 3.0 mm for 1.73 mm of noise; with the continuation 1200 N/m and 1.73 mm).
 4. Uncertainty at the optimum, from a central-difference Jacobian ``J`` (step
    :data:`SD_STEP` in the log parameters, one batch): the variance of the log parameters is the
    larger of the Gauss-Newton ``s^2 (J^T J)^-1`` (``s^2 = SSR / (N - p)``) and the time-block
@@ -461,16 +457,6 @@ def _local_runner(workers, scheduler, client, stack: contextlib.ExitStack):
     return lambda jobs: run_batch(jobs, client=client, progress=False)
 
 
-def _check_fit(fit) -> tuple[str, ...]:
-    keys = (fit,) if isinstance(fit, str) else tuple(fit)
-    bad = [k for k in keys if k not in KEYS]
-    if not keys or bad or len(set(keys)) != len(keys):
-        raise SolverError(
-            f"fit-physics: --fit must name distinct keys of {', '.join(KEYS)}, got {keys!r}"
-        )
-    return keys
-
-
 def fit_physics(
     problem,
     trials,
@@ -503,7 +489,11 @@ def fit_physics(
             than divergence.
     """
     start_time = time.perf_counter()
-    keys = _check_fit(fit)
+    keys = (fit,) if isinstance(fit, str) else tuple(fit)
+    if not keys or any(k not in KEYS for k in keys) or len(set(keys)) != len(keys):
+        raise SolverError(
+            f"fit-physics: --fit must name distinct keys of {', '.join(KEYS)}, got {keys!r}"
+        )
     if isinstance(trials, MarkerData):
         trials = [trials]
     trials = [
