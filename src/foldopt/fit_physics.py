@@ -432,13 +432,13 @@ def _uncertainty(ev: _Evaluator, z):
     J = np.column_stack([(cols[2 * a] - cols[2 * a + 1]) / (2 * SD_STEP) for a in range(p)])
     e = np.concatenate([tr.k + 1_000_000 * n for n, tr in enumerate(ev.trials)])
     sd = np.full(p, math.inf)
-    live = np.nonzero(np.abs(J).sum(axis=0) > 0)[0]
-    if live.size:
-        with np.errstate(all="ignore"):
-            var = unc.marker_variance(J[:, live], r, e)
-            A = unc.gram(J[:, live])
-            if np.linalg.cond(A) < 1e12:
-                sd[live] = np.sqrt(var)
+    norm = np.sqrt(np.einsum("np,np->p", J, J))
+    live = [a for a in range(p) if norm[a] > 0]
+    # a singular J^T J: leave out the weakest column until the rest is invertible (its sd inf)
+    while live and np.linalg.cond(unc.gram(J[:, live])) >= 1e12:
+        live.remove(min(live, key=lambda a: norm[a]))
+    if live:
+        sd[live] = np.sqrt(unc.marker_variance(J[:, live], r, e))
     P = r.size // 3
     effect = np.sqrt(np.einsum("np,np->p", J, J) / P) * math.log(1.1)
     return sd, effect
