@@ -125,6 +125,31 @@ def _hands(problem: Problem, trajectory: Trajectory) -> np.ndarray:
     return grasp_trajectory(problem, trajectory, warn_limits=False)
 
 
+def physics_sample_step(problem: Problem, trajectory: Trajectory) -> float:
+    """The sample step (s) a physics run of ``trajectory`` on the problem's cloth uses, after
+    the checks every physics run needs.
+
+    Raises:
+        PhysicsError: The hand spacing is not the cloth's width (the physics cloth is held by
+            the two corners of its grasped edge), or the trajectory is not uniformly sampled.
+    """
+    cloth = problem.cloth
+    width = (cloth.cols - 1) * cloth.link_m
+    if abs(problem.robot.hand_spacing_m - width) > 1e-9:
+        raise PhysicsError(
+            f"{problem.source}: physics holds the cloth by its two corners: hand spacing "
+            f"{problem.robot.hand_spacing_m:.4f} m must equal the width {width:.4f} m"
+        )
+    t = np.asarray(trajectory.t, float)
+    dt = float(np.median(np.diff(t)))
+    if np.abs(t - dt * np.arange(t.size)).max() > 1e-9:
+        raise PhysicsError(
+            f"{problem.source}: physics needs a uniformly sampled trajectory (steps from "
+            f"{np.diff(t).min() * 1e3:.3f} to {np.diff(t).max() * 1e3:.3f} ms); resample it"
+        )
+    return dt
+
+
 def physics_job(
     problem: Problem,
     trajectory: Trajectory,
@@ -148,19 +173,8 @@ def physics_job(
             uniformly sampled.
     """
     cloth = problem.cloth
-    width = (cloth.cols - 1) * cloth.link_m
-    if abs(problem.robot.hand_spacing_m - width) > 1e-9:
-        raise PhysicsError(
-            f"{problem.source}: physics holds the cloth by its two corners: hand spacing "
-            f"{problem.robot.hand_spacing_m:.4f} m must equal the width {width:.4f} m"
-        )
     t = np.asarray(trajectory.t, float)
-    dt = float(np.median(np.diff(t)))
-    if np.abs(t - dt * np.arange(t.size)).max() > 1e-9:
-        raise PhysicsError(
-            f"{problem.source}: physics needs a uniformly sampled trajectory (steps from "
-            f"{np.diff(t).min() * 1e3:.3f} to {np.diff(t).max() * 1e3:.3f} ms); resample it"
-        )
+    dt = physics_sample_step(problem, trajectory)
     return PhysicsJob(
         rows=cloth.rows,
         cols=cloth.cols,

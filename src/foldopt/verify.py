@@ -105,20 +105,10 @@ def verify(
         PhysicsError: The hand spacing differs from the cloth's width (the physics cloth is
             held by two corners of its grasped edge), or the simulation diverges.
     """
+    from .executor import physics_sample_step
+
     cloth = problem.cloth
-    width = (cloth.cols - 1) * cloth.link_m
-    if abs(problem.robot.hand_spacing_m - width) > 1e-9:
-        raise PhysicsError(
-            f"{problem.source}: physics holds the cloth by its two corners: hand "
-            f"spacing {problem.robot.hand_spacing_m:.4f} m must equal the width "
-            f"{width:.4f} m"
-        )
-    steps = np.diff(np.asarray(trajectory.t, float))
-    if np.abs(steps - np.median(steps)).max() > 1e-9:
-        raise PhysicsError(
-            f"{problem.source}: verify needs a uniformly sampled trajectory (steps from "
-            f"{steps.min() * 1e3:.3f} to {steps.max() * 1e3:.3f} ms); resample it"
-        )
+    dt = physics_sample_step(problem, trajectory)
     target = problem.target if target is None else target
     horizon = problem.fold.horizon_s
     radius = problem.fold.capture_radius_m
@@ -126,7 +116,6 @@ def verify(
     model = simulate(problem, trajectory)  # the motion and the fold phase
     model_time = time.perf_counter() - t0
     K = model.stop_index + 1
-    dt = float(np.median(np.diff(trajectory.t)))
     run = simulate_physics(
         cloth.rows,
         cloth.cols,
