@@ -200,6 +200,19 @@ def _from_run(run: PhysicsRun, stop_index: int) -> Execution:
     )
 
 
+def execute_each(
+    executor, problem: Problem, trajectories: Sequence[Trajectory]
+) -> list[Execution | FoldoptError]:
+    """``executor.execute`` on each trajectory in turn; a FoldoptError in its entry's place."""
+    out: list[Execution | FoldoptError] = []
+    for traj in trajectories:
+        try:
+            out.append(executor.execute(problem, traj))
+        except FoldoptError as exc:
+            out.append(exc)
+    return out
+
+
 class PhysicsExecutor:
     """Trajectories carried out by a cloth physics engine.
 
@@ -381,13 +394,7 @@ class ModelExecutor:
         self, problem: Problem, trajectories: Sequence[Trajectory]
     ) -> list[Execution | FoldoptError]:
         """Each trajectory in turn (the model is fast); errors in place."""
-        out: list[Execution | FoldoptError] = []
-        for traj in trajectories:
-            try:
-                out.append(self.execute(problem, traj))
-            except FoldoptError as exc:
-                out.append(exc)
-        return out
+        return execute_each(self, problem, trajectories)
 
 
 class RecordedExecutor:
@@ -505,10 +512,4 @@ class RecordedExecutor:
         self, problem: Problem, trajectories: Sequence[Trajectory]
     ) -> list[Execution | FoldoptError]:
         """Each trajectory's matching recording; a DataError entry where none matches."""
-        out: list[Execution | FoldoptError] = []
-        for traj in trajectories:
-            try:
-                out.append(self.execute(problem, traj))
-            except FoldoptError as exc:
-                out.append(exc)
-        return out
+        return execute_each(self, problem, trajectories)
