@@ -427,6 +427,7 @@ def run_batch(
     scheduler: str | None = None,
     client=None,
     progress: bool = True,
+    on_outcome: Callable[[RunOutcome], None] | None = None,
 ) -> list[RunOutcome]:
     """Run physics jobs, in parallel on Dask or here one after another; outcomes in input order.
 
@@ -438,6 +439,8 @@ def run_batch(
         scheduler: Address of an existing Dask scheduler (``"tcp://host:8786"``).
         client: An existing :class:`distributed.Client` (kept open).
         progress: A tqdm progress bar over the runs (if tqdm is importable).
+        on_outcome: Called with each outcome as soon as its run ends (in completion order), e.g.
+            to save results as they come; an exception it raises ends the batch.
 
     Returns:
         One :class:`RunOutcome` per job, ``outcomes[k]`` for ``jobs[k]``; a run that failed holds
@@ -452,13 +455,13 @@ def run_batch(
     if client is None and scheduler is None:
         n = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
         if n == 0 or (workers is None and n == 1):
-            return _run_serial(jobs, progress)
+            return _run_serial(jobs, progress, on_outcome)
         with local_cluster(n) as local:
-            return _run_on(local, jobs, progress)
+            return _run_on(local, jobs, progress, on_outcome)
     if client is not None:
-        return _run_on(client, jobs, progress)
+        return _run_on(client, jobs, progress, on_outcome)
     with _connected(scheduler) as remote:
-        return _run_on(remote, jobs, progress)
+        return _run_on(remote, jobs, progress, on_outcome)
 
 
 def _bar(total: int, progress: bool):
@@ -471,12 +474,14 @@ def _bar(total: int, progress: bool):
     return tqdm(total=total, unit="run", desc="physics runs")
 
 
-def _run_serial(jobs: list[PhysicsJob], progress: bool) -> list[RunOutcome]:
+def _run_serial(jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list[RunOutcome]:
     bar = _bar(len(jobs), progress)
     out = []
     try:
         for k, job in enumerate(jobs):
             out.append(run_job(job, k))
+            if on_outcome is not None:
+                on_outcome(out[-1])
             if bar is not None:
                 bar.update(1)
     finally:
@@ -485,7 +490,7 @@ def _run_serial(jobs: list[PhysicsJob], progress: bool) -> list[RunOutcome]:
     return out
 
 
-def _run_on(client, jobs: list[PhysicsJob], progress: bool) -> list[RunOutcome]:
+def _run_on(client, jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list[RunOutcome]:
     """Submit every job to ``client``'s cluster and collect the outcomes as they complete."""
     from distributed import as_completed
 
@@ -512,6 +517,8 @@ def _run_on(client, jobs: list[PhysicsJob], progress: bool) -> list[RunOutcome]:
                     k, jobs[k], None, type(exc).__name__, _one_line(exc), False, math.nan, "dask"
                 )
             fut.release()
+            if on_outcome is not None:
+                on_outcome(out[k])
             if bar is not None:
                 bar.update(1)
     finally:

@@ -5,8 +5,10 @@ issue #12) call one interface, :class:`Executor`, so that a real robot's data ca
 the simulator is:
 
 - ``execute(problem, trajectory) -> Execution``: the cloth over the motion and the fold horizon;
-- ``execute_many(problem, trajectories) -> list[Execution | FoldoptError]``: many at once, in
-  input order; a trajectory that fails is its entry's error, the others complete.
+- ``execute_many(problem, trajectories, on_done=None) -> list[Execution | FoldoptError]``: many
+  at once, in input order; a trajectory that fails is its entry's error, the others complete;
+  ``problem`` may be one per trajectory (perturbed cloths), and ``on_done(n, entry)`` hears of
+  each trajectory as soon as it is done (a search saves it then).
 
 Implementations:
 
@@ -28,7 +30,7 @@ stop (the trajectory's last sample), the fold phase after it.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
@@ -112,10 +114,34 @@ class Executor(Protocol):
         ...
 
     def execute_many(
-        self, problem: Problem, trajectories: Sequence[Trajectory]
+        self,
+        problem: Problem | Sequence[Problem],
+        trajectories: Sequence[Trajectory],
+        on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
     ) -> list[Execution | FoldoptError]:
-        """One entry per trajectory, in order: its execution, or the error that ended it."""
+        """One entry per trajectory, in order: its execution, or the error that ended it.
+
+        ``problem`` is one problem for all, or one per trajectory (e.g. perturbed cloths);
+        ``on_done(n, entry)`` is called as soon as trajectory ``n`` is done.
+        """
         ...
+
+
+def problems_for(
+    problem: Problem | Sequence[Problem], trajectories: Sequence[Trajectory]
+) -> list[Problem]:
+    """One problem per trajectory: ``problem`` repeated, or the sequence given (checked).
+
+    Raises:
+        ProblemError: A sequence of problems whose length is not the number of trajectories.
+    """
+    if isinstance(problem, Sequence):
+        if len(problem) != len(trajectories):
+            raise ProblemError(
+                f"execute_many: {len(problem)} problems for {len(trajectories)} trajectories"
+            )
+        return list(problem)
+    return [problem] * len(trajectories)
 
 
 def _hands(problem: Problem, trajectory: Trajectory) -> np.ndarray:
@@ -201,15 +227,20 @@ def _from_run(run: PhysicsRun, stop_index: int) -> Execution:
 
 
 def execute_each(
-    executor, problem: Problem, trajectories: Sequence[Trajectory]
+    executor,
+    problem: Problem | Sequence[Problem],
+    trajectories: Sequence[Trajectory],
+    on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
 ) -> list[Execution | FoldoptError]:
     """``executor.execute`` on each trajectory in turn; a FoldoptError in its entry's place."""
     out: list[Execution | FoldoptError] = []
-    for traj in trajectories:
+    for n, (prob, traj) in enumerate(zip(problems_for(problem, trajectories), trajectories)):
         try:
-            out.append(executor.execute(problem, traj))
+            out.append(executor.execute(prob, traj))
         except FoldoptError as exc:
             out.append(exc)
+        if on_done is not None:
+            on_done(n, out[-1])
     return out
 
 
@@ -301,35 +332,52 @@ class PhysicsExecutor:
         return out
 
     def execute_many(
-        self, problem: Problem, trajectories: Sequence[Trajectory]
+        self,
+        problem: Problem | Sequence[Problem],
+        trajectories: Sequence[Trajectory],
+        on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
     ) -> list[Execution | FoldoptError]:
-        """Every trajectory in physics, as one batch; entries in input order."""
-        groups: list[list[PhysicsJob] | FoldoptError] = []
-        for n, traj in enumerate(trajectories):
+        """Every trajectory in physics, as one batch; entries in input order (``on_done`` as
+        each trajectory's runs are all done)."""
+        problems = problems_for(problem, trajectories)
+        result: list[Execution | FoldoptError | None] = [None] * len(trajectories)
+        owner: list[int] = []  # trajectory of each job
+        jobs: list[PhysicsJob] = []
+        for n, (prob, traj) in enumerate(zip(problems, trajectories)):
             try:
-                groups.append(self._jobs(problem, traj, f"trajectory {n}"))
+                group = self._jobs(prob, traj, f"trajectory {n}")
             except FoldoptError as exc:
-                groups.append(exc)
-        jobs = [job for g in groups if isinstance(g, list) for job in g]
+                result[n] = exc
+                if on_done is not None:
+                    on_done(n, exc)
+                continue
+            jobs += group
+            owner += [n] * len(group)
+        pending = {n: owner.count(n) for n in set(owner)}
+        done: dict[int, dict[int, object]] = {n: {} for n in pending}
+
+        def collect(outcome) -> None:
+            n = owner[outcome.index]
+            done[n][outcome.index] = outcome
+            if len(done[n]) < pending[n]:
+                return
+            group = [done[n][k] for k in sorted(done[n])]
+            failed = [o for o in group if not o.ok]
+            if failed:
+                result[n] = PhysicsError(f"{failed[0].job.name}: {failed[0].describe()}")
+            else:
+                stop = int(np.asarray(trajectories[n].t).size) - 1
+                members = [_from_run(o.run, stop) for o in group]
+                first = members[0]
+                result[n] = replace(first, members=tuple(members)) if len(members) > 1 else first
+            if on_done is not None:
+                on_done(n, result[n])
+
         where = dict(self.where)
         if where["client"] is None and where["scheduler"] is None and where["workers"] is None:
             where["workers"] = 0 if len(jobs) <= 1 else None
-        outcomes = iter(run_batch(jobs, progress=self.progress, **where))
-        result: list[Execution | FoldoptError] = []
-        for n, group in enumerate(groups):
-            if isinstance(group, FoldoptError):
-                result.append(group)
-                continue
-            done = [next(outcomes) for _ in group]
-            failed = [o for o in done if not o.ok]
-            if failed:
-                result.append(PhysicsError(f"{failed[0].job.name}: {failed[0].describe()}"))
-                continue
-            stop = int(np.asarray(trajectories[n].t).size) - 1
-            members = [_from_run(o.run, stop) for o in done]
-            first = members[0]
-            result.append(replace(first, members=tuple(members)) if len(members) > 1 else first)
-        return result
+        run_batch(jobs, progress=self.progress, on_outcome=collect, **where)
+        return result  # type: ignore[return-value]
 
 
 #: ClothModel parameters a :class:`ModelExecutor` may change (``lam`` is ``lam_s_per_m``).
@@ -391,10 +439,13 @@ class ModelExecutor:
         )
 
     def execute_many(
-        self, problem: Problem, trajectories: Sequence[Trajectory]
+        self,
+        problem: Problem | Sequence[Problem],
+        trajectories: Sequence[Trajectory],
+        on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
     ) -> list[Execution | FoldoptError]:
         """Each trajectory in turn (the model is fast); errors in place."""
-        return execute_each(self, problem, trajectories)
+        return execute_each(self, problem, trajectories, on_done)
 
 
 class RecordedExecutor:
@@ -509,7 +560,10 @@ class RecordedExecutor:
         )
 
     def execute_many(
-        self, problem: Problem, trajectories: Sequence[Trajectory]
+        self,
+        problem: Problem | Sequence[Problem],
+        trajectories: Sequence[Trajectory],
+        on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
     ) -> list[Execution | FoldoptError]:
         """Each trajectory's matching recording; a DataError entry where none matches."""
-        return execute_each(self, problem, trajectories)
+        return execute_each(self, problem, trajectories, on_done)

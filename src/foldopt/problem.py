@@ -191,6 +191,64 @@ SCHEMA: dict[str, dict[str, Key]] = {
             _positive,
             attr="capture_radius_m",
         ),
+        "goal": Key(
+            "str",
+            "report",
+            "report: the fold phase is reported; capture: foldopt fold searches for a graspable "
+            "fold (the free edge's corners and middle within capture_radius of the grasp line)",
+            choices=("report", "capture"),
+        ),
+        "capture_speed": Key(
+            "float",
+            1.5,
+            "capture: the free edge is graspable within the radius at up to this speed "
+            "relative to the hands (m/s)",
+            _positive,
+            attr="capture_speed_mps",
+        ),
+        "dwell": Key(
+            "float",
+            0.03,
+            "capture: ... or when it stays within the radius this long (s), about a fast "
+            "hand's closing time",
+            _positive,
+            attr="dwell_s",
+        ),
+    },
+    "search": {
+        "budget": Key("int", 120, "fold search: physics runs of the search cloth", _positive),
+        "grid": Key(
+            "intpair",
+            [8, 8],
+            "fold search: [rows, cols] of the coarse physics cloth the search runs on (the "
+            "best candidates are confirmed on the [physics] cloth)",
+        ),
+        "population": Key(
+            "int", 10, "fold search: CMA-ES population (candidates per generation)", _at_least_two
+        ),
+        "sigma": Key(
+            "float",
+            0.25,
+            "fold search: CMA-ES initial step, in the unit cube of the motion parameters",
+            _positive,
+        ),
+        "seed": Key("int", 1, "fold search: seed of CMA-ES and of the perturbations", _non_negative),
+        "confirm": Key(
+            "int", 3, "fold search: best candidates re-run on the [physics] cloth", _positive
+        ),
+        "trials": Key(
+            "int",
+            20,
+            "fold search: perturbed runs of the best motion for its success rate (0: none)",
+            _non_negative,
+        ),
+        "robust": Key(
+            "int",
+            0,
+            "fold search: perturbed cloths per candidate (0: the nominal cloth only; K: the "
+            "score is the mean over K perturbed runs)",
+            _non_negative,
+        ),
     },
     "physics": {
         "mass": Key("float", _PHYSICS.mass_kg, "cloth mass (kg)", _positive, attr="mass_kg"),
@@ -374,6 +432,26 @@ class FoldSettings:
 
     horizon_s: float
     capture_radius_m: float
+    goal: str
+    capture_speed_mps: float
+    dwell_s: float
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """``[search]``: the fold search's budget and optimiser (meanings in :data:`SCHEMA`)."""
+
+    budget: int
+    grid: tuple[int, int]
+    population: int
+    sigma: float
+    seed: int
+    confirm: int
+    trials: int
+    robust: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))
 
 
 def section_settings(section: str, values: dict[str, Any] | None = None, **extra):
@@ -383,7 +461,12 @@ def section_settings(section: str, values: dict[str, Any] | None = None, **extra
     ``[physics]`` a :class:`~foldopt.physics.settings.PhysicsSettings`; each key goes to the
     field its :class:`Key` names (``attr``), ``extra`` adds fields no key sets.
     """
-    cls = {"solver": SolverSettings, "fold": FoldSettings, "physics": PhysicsSettings}[section]
+    cls = {
+        "solver": SolverSettings,
+        "fold": FoldSettings,
+        "search": SearchSettings,
+        "physics": PhysicsSettings,
+    }[section]
     keys = SCHEMA[section]
     if values is None:
         values = {key: spec.default for key, spec in keys.items()}
@@ -417,6 +500,7 @@ class Problem:
         start_grasp: Grasp point (x, z) at t = 0 (m), or None for the default.
         solver: ``[solver]`` settings.
         fold: ``[fold]`` settings.
+        search: ``[search]`` settings (the fold search, :mod:`foldopt.foldsearch`).
         physics: ``[physics]`` settings (the physics cloth that judges a plan).
         source: The file it came from ("<string>" when built in memory).
         lam_given: Whether the file set lambda (otherwise it follows Eq. 7).
@@ -429,6 +513,7 @@ class Problem:
     start_grasp: tuple[float, float] | None
     solver: SolverSettings
     fold: FoldSettings
+    search: SearchSettings
     physics: PhysicsSettings
     source: str
     lam_given: bool
@@ -507,6 +592,11 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
     robot = robot.with_limits(_override_limits(robot.limits, r, given))
     target = target_from_values(values["target"], cloth, where)
     grasp = values["start"]["grasp"]
+    fold = section_settings("fold", values["fold"])
+    if fold.goal == "capture" and grasp is None:
+        raise ProblemError(
+            f'{where}: [fold] goal = "capture" needs [start] grasp, where the hands start'
+        )
     try:
         physics = section_settings("physics", values["physics"], gravity=cloth.gravity)
     except PhysicsError as exc:
@@ -518,7 +608,8 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
         target=target,
         start_grasp=tuple(grasp) if grasp is not None else None,
         solver=section_settings("solver", values["solver"]),
-        fold=section_settings("fold", values["fold"]),
+        fold=fold,
+        search=section_settings("search", values["search"]),
         physics=physics,
         source=where,
         lam_given=c["lam"] is not None,
