@@ -384,3 +384,91 @@ def with_fold_of(problem, plan: Plan) -> Plan:
     from .plan import with_fold
 
     return with_fold(problem, plan)
+
+
+def fold_to_folder(
+    problem_path,
+    out: Path,
+    budget: int | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+):
+    """``foldopt fold``: search for a graspable fold with the physics in the loop (issue #12).
+
+    Every evaluation is appended to ``out/evaluations.jsonl`` as it finishes (``resume``
+    continues from it; without ``resume`` an earlier one is set aside as
+    ``evaluations.jsonl.old``). At the end ``trajectory.csv``, ``plan.json`` (method ``fold``),
+    ``fold.json`` (:mod:`foldopt.foldsearch.report`), ``fold.png``, ``search.png`` and
+    ``robustness.png`` are moved into ``out`` together. The runs go to a local cluster of
+    ``workers`` processes (0: in this process; default one per CPU) or to the Dask
+    ``scheduler``; the search runs on ``[search] grid``, confirmation and trials on the
+    problem's ``[physics]`` cloth.
+
+    Returns:
+        The :class:`~foldopt.foldsearch.search.SearchOutcome`.
+
+    Raises:
+        ProblemError: The problem asks for no capture or is malformed.
+        DataError: A history of another search (with ``resume``).
+        PhysicsError: Every confirmation run failed.
+    """
+    import contextlib
+    import time
+
+    from .batch import _connected, local_cluster
+    from .errors import PhysicsError
+    from .executor import PhysicsExecutor
+    from .foldsearch import History, fold_search, goal_of
+    from .foldsearch.capture import capture_of_execution
+    from .foldsearch.report import fold_summary, model_capture, plan_record
+    from .trajectory import check_limits
+
+    started = time.perf_counter()
+    problem = load_problem(problem_path)
+    if problem.fold.goal != "capture":
+        raise ProblemError(f'{problem_path}: foldopt fold needs [fold] goal = "capture"')
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "evaluations.jsonl"
+    if not resume and path.exists():
+        os.replace(path, out / "evaluations.jsonl.old")
+    history = History.load(path)
+    if scheduler is not None:
+        where = _connected(scheduler)
+    elif workers == 0:
+        where = contextlib.nullcontext(None)
+    else:
+        where = local_cluster(workers)
+    with where as client:
+        run_on = {"client": client} if client is not None else {"workers": 0}
+        coarse = PhysicsExecutor({"grid": tuple(problem.search.grid)}, **run_on)
+        full = PhysicsExecutor(**run_on)
+        outcome = fold_search(problem, coarse, full, history, budget=budget, progress=progress)
+        if outcome.best is None:
+            raise PhysicsError(
+                f"{problem_path}: no candidate of the search could be confirmed on the "
+                f"problem's cloth ({outcome.stop_reason}); see {path}"
+            )
+        traj = outcome.family.trajectory(outcome.best_params).with_grasp(problem.robot)
+        shown = outcome.best_execution
+        if shown is None:  # confirmed in an earlier, resumed call: run it again for the figure
+            shown = full.execute(problem, traj)
+    goal = goal_of(problem)
+    shown_capture = capture_of_execution(shown, goal)
+    model = model_capture(problem, traj, goal)
+    limits = check_limits(traj, problem.robot.limits)
+    summary = fold_summary(outcome, problem, model, time.perf_counter() - started)
+    record = {
+        "problem": problem_reference(problem_path, out),
+        **plan_record(outcome, problem, traj, limits),
+    }
+    with staged_output(out, replace=False) as stage:
+        write_trajectory(traj, stage / "trajectory.csv")
+        write_json(stage / "plan.json", record)
+        write_json(stage / "fold.json", summary)
+        plots.fold_views(shown, shown_capture, stage / "fold.png", title=f"{problem.name}, physics")
+        plots.fold_search(outcome, stage / "search.png")
+        plots.fold_robustness(outcome, stage / "robustness.png")
+    return outcome

@@ -149,6 +149,34 @@ def _cmd_refine(args) -> None:
     )
 
 
+def _cmd_fold(args) -> None:  # issue #12
+    from . import api
+
+    out = api.fold_to_folder(
+        args.problem,
+        Path(args.out),
+        budget=args.budget,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
+    best = out.best.capture
+    verdict = "graspable fold" if out.found else "NO graspable fold"
+    r = out.robustness
+    rate = (
+        f"; success {r['successes']}/{r['trials']} under the perturbation set "
+        f"(95 % interval {100 * r['interval'][0]:.0f}-{100 * r['interval'][1]:.0f} %)"
+        if r.get("trials")
+        else ""
+    )
+    print(
+        f"fold: {verdict}: free edge within {1e3 * best['closest_m']:.1f} mm of the grasp line "
+        f"at {best['speed_mps']:.2f} m/s, dwell {1e3 * best['dwell_s']:.0f} ms{rate}; "
+        f"{out.history.runs} physics runs in {out.wall_time_s:.0f} s; wrote {args.out}/"
+    )
+
+
 def _cmd_schema(args) -> None:
     from .problem import schema_text
 
@@ -251,6 +279,20 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--problem", help="problem file (default: the one plan.json names)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_refine)
+    s = sub.add_parser("fold", help="search for a graspable fold with the physics in the loop")
+    s.add_argument("problem", help='problem file with [fold] goal = "capture"')
+    s.add_argument("-o", "--out", required=True, help="output folder")
+    s.add_argument(
+        "--budget", type=_count, metavar="RUNS", help="physics runs of the search ([search] budget)"
+    )
+    where = s.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_count, metavar="N", help="local workers (0: serial)")
+    where.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler's address")
+    s.add_argument(
+        "--resume", action="store_true", help="continue from OUT/evaluations.jsonl"
+    )
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_fold)
     s = sub.add_parser("schema", help="print the problem-file schema")
     s.set_defaults(func=_cmd_schema)
     return p

@@ -234,7 +234,9 @@ def execute_each(
 ) -> list[Execution | FoldoptError]:
     """``executor.execute`` on each trajectory in turn; a FoldoptError in its entry's place."""
     out: list[Execution | FoldoptError] = []
-    for n, (prob, traj) in enumerate(zip(problems_for(problem, trajectories), trajectories)):
+    for n, (prob, traj) in enumerate(
+        zip(problems_for(problem, trajectories), trajectories, strict=True)
+    ):
         try:
             out.append(executor.execute(prob, traj))
         except FoldoptError as exc:
@@ -343,7 +345,7 @@ class PhysicsExecutor:
         result: list[Execution | FoldoptError | None] = [None] * len(trajectories)
         owner: list[int] = []  # trajectory of each job
         jobs: list[PhysicsJob] = []
-        for n, (prob, traj) in enumerate(zip(problems, trajectories)):
+        for n, (prob, traj) in enumerate(zip(problems, trajectories, strict=True)):
             try:
                 group = self._jobs(prob, traj, f"trajectory {n}")
             except FoldoptError as exc:

@@ -337,3 +337,130 @@ def physics_fit(fit, trials, path: Path, count: int = 4, most_trials: int = 3):
     fig.tight_layout()
     _save(fig, Path(path))
     return fig
+
+
+def fold_views(ex, capture, path: Path, title: str = "physics", count: int = 6) -> None:
+    """``fold.png``: the cloth in side (x-z) and front (y-z) view over the motion and the fold.
+
+    ``ex`` is an :class:`~foldopt.executor.Execution`; ``capture`` its
+    :class:`~foldopt.foldsearch.capture.Capture`. Snapshots from the start to past the grasp
+    time, always with the stop and the grasp; the free edge red, the hands black.
+    """
+    plt = _plt()
+    t, cloth, hands, stop = ex.t, ex.cloth, ex.hands, ex.stop_index
+    end = min(len(t) - 1, int(np.searchsorted(t, capture.grasp_time_s + 0.08)))
+    grasp = int(np.argmin(np.abs(t - capture.grasp_time_s)))
+    idx = np.unique(
+        np.r_[np.linspace(0, stop, max(2, count - 3)).round().astype(int), stop, grasp, end]
+    )
+    fig, axes = plt.subplots(2, len(idx), figsize=(2.6 * len(idx), 5.4), squeeze=False)
+    for row, (a, name) in enumerate(((0, "x"), (1, "y"))):
+        pts = np.concatenate(
+            [cloth[idx][..., [a, 2]].reshape(-1, 2), hands[idx][..., [a, 2]].reshape(-1, 2)]
+        )
+        for ax, k in zip(axes[row], idx, strict=True):
+            c = cloth[k]
+            ax.plot(c[..., a].ravel(), c[..., 2].ravel(), ".", color="tab:blue", ms=1.5, alpha=0.3)
+            ax.plot(c[-1, :, a], c[-1, :, 2], "-", color="tab:red", lw=1.5)
+            ax.plot(hands[k, :, a], hands[k, :, 2], "ko-", ms=5)
+            label = "stop" if k == stop else ("grasp" if k == grasp else "")
+            ax.set_title(f"t = {t[k]:.3f} s {label}".strip(), fontsize=9)
+            equal_limits(ax, pts)
+            ax.grid(alpha=0.3)
+            ax.set_xlabel(f"{name} (m)")
+        axes[row, 0].set_ylabel(f"z (m), {'side' if a == 0 else 'front'}")
+    verdict = "graspable" if capture.graspable else "not graspable"
+    fig.suptitle(
+        f"{title}: {verdict}; free edge (red) within {1e3 * capture.closest_m:.0f} mm of the grasp "
+        f"line, {capture.speed_mps:.2f} m/s, dwell {1e3 * capture.dwell_s:.0f} ms",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def fold_search(outcome, path: Path) -> None:
+    """``search.png``: each evaluation's score and the best so far, against evaluations."""
+    plt = _plt()
+    ev = outcome.history.of_stage("search")
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    ok = [e for e in ev if e.status == "ok"]
+    if ok:
+        ax.semilogy(
+            [e.index for e in ok],
+            [e.score for e in ok],
+            ".",
+            color="tab:blue",
+            label="candidate (search cloth)",
+        )
+        best = np.minimum.accumulate([e.score for e in ok])
+        ax.semilogy([e.index for e in ok], best, "-", color="tab:green", label="best so far")
+    failed = [e for e in ev if e.status == "failed"]
+    if failed:
+        top = max([e.score for e in ok], default=10.0)
+        ax.plot([e.index for e in failed], [top] * len(failed), "rx", label="failed run")
+    conf = outcome.history.of_stage("confirm")
+    n = len(ev)
+    for k, e in enumerate(c for c in conf if c.status == "ok"):
+        ax.plot(
+            [n + 1 + k],
+            [e.score],
+            "*",
+            color="tab:orange",
+            ms=11,
+            label="confirmed (problem's cloth)" if k == 0 else None,
+        )
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="graspable below")
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("capture score")
+    runs = sum(e.runs for e in ev)
+    ax.set_title(f"fold search: {len(ev)} candidates, {runs} physics runs", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def fold_robustness(outcome, path: Path) -> None:
+    """``robustness.png``: each trial's score against each perturbation factor."""
+    from .foldsearch.perturb import RANGES
+
+    plt = _plt()
+    trials = [e for e in outcome.trials if e.status == "ok"]
+    keys = [
+        ("mass", "mass x"),
+        ("membrane", "membrane x"),
+        ("bending", "bending x"),
+        ("drag", "drag x"),
+        ("late_s", "late (ms)"),
+        ("swing_m", "swing (cm)"),
+    ]
+    scale = {"late_s": 1e3, "swing_m": 1e2}
+    fig, axes = plt.subplots(2, 3, figsize=(11, 6), sharey=True)
+    for ax, (key, label) in zip(axes.flat, keys, strict=True):
+        x = np.array([e.params[key] * scale.get(key, 1.0) for e in trials])
+        y = np.array([e.score for e in trials])
+        ok = np.array([e.graspable for e in trials], dtype=bool)
+        if trials:
+            ax.scatter(x[ok], y[ok], s=20, color="tab:green", label="graspable")
+            ax.scatter(x[~ok], y[~ok], s=20, color="tab:red", label="not graspable")
+        ax.set_yscale("log")
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3, which="both")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("capture score (graspable below 1)")
+    r = outcome.robustness
+    if r.get("trials"):
+        lo, hi = r["interval"]
+        text = (
+            f"success {r['successes']}/{r['trials']} = {100 * r['success_rate']:.0f} % "
+            f"(95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
+        )
+    else:
+        text = "no trials"
+    fig.suptitle(
+        f"the best fold under the perturbation set ({len(RANGES)} factors): {text}", fontsize=10
+    )
+    fig.tight_layout()
+    _save(fig, path)

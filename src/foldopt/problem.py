@@ -232,7 +232,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "fold search: CMA-ES initial step, in the unit cube of the motion parameters",
             _positive,
         ),
-        "seed": Key("int", 1, "fold search: seed of CMA-ES and of the perturbations", _non_negative),
+        "seed": Key(
+            "int", 1, "fold search: seed of CMA-ES and of the perturbations", _non_negative
+        ),
         "confirm": Key(
             "int", 3, "fold search: best candidates re-run on the [physics] cloth", _positive
         ),

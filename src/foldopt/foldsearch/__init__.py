@@ -1,0 +1,35 @@
+"""The fold search (issue #12): motions that fold the cloth, found with the physics in the loop.
+
+- :mod:`~foldopt.foldsearch.family`: the pull-and-swing motion family, within every limit by
+  construction;
+- :mod:`~foldopt.foldsearch.capture`: the capture goal and its smooth score;
+- :mod:`~foldopt.foldsearch.perturb`: the perturbation set and the success rate;
+- :mod:`~foldopt.foldsearch.history`: the evaluations file a search appends to and resumes from;
+- :mod:`~foldopt.foldsearch.search`: CMA-ES on a coarse cloth, confirmation on the problem's
+  cloth, trials under the perturbation set.
+"""
+
+from .capture import Capture, CaptureGoal, capture
+from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
+from .history import Evaluation, History
+from .perturb import FACTORS, Perturbation, sample_perturbations, success_rate
+from .search import SearchOutcome, fold_search, goal_of
+
+__all__ = [
+    "FACTORS",
+    "PARAMETERS",
+    "Capture",
+    "CaptureGoal",
+    "Evaluation",
+    "History",
+    "InfeasibleMotionError",
+    "MotionFamily",
+    "Perturbation",
+    "SearchOutcome",
+    "capture",
+    "family_of",
+    "fold_search",
+    "goal_of",
+    "sample_perturbations",
+    "success_rate",
+]

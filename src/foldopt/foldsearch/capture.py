@@ -23,8 +23,9 @@ The smooth score the search minimises, ``score = min(arrival, stay)``, is graspa
 Far from a fold it is the closest normalised approach (smaller is closer), so a search is led
 towards the hands even when nothing is caught yet.
 
-``fold_over``: the free edge's middle rises to the hands' height at some sample after the stop
-(the cloth has folded over, as in the paper, rather than swinging up to the hands from below).
+``fold_over``: the free edge's middle rises to the hands' height after the stop, before (or at)
+its closest approach: the cloth folds over the hands, as in the paper, rather than swinging up
+to them from below.
 """
 
 from __future__ import annotations
@@ -36,7 +37,14 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["CaptureGoal", "Capture", "capture", "edge_points", "segment_distance"]
+__all__ = [
+    "Capture",
+    "CaptureGoal",
+    "capture",
+    "capture_of_execution",
+    "edge_points",
+    "segment_distance",
+]
 
 
 @dataclass(frozen=True)
@@ -76,7 +84,8 @@ class Capture:
             graspable (the best ``arrival`` sample when it never is).
         dwell_s: Longest time (s) the edge stays within the radius without a break.
         graspable: The fold can be grasped.
-        fold_over: The edge's middle reaches the hands' height after the stop.
+        fold_over: The edge's middle reaches the hands' height after the stop, by its closest
+            approach.
     """
 
     score: float
@@ -92,7 +101,10 @@ class Capture:
 
     def as_dict(self) -> dict:
         """Plain JSON-ready values (s, m, m/s)."""
-        return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in asdict(self).items()}
+        return {
+            k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v))
+            for k, v in asdict(self).items()
+        }
 
 
 def edge_points(cloth: np.ndarray) -> np.ndarray:
@@ -130,7 +142,9 @@ def capture(
     t = np.asarray(t, float)
     cloth, hands = np.asarray(cloth, float), np.asarray(hands, float)
     if t.ndim != 1 or t.size < 3 or cloth.ndim != 4 or cloth.shape[0] != t.size:
-        raise DataError(f"{source}: capture needs >= 3 samples of (rows, cols, 3), got {cloth.shape}")
+        raise DataError(
+            f"{source}: capture needs >= 3 samples of (rows, cols, 3), got {cloth.shape}"
+        )
     if hands.shape != (t.size, 2, 3):
         raise DataError(f"{source}: hands must be ({t.size}, 2, 3), got {hands.shape}")
     pts = edge_points(cloth)
@@ -160,7 +174,7 @@ def capture(
         grasp_time_s=float(t[k_grasp]),
         dwell_s=dwell,
         graspable=bool(graspable_k.any() or dwell >= goal.dwell_s - 1e-12),
-        fold_over=bool((height >= 0).any()),
+        fold_over=bool((height[: k_close + 1] >= 0).any()),
     )
 
 
@@ -189,3 +203,11 @@ def _stay(t: np.ndarray, ratio: np.ndarray, dwell_s: float) -> float:
             break
         best = min(best, float(ratio[k : end[k] + 1].max()))
     return best
+
+
+def capture_of_execution(execution, goal: CaptureGoal) -> Capture:
+    """The capture of an :class:`~foldopt.executor.Execution`, from its stop on."""
+    k = execution.stop_index
+    return capture(
+        execution.t[k:], execution.cloth[k:], execution.hands[k:], goal, source=execution.source
+    )

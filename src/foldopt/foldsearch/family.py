@@ -20,7 +20,7 @@ profile too short for its distance at the given speed becomes a triangle with th
 it reaches. So every motion of the family meets the position, speed and acceleration limits by
 construction, on every sample (the samples of a piecewise-quadratic move have finite-difference
 speeds and accelerations that average the continuous ones); the only way out of the family is a
-T beyond the problem's fixed duration or ``max``: :class:`InfeasibleMotion`, found before any
+T beyond the problem's fixed duration or ``max``: :class:`InfeasibleMotionError`, found before any
 physics runs.
 
 The search works on the unit cube: :meth:`MotionFamily.from_unit` maps ``u in [0, 1]^8`` to the
@@ -38,7 +38,7 @@ from ..errors import FoldoptError, ProblemError
 from ..robot import Limits
 from ..trajectory import Trajectory
 
-__all__ = ["PARAMETERS", "InfeasibleMotion", "MotionFamily", "Move", "family_of"]
+__all__ = ["PARAMETERS", "InfeasibleMotionError", "MotionFamily", "Move", "family_of"]
 
 #: The family's parameters, in order (positions in m and rad; the rest are ratios of a limit,
 #: or the wrist's timing in [0, 1]).
@@ -58,7 +58,7 @@ PARAMETERS: tuple[str, ...] = (
 MIN_RATIO = 0.05
 
 
-class InfeasibleMotion(FoldoptError):
+class InfeasibleMotionError(FoldoptError):
     """Parameters whose motion does not fit the problem's duration.
 
     Attributes:
@@ -218,15 +218,15 @@ class MotionFamily:
         """The motion's T (s): the longer move, at least a free T's ``min``, on a whole sample.
 
         Raises:
-            InfeasibleMotion: T beyond the fixed duration or ``max``.
+            InfeasibleMotionError: T beyond the fixed duration or ``max``.
         """
         slider, wrist = self.moves(params)
         dt = 1.0 / self.sample_rate_hz
         need = max(slider.duration_s, wrist.duration_s, dt)
         shortest = self.duration_s if self.duration_s is not None else self.min_s
         T = math.ceil(max(need, shortest) / dt - 1e-9) * dt
-        if T > self.longest_s + 1e-9:
-            raise InfeasibleMotion(
+        if self.longest_s + 1e-9 < T:
+            raise InfeasibleMotionError(
                 f"motion family: the motion needs T = {need:.4f} s, more than "
                 f"{self.longest_s:.4f} s",
                 need,
@@ -239,7 +239,7 @@ class MotionFamily:
 
         Raises:
             ProblemError: Malformed parameters.
-            InfeasibleMotion: The motion does not fit the duration.
+            InfeasibleMotionError: The motion does not fit the duration.
         """
         slider, wrist = self.moves(params)
         T = self.duration_of(params)
@@ -254,10 +254,10 @@ class MotionFamily:
     def describe(self, params) -> dict:
         """The parameters by name, with T (s) when the motion fits (else None)."""
         p = self.check(params)
-        out = {name: float(v) for name, v in zip(PARAMETERS, p)}
+        out = {name: float(v) for name, v in zip(PARAMETERS, p, strict=True)}
         try:
             out["duration_s"] = self.duration_of(p)
-        except InfeasibleMotion:
+        except InfeasibleMotionError:
             out["duration_s"] = None
         return out
 

@@ -1,0 +1,110 @@
+"""What a fold search writes: ``fold.json``'s content and the plan record of the found motion.
+
+``fold.json`` (all lengths m, times s, speeds m/s; times absolute, 0 at the start of the motion):
+
+- ``goal``: ``capture_radius_m``, ``capture_speed_mps``, ``dwell_s``;
+- ``best``: the confirmed best motion on the problem's cloth: ``closest_m``, ``speed_mps``,
+  ``dwell_s``, ``grasp_time_s``, ``graspable``, ``fold_over``, ``score`` (and the rest of
+  :class:`~foldopt.foldsearch.capture.Capture`), ``params`` (the family's parameters and
+  ``duration_s``), ``search_score`` (its score on the search cloth);
+- ``model``: the algebraic model's fold phase for the same motion, scored the same way;
+- ``search``: ``budget``, ``runs`` (physics runs by stage), ``evaluations``, ``graspable``
+  (graspable search evaluations), ``stop_reason``, ``wall_time_s``, ``grid`` (search cloth),
+  ``population``, ``sigma``, ``seed``, ``robust``;
+- ``history``: every evaluation (:meth:`~foldopt.foldsearch.history.Evaluation.as_dict`), all
+  stages, in the order they finished;
+- ``robustness``: ``trials``, ``successes``, ``success_rate``, ``interval`` (95 % Wilson),
+  ``failed_runs``, and ``per_trial`` (each trial's perturbation and capture).
+"""
+
+from __future__ import annotations
+
+from .capture import capture
+from .perturb import FACTORS, RANGES
+
+__all__ = ["fold_summary", "model_capture", "plan_record"]
+
+
+def model_capture(problem, trajectory, goal) -> dict:
+    """The model's fold phase for ``trajectory`` (:func:`foldopt.simulate`), scored like the
+    physics (:func:`~foldopt.foldsearch.capture.capture`)."""
+    from ..simulate import simulate
+
+    sim = simulate(problem, trajectory, warn_limits=False)
+    t, cloth, hands = sim.timeline()
+    k = sim.stop_index
+    return capture(t[k:], cloth[k:], hands[k:], goal, source="model").as_dict()
+
+
+def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> dict:
+    """The content of ``fold.json`` (module docstring)."""
+    g, s = outcome.goal, problem.search
+    history = outcome.history
+    search = history.of_stage("search")
+    best = None
+    if outcome.best is not None:
+        first = next((e for e in search if e.unit == outcome.best.unit), None)
+        best = {
+            **(outcome.best.capture or {}),
+            "params": outcome.best.params,
+            "search_score": None if first is None else first.score,
+        }
+    runs = {
+        stage: sum(e.runs for e in history.of_stage(stage))
+        for stage in ("search", "confirm", "trial")
+    }
+    robustness = dict(outcome.robustness)
+    if outcome.trials:
+        robustness["per_trial"] = [
+            {"perturbation": e.params, "status": e.status, "capture": e.capture, "error": e.error}
+            for e in outcome.trials
+        ]
+        robustness["perturbation_set"] = {f: list(RANGES[f]) for f in FACTORS}
+    return {
+        "goal": {
+            "kind": "capture",
+            "capture_radius_m": g.radius_m,
+            "capture_speed_mps": g.speed_mps,
+            "dwell_s": g.dwell_s,
+        },
+        "found": outcome.found,
+        "best": best,
+        "model": model,
+        "search": {
+            "budget": s.budget,
+            "runs": runs,
+            "evaluations": len(search),
+            "graspable": sum(e.graspable for e in search),
+            "stop_reason": outcome.stop_reason,
+            "wall_time_s": wall_time_s,
+            "grid": list(s.grid),
+            "population": s.population,
+            "sigma": s.sigma,
+            "seed": s.seed,
+            "robust": s.robust,
+        },
+        "history": [e.as_dict() for e in history.evaluations],
+        "robustness": robustness,
+    }
+
+
+def plan_record(outcome, problem, trajectory, limits) -> dict:
+    """``plan.json`` of the found motion, with the keys ``solve`` writes where they apply."""
+    best = outcome.best
+    t = trajectory.t
+    return {
+        "method": "fold",
+        "status": "graspable" if outcome.found else "not graspable",
+        "converged": outcome.found,
+        "duration_s": float(t[-1]),
+        "limits_ok": limits.ok,
+        "max_speed_ratio": limits.max_speed_ratio,
+        "max_accel_ratio": limits.max_accel_ratio,
+        "worst_speed_joint": limits.worst_speed_joint,
+        "worst_accel_joint": limits.worst_accel_joint,
+        "samples": int(t.size),
+        "sample_rate_hz": problem.motion.sample_rate_hz,
+        "lam": problem.cloth.lam_s_per_m,
+        "params": best.params if best is not None else None,
+        "fold": best.capture if best is not None else None,
+    }

@@ -1,0 +1,439 @@
+"""The fold search (issue #12): the capture score, the motion family, the search and its record."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from foldopt import DataError, PhysicsError, ProblemError, problem_from_string
+from foldopt.executor import Execution, Executor, PhysicsExecutor, execute_each
+from foldopt.foldsearch import (
+    CaptureGoal,
+    Evaluation,
+    History,
+    InfeasibleMotionError,
+    Perturbation,
+    capture,
+    family_of,
+    fold_search,
+    sample_perturbations,
+    success_rate,
+)
+from foldopt.foldsearch.family import Move
+from foldopt.trajectory import check_limits
+
+WIDTH = 0.38  # m, the grasp line of the paper's cloth
+
+
+def edge_cloth(offset: np.ndarray, rows: int = 4, cols: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """A cloth whose free edge is the grasp line shifted by ``offset`` (F, 3); hands at rest at
+    (0, 0, 0) and (0, WIDTH, 0)."""
+    F = offset.shape[0]
+    cloth = np.zeros((F, rows, cols, 3))
+    y = np.linspace(0.0, WIDTH, cols)
+    cloth[:, -1, :, 1] = y
+    cloth[:, -1] += offset[:, None, :]
+    cloth[:, :-1] = cloth[:, -1:] - np.array([0.0, 0.0, 0.2])  # the rest of the cloth below
+    hands = np.zeros((F, 2, 3))
+    hands[:, 1, 1] = WIDTH
+    return cloth, hands
+
+
+GOAL = CaptureGoal(radius_m=0.03, speed_mps=1.5, dwell_s=0.03)
+
+
+def test_an_edge_arriving_slowly_is_graspable():
+    # from 0.2 m above, down at 0.5 m/s, stopping 1 cm above the grasp line
+    t = np.arange(0, 0.6, 1e-3)
+    z = np.maximum(0.2 - 0.5 * t, 0.01)
+    cloth, hands = edge_cloth(np.column_stack([0 * t, 0 * t, z]))
+    c = capture(t, cloth, hands, GOAL)
+    assert c.graspable and c.score <= 1
+    assert c.closest_m == pytest.approx(0.01, abs=1e-12)
+    # arrival: max(d/R, v/S) is smallest once at rest at 1 cm: 0.01 / 0.03
+    assert c.arrival == pytest.approx(1 / 3, abs=1e-9)
+    assert c.fold_over  # it came from above the hands
+    # it is first graspable when it enters the radius at 0.5 m/s: z = 0.03 at t = 0.34 s
+    assert c.grasp_time_s == pytest.approx(0.34, abs=1.5e-3)
+    assert c.dwell_s == pytest.approx(t[-1] - 0.34, abs=2e-3)
+
+
+def test_a_fast_pass_is_not_graspable():
+    # through the grasp line at 8.5 m/s, 6 mm off it: within 3 cm for ~7 ms only
+    t = np.arange(0, 0.2, 1e-3)
+    x = -0.5 + 8.5 * t
+    cloth, hands = edge_cloth(np.column_stack([x, 0 * t, 0 * t + 0.006]))
+    c = capture(t, cloth, hands, GOAL)
+    assert not c.graspable and c.score > 1
+    assert c.closest_m == pytest.approx(0.006, abs=5e-3)
+    assert c.dwell_s < 0.01
+    assert c.speed_mps == pytest.approx(8.5, rel=1e-6)
+
+
+@pytest.mark.parametrize("stay_s, graspable", [(0.040, True), (0.020, False)])
+def test_the_dwell_is_counted(stay_s, graspable):
+    # circling the grasp line 1 cm away at 2 m/s (faster than capture_speed) for stay_s
+    dt = 1e-3
+    t = np.arange(0, 0.3, dt)
+    omega = 2.0 / 0.01
+    inside = (t >= 0.1) & (t < 0.1 + stay_s + dt / 2)
+    r = np.where(inside, 0.01, 0.2)
+    off = np.column_stack([r * np.cos(omega * t), 0 * t, r * np.sin(omega * t)])
+    cloth, hands = edge_cloth(off)
+    c = capture(t, cloth, hands, GOAL)
+    assert c.dwell_s == pytest.approx(stay_s, abs=dt + 1e-12)
+    assert c.graspable is graspable
+    assert (c.score <= 1) is graspable  # the smooth score agrees with the verdict
+    assert c.arrival > 1  # never slow enough to be caught on arrival
+
+
+def test_capture_needs_the_whole_edge():
+    # one corner far away: the edge is not within the radius
+    t = np.arange(0, 0.1, 1e-3)
+    cloth, hands = edge_cloth(np.zeros((t.size, 3)))
+    cloth[:, -1, 0, 2] = 0.1
+    c = capture(t, cloth, hands, GOAL)
+    assert c.closest_m == pytest.approx(0.1) and not c.graspable
+
+
+def test_capture_bad_input():
+    t = np.arange(0, 0.1, 1e-3)
+    cloth, hands = edge_cloth(np.zeros((t.size, 3)))
+    cloth[5, -1, 2, 0] = np.nan
+    with pytest.raises(DataError, match="NaN"):
+        capture(t, cloth, hands, GOAL)
+    with pytest.raises(DataError):
+        CaptureGoal(radius_m=0.0)
+
+
+# ---------------------------------------------------------------------- the motion family
+FOLD = """
+[cloth]
+rows = 20
+cols = 20
+link = 0.02
+lam = 1.05
+[motion]
+duration = "free"
+min = 0.15
+max = 0.6
+[start]
+grasp = [0.2, -0.2]
+[fold]
+goal = "capture"
+"""
+
+
+@pytest.fixture(scope="module")
+def fold_problem():
+    return problem_from_string(FOLD)
+
+
+@given(st.lists(st.floats(0, 1), min_size=8, max_size=8))
+@settings(max_examples=60, deadline=None)
+def test_every_motion_of_the_family_is_within_the_limits(fold_problem, unit):
+    fam = family_of(fold_problem)
+    params = fam.from_unit(unit)
+    try:
+        traj = fam.trajectory(params)
+    except InfeasibleMotionError as exc:
+        assert exc.duration_s > fam.longest_s and exc.excess > 0
+        return
+    report = check_limits(traj, fold_problem.robot.limits)
+    assert report.ok, report
+    q = traj.q
+    assert np.allclose(q[0], fam.start, atol=1e-12)  # starts at the start pose
+    assert q[-1, 0] == pytest.approx(params[0], abs=1e-9)  # ends where asked
+    assert q[-1, 1] == pytest.approx(params[4], abs=1e-9)
+    assert np.array_equal(q[:, :2], q[:, 2:])  # both hands alike
+    assert fam.min_s - 1e-9 <= traj.duration_s <= fam.max_s + 1e-9
+
+
+@given(
+    st.floats(-1, 1).filter(lambda d: abs(d) > 1e-3),
+    st.floats(0.1, 2),
+    st.floats(1, 50),
+    st.floats(1, 50),
+)
+@settings(max_examples=80, deadline=None)
+def test_a_move_is_rest_to_rest_within_its_speed_and_acceleration(d, v, a, b):
+    m = Move(d, v, a, b)
+    T = m.duration_s
+    t = np.linspace(0, T, 4001)
+    x = m.displacement(t)
+    assert x[0] == 0 and x[-1] == pytest.approx(d, abs=1e-12)
+    speed = np.abs(np.diff(x)) / np.diff(t)
+    assert speed.max() <= v * (1 + 1e-9)
+    acc = np.abs(np.diff(np.diff(x))) / np.diff(t)[0] ** 2
+    assert acc.max() <= max(a, b) * (1 + 1e-6)
+    assert m.displacement(np.array([-1.0, T + 1]))[1] == pytest.approx(d)
+
+
+def test_the_family_rejects_bad_parameters(fold_problem):
+    fam = family_of(fold_problem)
+    with pytest.raises(ProblemError, match="8 finite"):
+        fam.trajectory([0.1] * 7)
+    with pytest.raises(ProblemError, match="slider_speed"):
+        fam.trajectory([0.0, 2.0, 0.5, 0.5, 0.0, 0.5, 0.5, 0.5])
+    with pytest.raises(ProblemError, match=r"\[start\] grasp"):
+        family_of(
+            problem_from_string(
+                FOLD.replace("[start]\ngrasp = [0.2, -0.2]\n", "").replace('goal = "capture"\n', "")
+            )
+        )
+
+
+def test_a_capture_problem_needs_a_start():
+    with pytest.raises(ProblemError, match="needs \\[start\\] grasp"):
+        problem_from_string(FOLD.replace("[start]\ngrasp = [0.2, -0.2]\n", ""))
+
+
+# ---------------------------------------------------------------------- perturbations
+def test_a_late_hand_and_a_swing_stay_within_the_limits(fold_problem):
+    fam = family_of(fold_problem)
+    traj = fam.trajectory(fam.from_unit(np.full(8, 0.5)))
+    lim = fold_problem.robot.limits
+    late = Perturbation(late_s=1.5e-3, late_hand=1).trajectory(traj, lim)
+    assert check_limits(late, lim).ok
+    # hand 1 is hand 2 delayed by 1.5 ms: at t + 1.5 ms it is where hand 2 was at t
+    k = np.arange(10, traj.t.size - 10)
+    mid = np.interp(late.t[k] - 1.5e-3, late.t, late.q[:, 2])
+    assert np.allclose(late.q[k, 0], mid, atol=1e-12)
+    assert late.duration_s == pytest.approx(traj.duration_s + 2e-3)
+    swing = Perturbation(swing_m=0.01).trajectory(traj, lim)
+    assert check_limits(swing, lim).ok
+    n = swing.t.size - traj.t.size
+    assert n == 200 and np.allclose(swing.q[n:], traj.q)  # the motion follows the swing
+    assert np.abs(swing.q[:n, 0] - traj.q[0, 0]).max() == pytest.approx(0.01, abs=1e-6)
+
+
+def test_perturbations_are_drawn_within_their_ranges():
+    ps = sample_perturbations(200, seed=3)
+    mass = np.array([p.mass for p in ps])
+    assert 0.8 <= mass.min() and mass.max() <= 1.2 and mass.std() > 0.08  # uniform: 0.115
+    assert all(0 <= p.late_s <= 2e-3 and abs(p.swing_m) <= 0.01 for p in ps)
+    alone = sample_perturbations(20, seed=3, factors=("drag",))
+    assert all(p.mass == 1 and p.late_s == 0 and p.drag != 1 for p in alone)
+    assert sample_perturbations(5, seed=3) == sample_perturbations(5, seed=3)
+
+
+def test_success_rate_has_the_wilson_interval():
+    # Wilson (1927): centre (p + z^2/2n)/(1 + z^2/n), half-width z/(1 + z^2/n) sqrt(p(1-p)/n +
+    # z^2/4n^2), z = 1.95996 for 95 %
+    k, n, z = 12, 20, 1.959963984540054
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    r = success_rate(k, n)
+    assert r["success_rate"] == 0.6
+    assert r["interval"] == pytest.approx([centre - half, centre + half], abs=1e-9)
+    assert success_rate(0, 0)["success_rate"] is None
+
+
+# ---------------------------------------------------------------------- the search
+class StandIn:
+    """A cheap stand-in for the physics: the free edge settles onto the grasp line at a
+    distance that grows with the motion's distance from a known optimum (slider end -0.1 m,
+    wrist end -0.8 rad), arriving at 0.5 m/s. Fails (diverges) for wrist ends above 1.2 rad."""
+
+    OPT = (-0.1, -0.8)
+
+    def __init__(self, fail_after: int | None = None) -> None:
+        self.calls = 0
+        self.trajectories = []
+        self.fail_after = fail_after
+
+    def execute(self, problem, traj) -> Execution:
+        if self.fail_after is not None and self.calls >= self.fail_after:
+            raise KeyboardInterrupt  # an interruption, not a failed run
+        self.calls += 1
+        self.trajectories.append(traj)
+        s_end, w_end = traj.q[-1, 0], traj.q[-1, 1]
+        if w_end > 1.2:
+            raise PhysicsError("stand-in: diverged")
+        miss = 0.01 + abs(s_end - self.OPT[0]) + 0.1 * abs(w_end - self.OPT[1])
+        T = traj.duration_s
+        t = np.r_[traj.t, T + np.arange(1, 301) * 1e-3]
+        z = np.maximum(miss, 0.15 - 0.5 * np.clip(t - T, 0, None))
+        cloth, hands = edge_cloth(np.column_stack([0 * t, 0 * t, z]))
+        return Execution(t, cloth, hands, traj.t.size - 1, "stand-in", "model", 0.0)
+
+    def execute_many(self, problem, trajectories, on_done=None):
+        return execute_each(self, problem, trajectories, on_done)
+
+
+SEARCH = (
+    FOLD
+    + """
+[search]
+budget = 150
+population = 8
+confirm = 2
+trials = 0
+"""
+)
+
+
+def test_the_search_finds_a_known_optimum_within_the_limits():
+    problem = problem_from_string(SEARCH)
+    ex = StandIn()
+    assert isinstance(ex, Executor)
+    out = fold_search(problem, ex, ex, progress=False)
+    assert out.found and out.best.stage == "confirm"
+    s_end, w_end = out.best_params[0], out.best_params[4]
+    assert abs(s_end - StandIn.OPT[0]) < 0.01  # a capture needs miss < 3 cm, the score < 1
+    assert abs(w_end - StandIn.OPT[1]) < 0.15
+    assert out.history.runs <= 150 + 2  # the budget, plus the confirmations
+    lim = problem.robot.limits
+    assert all(check_limits(tr, lim).ok for tr in ex.trajectories)
+
+
+def test_a_failing_run_is_recorded_and_the_search_goes_on():
+    problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 40"))
+    out = fold_search(problem, StandIn(), StandIn(), progress=False, x0=np.full(8, 0.9))
+    failed = [e for e in out.history.of_stage("search") if e.status == "failed"]
+    assert failed and all("diverged" in e.error for e in failed)
+    assert sum(e.status == "ok" for e in out.history.of_stage("search")) > 0
+
+
+def test_resume_continues_where_it_left_off(tmp_path):
+    problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 48"))
+    whole = fold_search(problem, StandIn(), StandIn(), progress=False)
+    path = tmp_path / "evaluations.jsonl"
+    first = StandIn(fail_after=20)
+    with pytest.raises(KeyboardInterrupt):
+        fold_search(problem, first, first, History(path), progress=False)
+    done = History.load(path)
+    assert sum(e.runs for e in done.evaluations) == 20  # each run recorded as it finished
+    with open(path, "a") as f:
+        f.write('{"index": 99, "stage": "sea')  # a line cut short by the interruption
+    second = StandIn()
+    resumed = fold_search(problem, second, second, History.load(path), progress=False)
+    assert second.calls == whole.history.runs - 20  # nothing run twice
+    key = [(e.stage, e.index, e.score) for e in whole.history.evaluations]
+    assert sorted(key) == sorted((e.stage, e.index, e.score) for e in resumed.history.evaluations)
+    assert np.array_equal(resumed.best_params, whole.best_params)
+
+
+def test_resume_refuses_another_search(tmp_path):
+    problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 16"))
+    path = tmp_path / "e.jsonl"
+    fold_search(problem, StandIn(), StandIn(), History(path), progress=False)
+    other = problem_from_string(SEARCH.replace("budget = 150", "budget = 16\nseed = 5"))
+    with pytest.raises(DataError, match="not the candidate"):
+        fold_search(other, StandIn(), StandIn(), History.load(path), progress=False)
+
+
+def test_history_reading(tmp_path):
+    ev = Evaluation(0, "search", 0, (0.5,), {}, "ok", 2.0, 1)
+    path = tmp_path / "h.jsonl"
+    h = History(path)
+    h.append(ev)
+    h.append(Evaluation(1, "search", 0, (0.5,), {}, "failed", 1e3, 1, error="x"))
+    assert [e.index for e in History.load(path).evaluations] == [0, 1]
+    lines = path.read_text().splitlines()
+    path.write_text(lines[0] + "\nnot json\n" + lines[1] + "\n")
+    with pytest.raises(DataError, match="line 2 is not JSON"):
+        History.load(path)
+    path.write_text(lines[0] + "\n" + lines[0] + "\n")
+    with pytest.raises(DataError, match="appears twice"):
+        History.load(path)
+    bad = json.loads(lines[0])
+    bad["status"] = "great"
+    path.write_text(json.dumps(bad) + "\n")
+    with pytest.raises(DataError, match="malformed"):
+        History.load(path)
+
+
+# ---------------------------------------------------------------------- on the physics
+TINY = """
+[cloth]
+rows = 4
+cols = 4
+link = 0.05
+lam = 1.0
+[motion]
+duration = "free"
+min = 0.05
+max = 0.12
+[start]
+grasp = [0.2, -0.1]
+[fold]
+goal = "capture"
+horizon = 0.04
+[search]
+budget = 4
+population = 2
+grid = [3, 3]
+confirm = 1
+trials = 2
+[physics]
+settle = 0.05
+"""
+
+
+def test_the_dask_path_equals_the_serial_one():
+    from foldopt.batch import local_cluster
+
+    problem = problem_from_string(TINY)
+    serial = PhysicsExecutor({"grid": (3, 3)}, workers=0)
+    a = fold_search(problem, serial, PhysicsExecutor(workers=0), progress=False)
+    with local_cluster(2) as client:
+        coarse = PhysicsExecutor({"grid": (3, 3)}, client=client)
+        b = fold_search(problem, coarse, PhysicsExecutor(client=client), progress=False)
+    key = sorted((e.stage, e.index, e.score, e.unit) for e in a.history.evaluations)
+    assert key == sorted((e.stage, e.index, e.score, e.unit) for e in b.history.evaluations)
+    assert a.history.runs == b.history.runs > 0
+    assert a.robustness["trials"] == 2
+
+
+def test_foldopt_fold_writes_a_plan_that_verify_runs(tmp_path, capsys):
+    from foldopt.cli import main
+
+    problem = tmp_path / "tiny.toml"
+    problem.write_text(TINY.replace("trials = 2", "trials = 1"))
+    out = tmp_path / "out"
+    assert main(["fold", str(problem), "-o", str(out), "--workers", "0", "-q"]) == 0
+    printed = capsys.readouterr().out
+    assert "physics runs" in printed
+    names = {
+        "trajectory.csv",
+        "plan.json",
+        "fold.json",
+        "fold.png",
+        "search.png",
+        "robustness.png",
+        "evaluations.jsonl",
+    }
+    assert names <= {p.name for p in out.iterdir()}
+    fold = json.loads((out / "fold.json").read_text())
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["method"] == "fold" and plan["limits_ok"]
+    best = fold["best"]
+    for key in ("closest_m", "speed_mps", "dwell_s", "grasp_time_s", "graspable", "fold_over"):
+        assert key in best
+    assert fold["robustness"]["trials"] == 1 and len(fold["robustness"]["interval"]) == 2
+    n = len(fold["history"])
+    assert n == len((out / "evaluations.jsonl").read_text().splitlines())
+    # a resumed search with the same budget runs nothing new and gives the same result
+    assert main(["fold", str(problem), "-o", str(out), "--workers", "0", "-q", "--resume"]) == 0
+    again = json.loads((out / "fold.json").read_text())
+    assert again["search"]["runs"] == fold["search"]["runs"] and len(again["history"]) == n
+    assert again["best"] == best
+    assert main(["verify", str(out), "-q"]) == 0
+
+
+def test_foldopt_fold_refuses_a_problem_without_the_capture_goal(tmp_path, capsys):
+    from foldopt.cli import main
+
+    problem = tmp_path / "p.toml"
+    problem.write_text(TINY.replace('goal = "capture"\n', ""))
+    assert main(["fold", str(problem), "-o", str(tmp_path / "o"), "--workers", "0"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "goal" in err[0] and "p.toml" in err[0]
+    assert not (tmp_path / "o").exists()
