@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import FoldoptError
+
 BENCHES: dict[str, Callable[[dict], None]] = {}
 
 
@@ -326,6 +328,43 @@ def _fit_physics(results: dict) -> None:
     results["fit_physics_error"] = fit.values["membrane_stiffness"] / 1200.0 - 1
 
 
+@bench("fold")
+def _fold(results: dict) -> None:
+    """Fold-search evaluations (problems/fold.toml's search cloth, 8 x 8) per minute: 8 candidates
+    one after another against the same 8 on 2 local workers, in 2 interleaved rounds of 4."""
+    from .batch import local_cluster
+    from .executor import PhysicsExecutor
+    from .foldsearch import family_of
+    from .problem import load_problem
+
+    problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "fold.toml")
+    fam = family_of(problem)
+    rng = np.random.default_rng(0)
+    trajs = []
+    while len(trajs) < 8:  # feasible candidates drawn like a first generation
+        try:
+            trajs.append(fam.trajectory(fam.from_unit(rng.uniform(0.2, 0.8, fam.dimension))))
+        except FoldoptError:
+            continue
+    grid = {"grid": tuple(problem.search.grid)}
+    serial_s = parallel_s = 0.0
+    PhysicsExecutor(grid, workers=0).execute(problem, trajs[0])  # settle cached, imports warm
+    with local_cluster(2) as client:
+        coarse = PhysicsExecutor(grid, client=client)
+        coarse.execute_many(problem, trajs[:2])  # workers import the engine
+        for r in range(2):
+            chunk = trajs[4 * r : 4 * r + 4]
+            t0 = time.perf_counter()
+            PhysicsExecutor(grid, workers=0).execute_many(problem, chunk)
+            serial_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            coarse.execute_many(problem, chunk)
+            parallel_s += time.perf_counter() - t0
+    results["fold_evaluations_per_min_serial"] = 8 * 60.0 / serial_s
+    results["fold_evaluations_per_min_2_workers"] = 8 * 60.0 / parallel_s
+    results["fold_parallel_speedup"] = serial_s / parallel_s
+
+
 class _FreshSettleCache:
     """Context: an empty temporary settle cache (disk and memory), so that runs start cold."""
 
@@ -452,6 +491,10 @@ DESCRIPTIONS = {
     "1 mm marker noise), 2 local Dask workers (cluster start not included)",
     "fit_physics_runs": "physics runs that fit used",
     "fit_physics_error": "fitted / true membrane stiffness - 1",
+    "fold_evaluations_per_min_serial": "fold-search evaluations (fold.toml, 8 x 8 search cloth, "
+    "motion + 0.5 s fold) per minute, one after another",
+    "fold_evaluations_per_min_2_workers": "the same on a warm local cluster of 2 workers",
+    "fold_parallel_speedup": "ratio, same run (interleaved rounds)",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }

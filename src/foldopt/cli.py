@@ -288,9 +288,7 @@ def _parser() -> argparse.ArgumentParser:
     where = s.add_mutually_exclusive_group()
     where.add_argument("--workers", type=_count, metavar="N", help="local workers (0: serial)")
     where.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler's address")
-    s.add_argument(
-        "--resume", action="store_true", help="continue from OUT/evaluations.jsonl"
-    )
+    s.add_argument("--resume", action="store_true", help="continue from OUT/evaluations.jsonl")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_fold)
     s = sub.add_parser("schema", help="print the problem-file schema")

@@ -216,7 +216,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         ),
     },
     "search": {
-        "budget": Key("int", 120, "fold search: physics runs of the search cloth", _positive),
+        "budget": Key("int", 100, "fold search: physics runs of the search cloth", _positive),
         "grid": Key(
             "intpair",
             [8, 8],

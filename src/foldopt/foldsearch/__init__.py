@@ -13,7 +13,7 @@ from .capture import Capture, CaptureGoal, capture
 from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import FACTORS, Perturbation, sample_perturbations, success_rate
-from .search import SearchOutcome, fold_search, goal_of
+from .search import SearchOutcome, fold_search, goal_of, trials_of
 
 __all__ = [
     "FACTORS",
@@ -32,4 +32,5 @@ __all__ = [
     "goal_of",
     "sample_perturbations",
     "success_rate",
+    "trials_of",
 ]

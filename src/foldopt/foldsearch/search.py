@@ -46,6 +46,7 @@ __all__ = [
     "default_start",
     "fold_search",
     "goal_of",
+    "trials_of",
 ]
 
 #: Score of a candidate whose run failed, and the base of an infeasible one (every real score
@@ -440,3 +441,27 @@ class _BarContext:
     def __exit__(self, *exc) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def trials_of(
+    problem, executor, trajectory, perturbations, goal=None
+) -> list[Capture | FoldoptError]:
+    """The capture of ``trajectory`` under each perturbation (one run each, in one batch).
+
+    For studies of the success rate (e.g. each factor alone, :func:`sample_perturbations` with
+    ``factors=``); an entry is the run's error if it failed.
+    """
+    goal = goal_of(problem) if goal is None else goal
+    limits = problem.robot.limits
+    problems = [p.problem(problem) for p in perturbations]
+    trajs = [p.trajectory(trajectory, limits) for p in perturbations]
+    out: list[Capture | FoldoptError] = []
+    for entry in executor.execute_many(problems, trajs):
+        if isinstance(entry, FoldoptError):
+            out.append(entry)
+            continue
+        try:
+            out.append(capture_of_execution(entry, goal))
+        except DataError as exc:
+            out.append(exc)
+    return out
