@@ -437,3 +437,35 @@ def test_foldopt_fold_refuses_a_problem_without_the_capture_goal(tmp_path, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "goal" in err[0] and "p.toml" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_trials_of_scores_each_perturbed_run(fold_problem):
+    from foldopt.foldsearch import trials_of
+
+    fam = family_of(fold_problem)
+    traj = fam.trajectory(fam.from_unit(np.full(8, 0.5)))
+    perts = sample_perturbations(3, seed=0, factors=("late", "swing"))
+    ex = StandIn()
+    caps = trials_of(fold_problem, ex, traj, perts)
+    assert len(caps) == 3 and ex.calls == 3
+    # the stand-in sees each perturbed trajectory: longer by the swing (0.2 s) and the delay
+    for p, tr in zip(perts, ex.trajectories, strict=True):
+        extra = 0.2 + math.ceil(p.late_s / 1e-3 - 1e-9) * 1e-3
+        assert tr.duration_s == pytest.approx(traj.duration_s + extra, abs=1e-9)
+    assert all(c.closest_m > 0 for c in caps)
+
+
+def test_a_robust_search_scores_the_mean_over_perturbed_runs():
+    problem = problem_from_string(
+        SEARCH.replace("budget = 150", "budget = 48").replace(
+            "trials = 0", "trials = 0\nrobust = 3"
+        )
+    )
+    ex = StandIn()
+    out = fold_search(problem, ex, ex, progress=False)
+    ev = [e for e in out.history.of_stage("search") if e.status == "ok"]
+    assert ev and all(e.runs == 3 and len(e.members) == 3 for e in ev)
+    assert all(e.score == pytest.approx(np.mean(e.members)) for e in ev)
+    assert sum(e.runs for e in out.history.of_stage("search")) <= 48
+    # the stand-in's runs of one candidate are its three perturbed trajectories (a swing each)
+    assert all(tr.duration_s > 0.2 for tr in ex.trajectories[:3])

@@ -418,7 +418,7 @@ def fold_to_folder(
     import time
 
     from .batch import _connected, local_cluster
-    from .errors import PhysicsError
+    from .errors import PhysicsError, SolverError
     from .executor import PhysicsExecutor
     from .foldsearch import History, fold_search, goal_of
     from .foldsearch.capture import capture_of_execution
@@ -459,6 +459,11 @@ def fold_to_folder(
     shown_capture = capture_of_execution(shown, goal)
     model = model_capture(problem, traj, goal)
     limits = check_limits(traj, problem.robot.limits)
+    if not limits.ok:  # the family is within the limits by construction: a defect if not
+        raise SolverError(
+            f"{problem_path}: the found motion breaks a limit (speed x{limits.max_speed_ratio:.3f}"
+            f", acceleration x{limits.max_accel_ratio:.3f}); not written"
+        )
     summary = fold_summary(outcome, problem, model, time.perf_counter() - started)
     record = {
         "problem": problem_reference(problem_path, out),

@@ -182,7 +182,7 @@ def run_ensemble(
     scheduler: str | None = None,
     client=None,
     progress: bool = False,
-    engine: str = "mujoco",
+    engine: str | None = None,
     target: np.ndarray | None = None,
 ) -> Ensemble:
     """Run ``n`` perturbed copies of ``trajectory`` in physics and read each one's fold.

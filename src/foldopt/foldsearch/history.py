@@ -40,7 +40,7 @@ class Evaluation:
         score: The score the optimiser saw (:mod:`~foldopt.foldsearch.capture`; a penalty above
             every real score for ``infeasible`` and ``failed``).
         runs: Physics runs it took.
-        capture: :meth:`Capture.as_dict` of the (nominal) run, or None.
+        capture: :meth:`Capture.as_dict` of its (first) run, or None.
         members: For a robust score, the score of each perturbed run.
         error: The error's one-line message, for ``infeasible`` and ``failed``.
         wall_time_s: Wall time (s) of its runs.
