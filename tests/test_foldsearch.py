@@ -75,13 +75,16 @@ def test_a_fast_pass_is_not_graspable():
     assert c.speed_mps == pytest.approx(8.5, rel=1e-6)
 
 
-@pytest.mark.parametrize("stay_s, graspable", [(0.040, True), (0.020, False)])
+@pytest.mark.parametrize(
+    "stay_s, graspable", [(0.040, True), (0.020, False), (0.029, False), (0.030, True)]
+)
 def test_the_dwell_is_counted(stay_s, graspable):
     # circling the grasp line 1 cm away at 2 m/s (faster than capture_speed) for stay_s
     dt = 1e-3
     t = np.arange(0, 0.3, dt)
     omega = 2.0 / 0.01
-    inside = (t >= 0.1) & (t < 0.1 + stay_s + dt / 2)
+    # samples within the radius spanning stay_s: round(stay_s / dt) + 1 of them
+    inside = (t >= 0.1 - dt / 2) & (t < 0.1 + stay_s + dt / 2)
     r = np.where(inside, 0.01, 0.2)
     off = np.column_stack([r * np.cos(omega * t), 0 * t, r * np.sin(omega * t)])
     cloth, hands = edge_cloth(off)
@@ -169,8 +172,12 @@ def test_a_move_is_rest_to_rest_within_its_speed_and_acceleration(d, v, a, b):
     assert x[0] == 0 and x[-1] == pytest.approx(d, abs=1e-12)
     speed = np.abs(np.diff(x)) / np.diff(t)
     assert speed.max() <= v * (1 + 1e-9)
-    acc = np.abs(np.diff(np.diff(x))) / np.diff(t)[0] ** 2
-    assert acc.max() <= max(a, b) * (1 + 1e-6)
+    acc = np.diff(np.diff(x)) / np.diff(t)[0] ** 2 * math.copysign(1.0, d)
+    t_a, _, t_d = m.ramps_s
+    mid = t[1:-1]
+    assert acc[mid < t_a].max(initial=0) <= a * (1 + 1e-6)  # speeding up at most at a
+    assert -acc[mid > T - t_d].min(initial=0) <= b * (1 + 1e-6)  # braking at most at b
+    assert np.abs(acc).max() <= max(a, b) * (1 + 1e-6)
     assert m.displacement(np.array([-1.0, T + 1]))[1] == pytest.approx(d)
 
 
@@ -215,7 +222,7 @@ def test_a_late_hand_and_a_swing_stay_within_the_limits(fold_problem):
 def test_perturbations_are_drawn_within_their_ranges():
     ps = sample_perturbations(200, seed=3)
     mass = np.array([p.mass for p in ps])
-    assert 0.8 <= mass.min() and mass.max() <= 1.2 and mass.std() > 0.08  # uniform: 0.115
+    assert mass.min() >= 0.8 and mass.max() <= 1.2 and mass.std() > 0.08  # uniform: 0.115
     assert all(0 <= p.late_s <= 2e-3 and abs(p.swing_m) <= 0.01 for p in ps)
     alone = sample_perturbations(20, seed=3, factors=("drag",))
     assert all(p.mass == 1 and p.late_s == 0 and p.drag != 1 for p in alone)
@@ -318,6 +325,9 @@ def test_resume_continues_where_it_left_off(tmp_path):
     key = [(e.stage, e.index, e.score) for e in whole.history.evaluations]
     assert sorted(key) == sorted((e.stage, e.index, e.score) for e in resumed.history.evaluations)
     assert np.array_equal(resumed.best_params, whole.best_params)
+    # the line cut short is gone from the file: it reads again, every evaluation once
+    again = History.load(path)
+    assert len(again.evaluations) == len(resumed.history.evaluations)
 
 
 def test_resume_refuses_another_search(tmp_path):
@@ -457,15 +467,55 @@ def test_trials_of_scores_each_perturbed_run(fold_problem):
 
 def test_a_robust_search_scores_the_mean_over_perturbed_runs():
     problem = problem_from_string(
-        SEARCH.replace("budget = 150", "budget = 48").replace(
+        SEARCH.replace("budget = 150", "budget = 64").replace(
             "trials = 0", "trials = 0\nrobust = 3"
         )
     )
     ex = StandIn()
     out = fold_search(problem, ex, ex, progress=False)
     ev = [e for e in out.history.of_stage("search") if e.status == "ok"]
-    assert ev and all(e.runs == 3 and len(e.members) == 3 for e in ev)
-    assert all(e.score == pytest.approx(np.mean(e.members)) for e in ev)
-    assert sum(e.runs for e in out.history.of_stage("search")) <= 48
-    # the stand-in's runs of one candidate are its three perturbed trajectories (a swing each)
-    assert all(tr.duration_s > 0.2 for tr in ex.trajectories[:3])
+    assert ev and all(e.runs == 4 and len(e.members) == 4 for e in ev)  # nominal + 3
+    for e in ev:
+        # the stand-in's edge comes to rest `miss` from the grasp line, whatever the cloth,
+        # the late hand or the swing: every member scores miss / R, floored at 0.5
+        s_end, w_end = e.params["slider_end_m"], e.params["wrist_end_rad"]
+        miss = 0.01 + abs(s_end - StandIn.OPT[0]) + 0.1 * abs(w_end - StandIn.OPT[1])
+        assert e.members == pytest.approx([miss / 0.03] * 4, rel=1e-9)
+        assert e.score == pytest.approx(max(miss / 0.03, 0.5), rel=1e-9)
+    assert sum(e.runs for e in out.history.of_stage("search")) <= 64
+    # the stand-in's runs of one candidate: the nominal one, then three with a swing first
+    assert all(tr.duration_s > 0.2 for tr in ex.trajectories[1:4])
+
+
+def test_a_budget_below_one_generation_is_refused():
+    problem = problem_from_string(
+        SEARCH.replace("budget = 150", "budget = 20").replace(
+            "trials = 0", "trials = 0\nrobust = 3"
+        )
+    )
+    with pytest.raises(ProblemError, match="less than one generation"):
+        fold_search(problem, StandIn(), StandIn(), progress=False)
+
+
+def test_resume_with_a_larger_budget_confirms_the_new_best(tmp_path):
+    small = problem_from_string(
+        SEARCH.replace("budget = 150", "budget = 24").replace("trials = 0", "trials = 2")
+    )
+    large = problem_from_string(
+        SEARCH.replace("budget = 150", "budget = 120").replace("trials = 0", "trials = 2")
+    )
+    path = tmp_path / "evaluations.jsonl"
+    first = fold_search(small, StandIn(), StandIn(), History(path), progress=False)
+    fresh = fold_search(large, StandIn(), StandIn(), progress=False)
+    ex = StandIn()
+    resumed = fold_search(large, ex, ex, History.load(path), progress=False)
+    assert np.array_equal(resumed.best_params, fresh.best_params)
+    assert resumed.best.score == fresh.best.score < first.best.score
+    assert len(resumed.trials) == 2 and all(_same_unit(e, resumed.best) for e in resumed.trials)
+    # nothing run twice: the new search runs, the new confirmations and trials only
+    assert ex.calls == resumed.runs_this_call
+    assert History.load(path).runs == first.history.runs + resumed.runs_this_call
+
+
+def _same_unit(a, b) -> bool:
+    return np.allclose(a.unit, b.unit, atol=1e-12)

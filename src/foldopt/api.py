@@ -399,9 +399,11 @@ def fold_to_folder(
 
     Every evaluation is appended to ``out/evaluations.jsonl`` as it finishes (``resume``
     continues from it; without ``resume`` an earlier one is set aside as
-    ``evaluations.jsonl.old``). At the end ``trajectory.csv``, ``plan.json`` (method ``fold``),
-    ``fold.json`` (:mod:`foldopt.foldsearch.report`), ``fold.png``, ``search.png`` and
-    ``robustness.png`` are moved into ``out`` together. The runs go to a local cluster of
+    ``evaluations-<its time>.jsonl.old``). At the end the folder is replaced whole by
+    ``trajectory.csv``, ``plan.json`` (method ``fold``), ``fold.json``
+    (:mod:`foldopt.foldsearch.report`), ``fold.png``, ``search.png``, ``robustness.png`` and the
+    evaluation records; a search that fails leaves the folder as it was, with the records of
+    its evaluations (to resume from). The runs go to a local cluster of
     ``workers`` processes (0: in this process; default one per CPU) or to the Dask
     ``scheduler``; the search runs on ``[search] grid``, confirmation and trials on the
     problem's ``[physics]`` cloth.
@@ -415,10 +417,11 @@ def fold_to_folder(
         PhysicsError: Every confirmation run failed.
     """
     import contextlib
+    import shutil
     import time
 
     from .batch import _connected, local_cluster
-    from .errors import PhysicsError, SolverError
+    from .errors import FoldoptError, PhysicsError, SolverError
     from .executor import PhysicsExecutor
     from .foldsearch import History, fold_search, goal_of
     from .foldsearch.capture import capture_of_execution
@@ -433,7 +436,8 @@ def fold_to_folder(
     out.mkdir(parents=True, exist_ok=True)
     path = out / "evaluations.jsonl"
     if not resume and path.exists():
-        os.replace(path, out / "evaluations.jsonl.old")
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(path.stat().st_mtime))
+        os.replace(path, out / f"evaluations-{stamp}.jsonl.old")
     history = History.load(path)
     if scheduler is not None:
         where = _connected(scheduler)
@@ -457,7 +461,10 @@ def fold_to_folder(
             shown = full.execute(problem, traj)
     goal = goal_of(problem)
     shown_capture = capture_of_execution(shown, goal)
-    model = model_capture(problem, traj, goal)
+    try:
+        model = model_capture(problem, traj, goal)
+    except FoldoptError as exc:  # the model's prediction is a comparison, not the result
+        model = {"error": str(exc)}
     limits = check_limits(traj, problem.robot.limits)
     if not limits.ok:  # the family is within the limits by construction: a defect if not
         raise SolverError(
@@ -469,7 +476,11 @@ def fold_to_folder(
         "problem": problem_reference(problem_path, out),
         **plan_record(outcome, problem, traj, limits),
     }
-    with staged_output(out, replace=False) as stage:
+    # the folder is replaced whole (no file of an earlier search left beside the new ones),
+    # the search's records carried over
+    with staged_output(out) as stage:
+        for kept in out.glob("evaluations*.jsonl*"):
+            shutil.copy2(kept, stage / kept.name)
         write_trajectory(traj, stage / "trajectory.csv")
         write_json(stage / "plan.json", record)
         write_json(stage / "fold.json", summary)

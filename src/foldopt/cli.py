@@ -173,7 +173,9 @@ def _cmd_fold(args) -> None:  # issue #12
     print(
         f"fold: {verdict}: free edge within {1e3 * best['closest_m']:.1f} mm of the grasp line "
         f"at {best['speed_mps']:.2f} m/s, dwell {1e3 * best['dwell_s']:.0f} ms{rate}; "
-        f"{out.history.runs} physics runs in {out.wall_time_s:.0f} s; wrote {args.out}/"
+        f"{out.runs_this_call} physics runs in {out.wall_time_s:.0f} s"
+        f"{'' if out.runs_this_call == out.history.runs else f' ({out.history.runs} in all)'}; "
+        f"wrote {args.out}/"
     )
 
 

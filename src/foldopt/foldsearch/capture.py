@@ -81,7 +81,8 @@ class Capture:
         closest_time_s: When (s, absolute) it is smallest.
         speed_mps: The edge's speed (m/s) at the sample that gives ``arrival``.
         grasp_time_s: When (s, absolute) a hand would close: the first sample the fold is
-            graspable (the best ``arrival`` sample when it never is).
+            graspable, on a slow arrival or at the start of a stay of ``dwell`` within the
+            radius (the best ``arrival`` sample when it never is).
         dwell_s: Longest time (s) the edge stays within the radius without a break.
         graspable: The fold can be grasped.
         fold_over: The edge's middle reaches the hands' height after the stop, by its closest
@@ -158,9 +159,13 @@ def capture(
     arrival_k = np.maximum(dist / goal.radius_m, speed / goal.speed_mps)
     k_arr = int(arrival_k.argmin())
     inside = dist <= goal.radius_m
-    stay, dwell = _stay(t, dist / goal.radius_m, goal.dwell_s), _longest_run(t, inside)
+    stay, first_stay = _stay(t, dist / goal.radius_m, goal.dwell_s)
+    dwell = _longest_run(t, inside)
     graspable_k = (dist <= goal.radius_m) & (speed <= goal.speed_mps)
-    k_grasp = int(np.argmax(graspable_k)) if graspable_k.any() else k_arr
+    firsts = [k for k in (first_stay,) if k is not None]
+    if graspable_k.any():
+        firsts.append(int(np.argmax(graspable_k)))
+    k_grasp = min(firsts) if firsts else k_arr
     score = min(float(arrival_k[k_arr]), stay)
     k_close = int(dist.argmin())
     height = pts[:, 1, 2] - hands[:, :, 2].max(axis=1)
@@ -191,18 +196,22 @@ def _longest_run(t: np.ndarray, inside: np.ndarray) -> float:
     return best
 
 
-def _stay(t: np.ndarray, ratio: np.ndarray, dwell_s: float) -> float:
+def _stay(t: np.ndarray, ratio: np.ndarray, dwell_s: float) -> tuple[float, int | None]:
     """Smallest over windows ``[t_k, t_k + dwell]`` of the largest ratio in the window (inf if
-    the samples span less than the dwell)."""
+    the samples span less than the dwell), and the first k whose window stays within (ratio
+    <= 1), or None."""
     if t[-1] - t[0] < dwell_s - 1e-12:
-        return math.inf
+        return math.inf, None
     end = np.searchsorted(t, t + dwell_s - 1e-12, side="left")
-    best = math.inf
+    best, first = math.inf, None
     for k in range(t.size):
         if end[k] >= t.size:
             break
-        best = min(best, float(ratio[k : end[k] + 1].max()))
-    return best
+        worst = float(ratio[k : end[k] + 1].max())
+        best = min(best, worst)
+        if first is None and worst <= 1.0:
+            first = k
+    return best, first
 
 
 def capture_of_execution(execution, goal: CaptureGoal) -> Capture:

@@ -15,7 +15,8 @@ pose (``[start] grasp``; fixed so that the settled hanging cloth is computed onc
   ``T - (wrist move time)`` (0: at the start of the motion, 1: ending at the stop).
 
 T is the longer of the two moves, rounded up to a whole sample (``[motion] duration``: fixed, the
-motion then waits at rest at the start for the difference; ``"free"``, T at least ``min``). A
+sliders then wait at rest at the start for the difference, the wrists' start anywhere in the
+slack as ``wrist_timing`` says; ``"free"``, T at least ``min``). A
 profile too short for its distance at the given speed becomes a triangle with the highest speed
 it reaches. So every motion of the family meets the position, speed and acceleration limits by
 construction, on every sample (the samples of a piecewise-quadratic move have finite-difference

@@ -3,9 +3,9 @@
 ``OUT/evaluations.jsonl`` holds every evaluation of a fold search, in the order they finished
 (which, on a cluster, is not the order they were asked for: ``index`` says that). Each line is
 written whole, flushed and fsynced before the next, so an interrupted search leaves a file
-whose lines are all complete except, at worst, a last one cut short, which reading drops (and a
-resumed search evaluates again). ``--resume`` reads it back: evaluations already made are not
-run again.
+whose lines are all complete except, at worst, a last one cut short, which reading cuts off the
+file (a resumed search evaluates that candidate again). ``--resume`` reads it back:
+evaluations already made are not run again.
 """
 
 from __future__ import annotations
@@ -111,6 +111,16 @@ def _finite(x):
     return x
 
 
+def _drop_last_line(path: Path) -> None:
+    """Cut the file back to its last complete line (what follows is a write cut short)."""
+    data = path.read_bytes()
+    keep = data[: data.rfind(b"\n") + 1]
+    with open(path, "r+b") as f:
+        f.truncate(len(keep))
+        f.flush()
+        os.fsync(f.fileno())
+
+
 class History:
     """The evaluations of a search, kept in a JSON-lines file (module docstring).
 
@@ -145,8 +155,9 @@ class History:
             try:
                 d = json.loads(line)
             except json.JSONDecodeError:
-                if n == len(lines):
-                    break  # cut short by an interruption: evaluated again on resume
+                if n == len(lines):  # cut short by an interruption: evaluated again on resume
+                    _drop_last_line(p)
+                    break
                 raise DataError(f"{p}: line {n} is not JSON") from None
             ev = Evaluation.from_dict(d, f"{p}: line {n}")
             if (ev.stage, ev.index) in seen:

@@ -7,10 +7,14 @@
   ``dwell_s``, ``grasp_time_s``, ``graspable``, ``fold_over``, ``score`` (and the rest of
   :class:`~foldopt.foldsearch.capture.Capture`), ``params`` (the family's parameters and
   ``duration_s``), ``search_score`` (its score on the search cloth);
-- ``model``: the algebraic model's fold phase for the same motion, scored the same way;
-- ``search``: ``budget``, ``runs`` (physics runs by stage), ``evaluations``, ``graspable``
-  (graspable search evaluations), ``stop_reason``, ``wall_time_s``, ``grid`` (search cloth),
-  ``population``, ``sigma``, ``seed``, ``robust``;
+- ``model``: the algebraic model's fold phase for the same motion, scored the same way (or
+  ``{"error": ...}`` if the model cannot run it);
+- ``search``: ``budget`` (of the search stage, this call), ``runs`` (physics runs by stage,
+  every call of a resumed search), ``runs_this_call``, ``evaluations``, ``graspable``
+  (graspable search evaluations; robust mode: the nominal run), ``stop_reason``,
+  ``wall_time_s`` (this call, set-up and figures included), ``run_time_s`` (the runs' own wall
+  times summed over every call, on all workers), ``grid`` (search cloth), ``population``,
+  ``sigma``, ``seed``, ``robust``;
 - ``history``: every evaluation (:meth:`~foldopt.foldsearch.history.Evaluation.as_dict`), all
   stages, in the order they finished;
 - ``robustness``: ``trials``, ``successes``, ``success_rate``, ``interval`` (95 % Wilson),
@@ -71,12 +75,14 @@ def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> di
         "best": best,
         "model": model,
         "search": {
-            "budget": s.budget,
+            "budget": outcome.budget,
             "runs": runs,
+            "runs_this_call": outcome.runs_this_call,
             "evaluations": len(search),
             "graspable": sum(e.graspable for e in search),
             "stop_reason": outcome.stop_reason,
             "wall_time_s": wall_time_s,
+            "run_time_s": sum(e.wall_time_s for e in history.evaluations),
             "grid": list(s.grid),
             "population": s.population,
             "sigma": s.sigma,

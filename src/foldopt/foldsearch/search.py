@@ -5,22 +5,28 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 1. **search**: CMA-ES (``cma``) on the unit cube of the family's parameters
    (:mod:`~foldopt.foldsearch.family`), minimising the capture score
    (:mod:`~foldopt.foldsearch.capture`) of each candidate run by the *search executor* (the
-   coarse cloth, ``[search] grid``). With ``[search] robust = K`` each candidate runs on K
-   perturbed cloths (:mod:`~foldopt.foldsearch.perturb`, one fixed set for all candidates:
-   common random numbers) and the score is their mean. A candidate whose motion does not fit
+   coarse cloth, ``[search] grid``). With ``[search] robust = K`` each candidate runs on the
+   nominal cloth and on K perturbed ones (:mod:`~foldopt.foldsearch.perturb`, one fixed set
+   for all candidates: common random numbers); its score is the mean over the K + 1 runs of
+   ``max(score, ROBUST_FLOOR)`` (a run caught with a margin counts as caught: the optimiser is
+   not paid for trading one run's margin for another's miss), and candidates rank by the share
+   of graspable runs first. A candidate whose motion does not fit
    the duration is scored without a run (a penalty above every real score, growing with the
    excess); a run that fails (diverges) is recorded as failed, scored with a penalty, and the
    search goes on. The search stops when the next generation would take it beyond the budget of
    physics runs, or when CMA-ES stops.
 2. **confirm**: the ``[search] confirm`` best distinct candidates run on the *confirm executor*
-   (the problem's ``[physics]`` cloth); the best of them is the result.
+   (the problem's ``[physics]`` cloth; robust: with the same K perturbations); the best of them
+   is the result.
 3. **trials**: the result under ``[search] trials`` draws of the perturbation set, on the
    confirm executor: the success rate with its 95 % interval.
 
-Resume: CMA-ES is deterministic for its seed, so a search asked again with the same problem,
-settings and seed asks for the same candidates in the same order; those the history holds are
-not run again (a recorded candidate must equal the one asked for, else the history is of another
-search: an error).
+Resume: CMA-ES is deterministic for its seed (its samples come from a private generator, never
+NumPy's global one), so a search asked again with the same problem, settings and seed asks for
+the same candidates in the same order; those the history holds are not run again (a recorded
+search candidate must equal the one asked for, else the history is of another search: an
+error). Confirmations and trials are recorded by the candidate they ran, so a search resumed
+with a larger budget that finds a better candidate confirms and tries that one.
 """
 
 from __future__ import annotations
@@ -53,6 +59,8 @@ __all__ = [
 #: of a fold within a few metres of the hands is far below).
 FAILED_SCORE = 1e3
 INFEASIBLE_SCORE = 1e3
+#: Robust mode: a run whose score is below this counts as this (caught with a margin).
+ROBUST_FLOOR = 0.5
 
 
 def goal_of(problem) -> CaptureGoal:
@@ -102,6 +110,8 @@ class SearchOutcome:
         stop_reason: Why the search stage ended.
         best_execution: The best's confirmation run, if this call made it (not on a resume
             that found it recorded).
+        budget: The search stage's budget (runs) of this call.
+        runs_this_call: Physics runs this call made (a resumed search made the rest before).
     """
 
     family: MotionFamily
@@ -114,6 +124,8 @@ class SearchOutcome:
     wall_time_s: float = 0.0
     stop_reason: str = ""
     best_execution: Execution | None = None
+    budget: int = 0
+    runs_this_call: int = 0
 
     @property
     def found(self) -> bool:
@@ -125,53 +137,68 @@ class SearchOutcome:
         return self.history.of_stage("search")
 
 
+def rank_key(ev: Evaluation) -> tuple:
+    """Order of candidates, best first: the share of graspable runs (robust mode; nominal: 0
+    or 1), then the score, then the order asked."""
+    share = ev.extra.get("graspable_share", float(ev.graspable))
+    return (-share, ev.score, ev.index)
+
+
 class _Runner:
     """Runs candidates on an executor, records each evaluation as its runs finish."""
 
     def __init__(self, problem, executor, history, goal, perturbations, bar=None) -> None:
         self.problem, self.executor, self.history = problem, executor, history
         self.goal, self.perturbations, self.bar = goal, perturbations, bar
-        self.kept: dict[int, Execution] = {}  # index -> its (first) execution, if keep
+        self.kept: dict[int, Execution] = {}  # index -> its nominal execution, if keep
         self.keep = False
+        self.runs = 0  # runs made by this runner
 
-    def variants(self, traj, limits) -> tuple[list, list]:
-        if not self.perturbations:
-            return [self.problem], [traj]
-        problems = [p.problem(self.problem) for p in self.perturbations]
-        trajs = [p.trajectory(traj, limits) for p in self.perturbations]
+    def variants(self, traj) -> tuple[list, list]:
+        """The nominal run and, in robust mode, the perturbed ones (problems, trajectories).
+
+        Raises:
+            ProblemError: A perturbation that does not fit the motion (a swing beyond the range).
+        """
+        limits = self.problem.robot.limits
+        problems = [self.problem] + [p.problem(self.problem) for p in self.perturbations]
+        trajs = [traj] + [p.trajectory(traj, limits) for p in self.perturbations]
         return problems, trajs
 
     def run(self, items: list[tuple[int, int, np.ndarray, dict, object]], stage: str) -> None:
         """Evaluate ``(index, generation, unit, params, trajectory)`` items; append each."""
         problems, trajs, owner = [], [], []
-        for n, (_, _, _, _, traj) in enumerate(items):
-            ps, ts = self.variants(traj, self.problem.robot.limits)
+        for n, item in enumerate(items):
+            try:
+                ps, ts = self.variants(item[4])
+            except FoldoptError as exc:  # recorded as failed, the search goes on
+                self.history.append(_failed(item, stage, 0, str(exc), 0.0))
+                continue
             problems += ps
             trajs += ts
             owner += [n] * len(ts)
-        count = {n: owner.count(n) for n in range(len(items))}
-        done: dict[int, dict[int, object]] = {n: {} for n in range(len(items))}
-        started = time.perf_counter()
+        count = {n: owner.count(n) for n in set(owner)}
+        done: dict[int, dict[int, object]] = {n: {} for n in count}
 
         def on_done(k: int, entry) -> None:
             n = owner[k]
             done[n][k] = entry
+            self.runs += 1
             if self.bar is not None:
                 self.bar.update(1)
             if len(done[n]) == count[n]:
                 entries = [done[n][j] for j in sorted(done[n])]
                 if self.keep and isinstance(entries[0], Execution):
                     self.kept[items[n][0]] = entries[0]
-                self.history.append(self._evaluation(items[n], entries, stage, started))
+                self.history.append(self._evaluation(items[n], entries, stage))
                 if self.bar is not None:
                     best = min((e.score for e in self.history.of_stage(stage)), default=math.nan)
                     self.bar.set_postfix(best=f"{best:.3g}")
 
-        self.executor.execute_many(problems, trajs, on_done=on_done)
+        if trajs:
+            self.executor.execute_many(problems, trajs, on_done=on_done)
 
-    def _evaluation(self, item, entries, stage, started) -> Evaluation:
-        index, gen, unit, params, _ = item
-        common = dict(index=index, stage=stage, generation=gen, unit=tuple(map(float, unit)))
+    def _evaluation(self, item, entries, stage) -> Evaluation:
         wall = float(
             sum(getattr(e, "wall_time_s", 0.0) for e in entries if isinstance(e, Execution))
         )
@@ -183,37 +210,82 @@ class _Runner:
             except DataError as exc:
                 failed = [exc]
         if failed:
-            return Evaluation(
-                **common,
-                params=params,
-                status="failed",
-                score=FAILED_SCORE,
-                runs=len(entries),
-                error=str(failed[0]),
-                wall_time_s=wall,
-            )
+            return _failed(item, stage, len(entries), str(failed[0]), wall)
+        index, gen, unit, params, _ = item
         scores = [c.score for c in captures]
+        robust = len(scores) > 1
         return Evaluation(
-            **common,
+            index=index,
+            stage=stage,
+            generation=gen,
+            unit=tuple(map(float, unit)),
             params=params,
             status="ok",
-            score=float(np.mean(scores)),
+            score=float(np.mean(np.maximum(scores, ROBUST_FLOOR))) if robust else scores[0],
             runs=len(entries),
             capture=captures[0].as_dict(),
-            members=tuple(scores) if len(scores) > 1 else (),
+            members=tuple(scores) if robust else (),
             wall_time_s=wall,
-            extra={"graspable_members": sum(c.graspable for c in captures)}
-            if len(captures) > 1
+            extra={"graspable_share": float(np.mean([c.graspable for c in captures]))}
+            if robust
             else {},
         )
 
 
+def _failed(item, stage: str, runs: int, error: str, wall: float) -> Evaluation:
+    index, gen, unit, params, _ = item
+    return Evaluation(
+        index=index,
+        stage=stage,
+        generation=gen,
+        unit=tuple(map(float, unit)),
+        params=params,
+        status="failed",
+        score=FAILED_SCORE,
+        runs=runs,
+        error=error,
+        wall_time_s=wall,
+    )
+
+
+def _same(unit_a, unit_b) -> bool:
+    a, b = np.asarray(unit_a, float), np.asarray(unit_b, float)
+    return a.shape == b.shape and float(np.max(np.abs(a - b))) <= 1e-9
+
+
 def _check_recorded(ev: Evaluation, unit: np.ndarray, where: str) -> None:
-    if len(ev.unit) != unit.size or np.max(np.abs(np.array(ev.unit) - unit)) > 1e-9:
+    if not _same(ev.unit, unit):
         raise DataError(
-            f"{where}: evaluation {ev.index} of the history is not the candidate this search "
-            "asks for (another problem, seed or settings): start afresh without resume"
+            f"{where}: search evaluation {ev.index} of the history is not the candidate this "
+            "search asks for (another problem, seed or settings): start afresh without resume"
         )
+
+
+def _recorded(history: History, stage: str, unit, generation: int | None = None):
+    """The evaluation of ``stage`` that ran ``unit`` (and ``generation``, for trials)."""
+    for ev in history.of_stage(stage):
+        if _same(ev.unit, unit) and (generation is None or ev.generation == generation):
+            return ev
+    return None
+
+
+def _next_index(history: History, stage: str) -> int:
+    return max((e.index for e in history.of_stage(stage)), default=-1) + 1
+
+
+def _cma(x0: np.ndarray, s):
+    """CMA-ES on the unit cube, its samples from a private generator seeded by ``s.seed``."""
+    import cma
+
+    rng = np.random.default_rng(s.seed)
+    opts = {
+        "bounds": [0, 1],
+        "popsize": s.population,
+        "seed": math.nan,  # never reseed NumPy's global generator
+        "randn": lambda *shape: rng.standard_normal(shape),
+        "verbose": -9,
+    }
+    return cma.CMAEvolutionStrategy(x0.tolist(), s.sigma, opts)
 
 
 def fold_search(
@@ -239,148 +311,143 @@ def fold_search(
         on_stage: Called with each stage's name as it begins.
 
     Raises:
-        ProblemError: The problem asks for no capture, or has no start grasp.
+        ProblemError: The problem asks for no capture, has no start grasp, or a budget below
+            one generation's runs.
         DataError: A history of another search.
     """
-    import cma
-
     if problem.fold.goal != "capture":
         raise ProblemError(f'{problem.source}: a fold search needs [fold] goal = "capture"')
     started = time.perf_counter()
     s = problem.search
     budget = s.budget if budget is None else int(budget)
-    if budget < 1:
-        raise ProblemError(f"{problem.source}: the search budget must be >= 1 run, got {budget}")
+    per_candidate = 1 + s.robust
+    if budget < s.population * per_candidate:
+        raise ProblemError(
+            f"{problem.source}: a search budget of {budget} runs is less than one generation "
+            f"([search] population {s.population} x {per_candidate} runs per candidate)"
+        )
     history = History() if history is None else history
     where = str(history.path or "history")
     family, goal = family_of(problem), goal_of(problem)
     perturbations = sample_perturbations(s.robust, s.seed + 7919) if s.robust else []
     x0 = default_start(family) if x0 is None else np.asarray(x0, float)
-    if x0.shape != (family.dimension,) or np.any((x0 < 0) | (x0 > 1)):
+    if x0.shape != (family.dimension,) or not np.all((x0 >= 0) & (x0 <= 1)):
         raise ProblemError(f"x0 must be {family.dimension} numbers in [0, 1], got {x0.tolist()}")
-    es = cma.CMAEvolutionStrategy(
-        x0.tolist(),
-        s.sigma,
-        {"bounds": [0, 1], "popsize": s.population, "seed": s.seed + 1, "verbose": -9},
-    )
-    per_candidate = max(1, s.robust)
+    outcome = SearchOutcome(family, goal, history, None, None, budget=budget)
+    runners = []
 
     if on_stage:
         on_stage("search")
-    bar = _bar(budget, "fold search", progress)
-    runner = _Runner(problem, search_executor, history, goal, perturbations, bar)
-    if bar is not None:
-        bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
-    used, index, gen, reason = 0, 0, 0, ""
-    try:
-        while True:
-            if es.stop():
-                reason = "CMA-ES stopped: " + ", ".join(f"{k}" for k in es.stop())
-                break
-            X = np.array(es.ask())
-            items, scores = [], [None] * len(X)
-            need = 0
-            for n, u in enumerate(X):
-                ev = history.find("search", index + n)
-                if ev is not None:
-                    _check_recorded(ev, u, where)
-                    continue
-                params = family.from_unit(u)
-                try:
-                    traj = family.trajectory(params)
-                except InfeasibleMotionError as exc:
-                    history.append(_infeasible(index + n, gen, u, family, params, exc))
-                    continue
-                items.append((index + n, gen, u, family.describe(params), traj))
-                need += per_candidate
-            recorded_runs = sum(
-                (history.find("search", index + n) or _NONE).runs for n in range(len(X))
-            )
-            if used + recorded_runs + need > budget:
-                reason = f"budget of {budget} runs reached ({used} used)"
-                break
-            runner.run(items, "search")
-            for n in range(len(X)):
-                scores[n] = history.find("search", index + n).score
-                used += history.find("search", index + n).runs
-            es.tell(list(X), scores)
-            index += len(X)
-            gen += 1
-    finally:
+    with _BarContext(budget, "fold search", progress) as bar:
+        runner = _Runner(problem, search_executor, history, goal, perturbations, bar)
+        runners.append(runner)
         if bar is not None:
-            bar.close()
-
-    searched = [e for e in history.of_stage("search") if e.status == "ok"]
-    outcome = SearchOutcome(family, goal, history, None, None, stop_reason=reason)
-    if not searched:
-        outcome.wall_time_s = time.perf_counter() - started
-        return outcome
-
-    # confirm: the best distinct candidates on the problem's cloth
-    if on_stage:
-        on_stage("confirm")
-    ranked = sorted(searched, key=lambda e: (e.score, e.index))
-    chosen: list[Evaluation] = []
-    for ev in ranked:
-        if all(np.max(np.abs(np.array(ev.unit) - np.array(c.unit))) > 1e-6 for c in chosen):
-            chosen.append(ev)
-        if len(chosen) == s.confirm:
-            break
-    confirm_runner = _Runner(problem, confirm_executor, history, goal, [], None)
-    confirm_runner.keep = True
-    todo = []
-    for rank, ev in enumerate(chosen):
-        rec = history.find("confirm", rank)
-        if rec is not None:
-            _check_recorded(rec, np.array(ev.unit), where)
-            continue
-        params = family.from_unit(np.array(ev.unit))
-        todo.append((rank, rank, np.array(ev.unit), ev.params, family.trajectory(params)))
-    if todo:
-        with _BarContext(len(todo), "confirm", progress) as cbar:
-            confirm_runner.bar = cbar
-            confirm_runner.run(todo, "confirm")
-    confirmed = [e for e in history.of_stage("confirm") if e.status == "ok"]
-    if not confirmed:
-        outcome.wall_time_s = time.perf_counter() - started
-        return outcome
-    best = min(confirmed, key=lambda e: (e.score, e.index))
-    outcome.best = best
-    outcome.best_params = family.from_unit(np.array(best.unit))
-    outcome.best_execution = confirm_runner.kept.get(best.index)
-
-    # trials: the best motion under the perturbation set
-    if s.trials:
-        if on_stage:
-            on_stage("trials")
-        perturbs = sample_perturbations(s.trials, s.seed + 104729)
-        traj = family.trajectory(outcome.best_params)
-        todo = []
-        for k, pert in enumerate(perturbs):
-            rec = history.find("trial", k)
-            if rec is not None:
-                _check_recorded(rec, np.array(best.unit), where)
-                continue
-            todo.append((k, k, np.array(best.unit), pert.as_dict(), pert))
-        trial_runner = _TrialRunner(problem, confirm_executor, history, goal)
-        if todo:
-            with _BarContext(len(todo), "trials", progress) as tbar:
-                trial_runner.bar = tbar
-                trial_runner.run_trials(todo, traj)
-        outcome.trials = history.of_stage("trial")[: s.trials]
-        ok = [e for e in outcome.trials if e.status == "ok"]
-        rate = success_rate(sum(e.graspable for e in outcome.trials), len(outcome.trials))
-        rate["failed_runs"] = len(outcome.trials) - len(ok)
-        outcome.robustness = rate
+            bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
+        outcome.stop_reason = _search(runner, _cma(x0, s), family, budget, where)
+    ranked = sorted((e for e in history.of_stage("search") if e.status == "ok"), key=rank_key)
+    if ranked:
+        _confirm_and_try(
+            problem, confirm_executor, outcome, ranked, perturbations, progress, on_stage, runners
+        )
+    outcome.runs_this_call = sum(r.runs for r in runners)
     outcome.wall_time_s = time.perf_counter() - started
     return outcome
 
 
-class _NoEvaluation:
-    runs = 0
+def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str) -> str:
+    """The search stage; returns why it stopped."""
+    history = runner.history
+    per_candidate = 1 + len(runner.perturbations)
+    used, index, gen = 0, 0, 0
+    while True:
+        if es.stop():
+            return "CMA-ES stopped: " + ", ".join(str(k) for k in es.stop())
+        X = np.array(es.ask())
+        items, infeasible, recorded = [], [], 0
+        for n, u in enumerate(X):
+            ev = history.find("search", index + n)
+            if ev is not None:
+                _check_recorded(ev, u, where)
+                recorded += ev.runs
+                continue
+            params = family.from_unit(u)
+            try:
+                traj = family.trajectory(params)
+            except InfeasibleMotionError as exc:
+                infeasible.append(_infeasible(index + n, gen, u, family, params, exc))
+                continue
+            items.append((index + n, gen, u, family.describe(params), traj))
+        if used + recorded + per_candidate * len(items) > budget:
+            return f"budget of {budget} runs reached ({used} used)"
+        for ev in infeasible:  # only for a generation CMA-ES is told of
+            history.append(ev)
+        runner.run(items, "search")
+        scores = []
+        for n in range(len(X)):
+            ev = history.find("search", index + n)
+            scores.append(ev.score)
+            used += ev.runs
+        es.tell(list(X), scores)
+        index += len(X)
+        gen += 1
 
 
-_NONE = _NoEvaluation()
+def _confirm_and_try(
+    problem, executor, outcome, ranked, perturbations, progress, on_stage, runners
+) -> None:
+    """The confirm and trial stages (module docstring), into ``outcome``."""
+    s, history, family = problem.search, outcome.history, outcome.family
+    if on_stage:
+        on_stage("confirm")
+    chosen: list[Evaluation] = []
+    for ev in ranked:
+        if all(not _same(ev.unit, c.unit) for c in chosen):
+            chosen.append(ev)
+        if len(chosen) == s.confirm:
+            break
+    runner = _Runner(problem, executor, history, outcome.goal, perturbations, None)
+    runner.keep = True
+    runners.append(runner)
+    todo, index = [], _next_index(history, "confirm")
+    for rank, ev in enumerate(chosen):
+        if _recorded(history, "confirm", ev.unit) is None:
+            params = family.from_unit(np.array(ev.unit))
+            todo.append((index, rank, np.array(ev.unit), ev.params, family.trajectory(params)))
+            index += 1
+    with _BarContext(len(todo) * (1 + len(perturbations)), "confirm", progress) as bar:
+        runner.bar = bar
+        runner.run(todo, "confirm")
+    confirmed = [_recorded(history, "confirm", c.unit) for c in chosen]
+    confirmed = [e for e in confirmed if e is not None and e.status == "ok"]
+    if not confirmed:
+        return
+    best = min(confirmed, key=rank_key)
+    outcome.best = best
+    outcome.best_params = family.from_unit(np.array(best.unit))
+    outcome.best_execution = runner.kept.get(best.index)
+    outcome.robustness = {**success_rate(0, 0), "failed_runs": 0}
+    if not s.trials:
+        return
+    if on_stage:
+        on_stage("trials")
+    perturbs = sample_perturbations(s.trials, s.seed + 104729)
+    traj = family.trajectory(outcome.best_params)
+    todo, index = [], _next_index(history, "trial")
+    for k, pert in enumerate(perturbs):
+        if _recorded(history, "trial", best.unit, generation=k) is None:
+            todo.append((index, k, np.array(best.unit), pert.as_dict(), pert))
+            index += 1
+    trial_runner = _TrialRunner(problem, executor, history, outcome.goal)
+    runners.append(trial_runner)
+    with _BarContext(len(todo), "trials", progress) as bar:
+        trial_runner.bar = bar
+        trial_runner.run_trials(todo, traj)
+    outcome.trials = [_recorded(history, "trial", best.unit, generation=k) for k in range(s.trials)]
+    outcome.trials = [e for e in outcome.trials if e is not None]
+    ok = [e for e in outcome.trials if e.status == "ok"]
+    rate = success_rate(sum(e.graspable for e in outcome.trials), len(outcome.trials))
+    rate["failed_runs"] = len(outcome.trials) - len(ok)
+    outcome.robustness = rate
 
 
 class _TrialRunner(_Runner):
@@ -390,21 +457,29 @@ class _TrialRunner(_Runner):
         super().__init__(problem, executor, history, goal, [], None)
 
     def run_trials(self, items, traj) -> None:
-        problems, trajs = [], []
-        for _, _, _, _, pert in items:
+        problems, trajs, kept = [], [], []
+        limits = self.problem.robot.limits
+        for item in items:
+            pert = item[4]
+            try:
+                trajs.append(pert.trajectory(traj, limits))
+            except FoldoptError as exc:
+                self.history.append(_failed(item[:4] + (None,), "trial", 0, str(exc), 0.0))
+                continue
             problems.append(pert.problem(self.problem))
-            trajs.append(pert.trajectory(traj, self.problem.robot.limits))
-        started = time.perf_counter()
+            kept.append(item)
 
         def on_done(n: int, entry) -> None:
-            index, gen, unit, params, _ = items[n]
+            index, gen, unit, params, _ = kept[n]
+            self.runs += 1
             if self.bar is not None:
                 self.bar.update(1)
             self.history.append(
-                self._evaluation((index, gen, unit, params, None), [entry], "trial", started)
+                self._evaluation((index, gen, unit, params, None), [entry], "trial")
             )
 
-        self.executor.execute_many(problems, trajs, on_done=on_done)
+        if trajs:
+            self.executor.execute_many(problems, trajs, on_done=on_done)
 
 
 def _infeasible(index, gen, unit, family, params, exc: InfeasibleMotionError) -> Evaluation:
