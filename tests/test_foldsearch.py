@@ -310,7 +310,8 @@ def test_a_failing_run_is_recorded_and_the_search_goes_on():
 
 def test_resume_continues_where_it_left_off(tmp_path):
     problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 48"))
-    whole = fold_search(problem, StandIn(), StandIn(), progress=False)
+    ex = StandIn()  # search and confirm on the same executor: confirmations taken over
+    whole = fold_search(problem, ex, ex, progress=False)
     path = tmp_path / "evaluations.jsonl"
     first = StandIn(fail_after=20)
     with pytest.raises(KeyboardInterrupt):
@@ -465,34 +466,38 @@ def test_trials_of_scores_each_perturbed_run(fold_problem):
     assert all(c.closest_m > 0 for c in caps)
 
 
-def test_a_robust_search_scores_the_mean_over_perturbed_runs():
-    problem = problem_from_string(
-        SEARCH.replace("budget = 150", "budget = 64").replace(
-            "trials = 0", "trials = 0\nrobust = 3"
-        )
+def test_the_robust_stage_scores_the_mean_over_perturbed_runs():
+    text = SEARCH.replace("budget = 150", "budget = 24").replace(
+        "trials = 0", "trials = 0\nrobust = 3\nrobust_budget = 64"
     )
+    problem = problem_from_string(text)
     ex = StandIn()
     out = fold_search(problem, ex, ex, progress=False)
-    ev = [e for e in out.history.of_stage("search") if e.status == "ok"]
-    assert ev and all(e.runs == 4 and len(e.members) == 4 for e in ev)  # nominal + 3
-    for e in ev:
+    nominal = [e for e in out.history.of_stage("search") if e.status == "ok"]
+    robust = [e for e in out.history.of_stage("robust") if e.status == "ok"]
+    assert nominal and all(e.runs == 1 for e in nominal)
+    assert robust and all(e.runs == 4 and len(e.members) == 4 for e in robust)  # nominal + 3
+    for e in robust:
         # the stand-in's edge comes to rest `miss` from the grasp line, whatever the cloth,
         # the late hand or the swing: every member scores miss / R, floored at 0.5
         s_end, w_end = e.params["slider_end_m"], e.params["wrist_end_rad"]
         miss = 0.01 + abs(s_end - StandIn.OPT[0]) + 0.1 * abs(w_end - StandIn.OPT[1])
         assert e.members == pytest.approx([miss / 0.03] * 4, rel=1e-9)
         assert e.score == pytest.approx(max(miss / 0.03, 0.5), rel=1e-9)
-    assert sum(e.runs for e in out.history.of_stage("search")) <= 64
-    # the stand-in's runs of one candidate: the nominal one, then three with a swing first
-    assert all(tr.duration_s > 0.2 for tr in ex.trajectories[1:4])
+    assert sum(e.runs for e in out.history.of_stage("robust")) <= 64
+    # the best comes from the robust stage; the same executor: confirmed without new runs
+    conf = out.history.of_stage("confirm")
+    assert conf and all(e.runs == 0 and "robust" in e.extra["taken_over_from"] for e in conf)
+    assert out.best.extra["graspable_share"] == 1.0
 
 
 def test_a_budget_below_one_generation_is_refused():
     problem = problem_from_string(
-        SEARCH.replace("budget = 150", "budget = 20").replace(
-            "trials = 0", "trials = 0\nrobust = 3"
-        )
+        SEARCH.replace("trials = 0", "trials = 0\nrobust = 3\nrobust_budget = 20")
     )
+    with pytest.raises(ProblemError, match="less than one generation"):
+        fold_search(problem, StandIn(), StandIn(), progress=False)
+    problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 5"))
     with pytest.raises(ProblemError, match="less than one generation"):
         fold_search(problem, StandIn(), StandIn(), progress=False)
 

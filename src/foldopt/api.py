@@ -447,8 +447,13 @@ def fold_to_folder(
         where = local_cluster(workers)
     with where as client:
         run_on = {"client": client} if client is not None else {"workers": 0}
-        coarse = PhysicsExecutor({"grid": tuple(problem.search.grid)}, **run_on)
         full = PhysicsExecutor(**run_on)
+        judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
+        coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
+            full
+            if tuple(problem.search.grid) == tuple(judge_grid)
+            else PhysicsExecutor({"grid": tuple(problem.search.grid)}, **run_on)
+        )
         outcome = fold_search(problem, coarse, full, history, budget=budget, progress=progress)
         if outcome.best is None:
             raise PhysicsError(

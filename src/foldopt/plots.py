@@ -399,8 +399,20 @@ def fold_search(outcome, path: Path) -> None:
     if failed:
         top = max([e.score for e in ok], default=10.0)
         ax.plot([e.index for e in failed], [top] * len(failed), "rx", label="failed run")
-    conf = outcome.history.of_stage("confirm")
+    rob = [e for e in outcome.history.of_stage("robust") if e.status == "ok"]
     n = len(ev)
+    if rob:
+        x = [n + e.index for e in rob]
+        ax.semilogy(
+            x,
+            [e.score for e in rob],
+            ".",
+            color="tab:purple",
+            label="robust stage: mean over cloths",
+        )
+        ax.semilogy(x, np.minimum.accumulate([e.score for e in rob]), "-", color="tab:purple")
+        n += max(e.index for e in rob) + 1
+    conf = outcome.history.of_stage("confirm")
     for k, e in enumerate(c for c in conf if c.status == "ok"):
         ax.plot(
             [n + 1 + k],

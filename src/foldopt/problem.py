@@ -247,9 +247,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "robust": Key(
             "int",
             0,
-            "fold search: perturbed cloths per candidate (0: the nominal cloth only; K: the "
-            "score is the mean over K perturbed runs)",
+            "fold search: K > 0 adds a robust stage after the search: CMA-ES again from its best, "
+            "each candidate run on the nominal and K perturbed cloths (0: no robust stage)",
             _non_negative,
+        ),
+        "robust_budget": Key("int", 96, "fold search: physics runs of the robust stage", _positive),
+        "robust_sigma": Key(
+            "float", 0.08, "fold search: CMA-ES initial step of the robust stage", _positive
         ),
     },
     "physics": {
@@ -451,6 +455,8 @@ class SearchSettings:
     confirm: int
     trials: int
     robust: int
+    robust_budget: int
+    robust_sigma: float
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))

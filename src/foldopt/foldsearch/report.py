@@ -55,7 +55,7 @@ def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> di
         }
     runs = {
         stage: sum(e.runs for e in history.of_stage(stage))
-        for stage in ("search", "confirm", "trial")
+        for stage in ("search", "robust", "confirm", "trial")
     }
     robustness = dict(outcome.robustness)
     if outcome.trials:

@@ -4,22 +4,27 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 
 1. **search**: CMA-ES (``cma``) on the unit cube of the family's parameters
    (:mod:`~foldopt.foldsearch.family`), minimising the capture score
-   (:mod:`~foldopt.foldsearch.capture`) of each candidate run by the *search executor* (the
-   coarse cloth, ``[search] grid``). With ``[search] robust = K`` each candidate runs on the
-   nominal cloth and on K perturbed ones (:mod:`~foldopt.foldsearch.perturb`, one fixed set
-   for all candidates: common random numbers); its score is the mean over the K + 1 runs of
+   (:mod:`~foldopt.foldsearch.capture`) of each candidate run once by the *search executor*
+   (``[search] grid``, a coarse cloth or the problem's own). A candidate whose motion does not
+   fit the duration is scored without a run (a penalty above every real score, growing with
+   the excess); a run that fails (diverges) is recorded as failed, scored with a penalty, and
+   the search goes on. The stage stops when the next generation would take it beyond
+   ``[search] budget`` runs, or when CMA-ES stops.
+2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best with the
+   step ``robust_sigma``, each candidate run on the nominal cloth and on K perturbed ones
+   (:mod:`~foldopt.foldsearch.perturb`; one fixed set for all candidates, common random
+   numbers), within ``robust_budget`` runs. Its score is the mean over the K + 1 runs of
    ``max(score, ROBUST_FLOOR)`` (a run caught with a margin counts as caught: the optimiser is
-   not paid for trading one run's margin for another's miss), and candidates rank by the share
-   of graspable runs first. A candidate whose motion does not fit
-   the duration is scored without a run (a penalty above every real score, growing with the
-   excess); a run that fails (diverges) is recorded as failed, scored with a penalty, and the
-   search goes on. The search stops when the next generation would take it beyond the budget of
-   physics runs, or when CMA-ES stops.
-2. **confirm**: the ``[search] confirm`` best distinct candidates run on the *confirm executor*
-   (the problem's ``[physics]`` cloth; robust: with the same K perturbations); the best of them
-   is the result.
-3. **trials**: the result under ``[search] trials`` draws of the perturbation set, on the
-   confirm executor: the success rate with its 95 % interval.
+   not paid for trading one run's miss for another's margin), and candidates rank by their
+   share of graspable runs first, then that score. (The mean over cloths of a nominal search's
+   winner is the figure a nominal search is judged by; this stage optimises it.)
+3. **confirm**: the ``[search] confirm`` best distinct candidates (of the robust stage if it
+   ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
+   K perturbations too); the best of them is the result. When the confirm executor *is* the
+   search executor (the search ran on the problem's cloth), the physics is deterministic and
+   a confirmation would repeat the search's runs: they are taken over without running.
+4. **trials**: the result under ``[search] trials`` fresh draws of the perturbation set (not
+   the robust stage's), on the confirm executor: the success rate with its 95 % interval.
 
 Resume: CMA-ES is deterministic for its seed (its samples come from a private generator, never
 NumPy's global one), so a search asked again with the same problem, settings and seed asks for
@@ -34,7 +39,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -147,8 +152,9 @@ def rank_key(ev: Evaluation) -> tuple:
 class _Runner:
     """Runs candidates on an executor, records each evaluation as its runs finish."""
 
-    def __init__(self, problem, executor, history, goal, perturbations, bar=None) -> None:
+    def __init__(self, problem, executor, history, goal, perturbations, bar=None, stage="") -> None:
         self.problem, self.executor, self.history = problem, executor, history
+        self.stage = stage
         self.goal, self.perturbations, self.bar = goal, perturbations, bar
         self.kept: dict[int, Execution] = {}  # index -> its nominal execution, if keep
         self.keep = False
@@ -273,11 +279,11 @@ def _next_index(history: History, stage: str) -> int:
     return max((e.index for e in history.of_stage(stage)), default=-1) + 1
 
 
-def _cma(x0: np.ndarray, s):
-    """CMA-ES on the unit cube, its samples from a private generator seeded by ``s.seed``."""
+def _cma(x0: np.ndarray, s, sigma: float, seed: int):
+    """CMA-ES on the unit cube from ``x0``, its samples from a private generator."""
     import cma
 
-    rng = np.random.default_rng(s.seed)
+    rng = np.random.default_rng(seed)
     opts = {
         "bounds": [0, 1],
         "popsize": s.population,
@@ -285,7 +291,7 @@ def _cma(x0: np.ndarray, s):
         "randn": lambda *shape: rng.standard_normal(shape),
         "verbose": -9,
     }
-    return cma.CMAEvolutionStrategy(x0.tolist(), s.sigma, opts)
+    return cma.CMAEvolutionStrategy(x0.tolist(), sigma, opts)
 
 
 def fold_search(
@@ -320,16 +326,20 @@ def fold_search(
     started = time.perf_counter()
     s = problem.search
     budget = s.budget if budget is None else int(budget)
-    per_candidate = 1 + s.robust
-    if budget < s.population * per_candidate:
+    if budget < s.population:
         raise ProblemError(
             f"{problem.source}: a search budget of {budget} runs is less than one generation "
-            f"([search] population {s.population} x {per_candidate} runs per candidate)"
+            f"([search] population {s.population})"
         )
     history = History() if history is None else history
     where = str(history.path or "history")
     family, goal = family_of(problem), goal_of(problem)
     perturbations = sample_perturbations(s.robust, s.seed + 7919) if s.robust else []
+    if s.robust and s.robust_budget < s.population * (1 + s.robust):
+        raise ProblemError(
+            f"{problem.source}: [search] robust_budget = {s.robust_budget} runs is less than one "
+            f"generation (population {s.population} x {1 + s.robust} runs per candidate)"
+        )
     x0 = default_start(family) if x0 is None else np.asarray(x0, float)
     if x0.shape != (family.dimension,) or not np.all((x0 >= 0) & (x0 <= 1)):
         raise ProblemError(f"x0 must be {family.dimension} numbers in [0, 1], got {x0.tolist()}")
@@ -339,15 +349,37 @@ def fold_search(
     if on_stage:
         on_stage("search")
     with _BarContext(budget, "fold search", progress) as bar:
-        runner = _Runner(problem, search_executor, history, goal, perturbations, bar)
+        runner = _Runner(problem, search_executor, history, goal, [], bar, "search")
         runners.append(runner)
         if bar is not None:
             bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
-        outcome.stop_reason = _search(runner, _cma(x0, s), family, budget, where)
+        outcome.stop_reason = _search(runner, _cma(x0, s, s.sigma, s.seed), family, budget, where)
     ranked = sorted((e for e in history.of_stage("search") if e.status == "ok"), key=rank_key)
+    if ranked and s.robust:
+        if on_stage:
+            on_stage("robust")
+        with _BarContext(s.robust_budget, "robust stage", progress) as bar:
+            runner = _Runner(problem, search_executor, history, goal, perturbations, bar, "robust")
+            runners.append(runner)
+            if bar is not None:
+                bar.update(min(s.robust_budget, sum(e.runs for e in history.of_stage("robust"))))
+            es = _cma(np.array(ranked[0].unit), s, s.robust_sigma, s.seed + 1)
+            reason = _search(runner, es, family, s.robust_budget, where)
+            outcome.stop_reason += f"; robust stage: {reason}"
+        robust = [e for e in history.of_stage("robust") if e.status == "ok"]
+        ranked = sorted(robust, key=rank_key) or ranked
     if ranked:
+        same = confirm_executor is search_executor
         _confirm_and_try(
-            problem, confirm_executor, outcome, ranked, perturbations, progress, on_stage, runners
+            problem,
+            confirm_executor,
+            outcome,
+            ranked,
+            perturbations if s.robust else [],
+            progress,
+            on_stage,
+            runners,
+            same,
         )
     outcome.runs_this_call = sum(r.runs for r in runners)
     outcome.wall_time_s = time.perf_counter() - started
@@ -365,7 +397,7 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str) 
         X = np.array(es.ask())
         items, infeasible, recorded = [], [], 0
         for n, u in enumerate(X):
-            ev = history.find("search", index + n)
+            ev = history.find(runner.stage, index + n)
             if ev is not None:
                 _check_recorded(ev, u, where)
                 recorded += ev.runs
@@ -374,17 +406,17 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str) 
             try:
                 traj = family.trajectory(params)
             except InfeasibleMotionError as exc:
-                infeasible.append(_infeasible(index + n, gen, u, family, params, exc))
+                infeasible.append(_infeasible(index + n, gen, u, family, params, exc, runner.stage))
                 continue
             items.append((index + n, gen, u, family.describe(params), traj))
         if used + recorded + per_candidate * len(items) > budget:
             return f"budget of {budget} runs reached ({used} used)"
         for ev in infeasible:  # only for a generation CMA-ES is told of
             history.append(ev)
-        runner.run(items, "search")
+        runner.run(items, runner.stage)
         scores = []
         for n in range(len(X)):
-            ev = history.find("search", index + n)
+            ev = history.find(runner.stage, index + n)
             scores.append(ev.score)
             used += ev.runs
         es.tell(list(X), scores)
@@ -393,9 +425,10 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str) 
 
 
 def _confirm_and_try(
-    problem, executor, outcome, ranked, perturbations, progress, on_stage, runners
+    problem, executor, outcome, ranked, perturbations, progress, on_stage, runners, same=False
 ) -> None:
-    """The confirm and trial stages (module docstring), into ``outcome``."""
+    """The confirm and trial stages (module docstring), into ``outcome``; ``same``: the confirm
+    executor is the search's (its evaluations are taken over, not run again)."""
     s, history, family = problem.search, outcome.history, outcome.family
     if on_stage:
         on_stage("confirm")
@@ -410,10 +443,23 @@ def _confirm_and_try(
     runners.append(runner)
     todo, index = [], _next_index(history, "confirm")
     for rank, ev in enumerate(chosen):
-        if _recorded(history, "confirm", ev.unit) is None:
+        if _recorded(history, "confirm", ev.unit) is not None:
+            continue
+        if same:  # the same deterministic physics: the search's runs are the confirmation
+            history.append(
+                replace(
+                    ev,
+                    index=index,
+                    stage="confirm",
+                    generation=rank,
+                    runs=0,
+                    extra={**ev.extra, "taken_over_from": f"{ev.stage} {ev.index}"},
+                )
+            )
+        else:
             params = family.from_unit(np.array(ev.unit))
             todo.append((index, rank, np.array(ev.unit), ev.params, family.trajectory(params)))
-            index += 1
+        index += 1
     with _BarContext(len(todo) * (1 + len(perturbations)), "confirm", progress) as bar:
         runner.bar = bar
         runner.run(todo, "confirm")
@@ -482,10 +528,10 @@ class _TrialRunner(_Runner):
             self.executor.execute_many(problems, trajs, on_done=on_done)
 
 
-def _infeasible(index, gen, unit, family, params, exc: InfeasibleMotionError) -> Evaluation:
+def _infeasible(index, gen, unit, family, params, exc, stage: str) -> Evaluation:
     return Evaluation(
         index=index,
-        stage="search",
+        stage=stage,
         generation=gen,
         unit=tuple(map(float, unit)),
         params=family.describe(params),
