@@ -5,8 +5,10 @@
 - ``goal``: ``capture_radius_m``, ``capture_speed_mps``, ``dwell_s``;
 - ``best``: the confirmed best motion on the problem's cloth: ``closest_m``, ``speed_mps``,
   ``dwell_s``, ``grasp_time_s``, ``graspable``, ``fold_over``, ``score`` (and the rest of
-  :class:`~foldopt.foldsearch.capture.Capture`), ``params`` (the family's parameters and
-  ``duration_s``), ``search_score`` (its score on the search cloth);
+  :class:`~foldopt.foldsearch.capture.Capture`, of the nominal run), ``params`` (the family's
+  parameters and ``duration_s``), ``search_score`` (its score in the search stage, if it was a
+  search candidate), ``stage``; after a robust stage also ``robust_score``,
+  ``member_scores`` (nominal first) and ``graspable_share``;
 - ``model``: the algebraic model's fold phase for the same motion, scored the same way (or
   ``{"error": ...}`` if the model cannot run it);
 - ``search``: ``budget`` (of the search stage, this call), ``runs`` (physics runs by stage,
@@ -52,7 +54,12 @@ def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> di
             **(outcome.best.capture or {}),
             "params": outcome.best.params,
             "search_score": None if first is None else first.score,
+            "stage": outcome.best.extra.get("taken_over_from", outcome.best.stage),
         }
+        if outcome.best.members:  # robust stage: the nominal and the K perturbed runs
+            best["robust_score"] = outcome.best.score
+            best["member_scores"] = list(outcome.best.members)
+            best["graspable_share"] = outcome.best.extra.get("graspable_share")
     runs = {
         stage: sum(e.runs for e in history.of_stage(stage))
         for stage in ("search", "robust", "confirm", "trial")
