@@ -19,17 +19,23 @@ FIGURES = {
     "02_lambda_tuning": {"02_lambda_sensitivity.png"},
     "03_where_the_model_holds": {"03_model_vs_physics.png"},
     "04_refine": {"04_refine_laws.png", "04_refine_profiles.png", "04_refine_perturbed.png"},
+    "05_fold_in_physics": {
+        "05_fold_search.png",
+        "05_fold_views.png",
+        "05_fold_sequence.png",
+        "05_fold_robustness.png",
+    },
     "06_sim_to_real": {"06_sim_to_real_fit.png"},
 }
 
 
 def test_the_notebooks_are_the_listed_ones():
-    # 05_fold_in_physics comes with the fold search (issue #12)
     assert [p.name for p in NOTEBOOKS] == [
         "01_paper_reproduction.ipynb",
         "02_lambda_tuning.ipynb",
         "03_where_the_model_holds.ipynb",
         "04_refine.ipynb",
+        "05_fold_in_physics.ipynb",
         "06_sim_to_real.ipynb",
     ]
     assert set(FIGURES) == {p.stem for p in NOTEBOOKS}
