@@ -485,6 +485,11 @@ def test_the_robust_stage_scores_the_mean_over_perturbed_runs():
         assert e.members == pytest.approx([miss / 0.03] * 4, rel=1e-9)
         assert e.score == pytest.approx(max(miss / 0.03, 0.5), rel=1e-9)
     assert sum(e.runs for e in out.history.of_stage("robust")) <= 64
+    # the robust stage starts with the search's best itself: it never ends worse than that
+    first = min(out.history.of_stage("robust"), key=lambda e: e.index)
+    best_nominal = min(nominal, key=lambda e: (e.score, e.index))
+    assert np.allclose(first.unit, best_nominal.unit, atol=1e-12)
+    assert out.best.score <= first.score
     # the best comes from the robust stage; the same executor: confirmed without new runs
     conf = out.history.of_stage("confirm")
     assert conf and all(e.runs == 0 and "robust" in e.extra["taken_over_from"] for e in conf)

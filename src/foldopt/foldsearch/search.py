@@ -11,13 +11,12 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    the search goes on. The stage stops when the next generation would take it beyond
    ``[search] budget`` runs, or when CMA-ES stops.
 2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best with the
-   step ``robust_sigma``, each candidate run on the nominal cloth and on K perturbed ones
-   (:mod:`~foldopt.foldsearch.perturb`; one fixed set for all candidates, common random
-   numbers), within ``robust_budget`` runs. Its score is the mean over the K + 1 runs of
-   ``max(score, ROBUST_FLOOR)`` (a run caught with a margin counts as caught: the optimiser is
-   not paid for trading one run's miss for another's margin), and candidates rank by their
-   share of graspable runs first, then that score. (The mean over cloths of a nominal search's
-   winner is the figure a nominal search is judged by; this stage optimises it.)
+   step ``robust_sigma`` (the search's best itself its first candidate), each candidate run on
+   the nominal cloth and on K perturbed ones (:mod:`~foldopt.foldsearch.perturb`; one fixed
+   set for all candidates, common random numbers), within ``robust_budget`` runs. Its score is
+   the mean over the K + 1 runs of ``max(score, ROBUST_FLOOR)`` (a run caught with a margin
+   counts as caught: the optimiser is not paid for trading one run's miss for another's
+   margin), and candidates rank by their share of graspable runs first, then that score.
 3. **confirm**: the ``[search] confirm`` best distinct candidates (of the robust stage if it
    ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
    K perturbations too); the best of them is the result. When the confirm executor *is* the
@@ -364,7 +363,11 @@ def fold_search(
             if bar is not None:
                 bar.update(min(s.robust_budget, sum(e.runs for e in history.of_stage("robust"))))
             es = _cma(np.array(ranked[0].unit), s, s.robust_sigma, s.seed + 1)
-            reason = _search(runner, es, family, s.robust_budget, where)
+            # the search's best itself is the first candidate: the stage never ends worse
+            es.inject([np.array(ranked[0].unit)], force=True)
+            reason = _search(
+                runner, es, family, s.robust_budget, where, first=np.array(ranked[0].unit)
+            )
             outcome.stop_reason += f"; robust stage: {reason}"
         robust = [e for e in history.of_stage("robust") if e.status == "ok"]
         ranked = sorted(robust, key=rank_key) or ranked
@@ -386,8 +389,9 @@ def fold_search(
     return outcome
 
 
-def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str) -> str:
-    """The search stage; returns why it stopped."""
+def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, first=None) -> str:
+    """The search stage; returns why it stopped. ``first``: the exact first candidate (CMA-ES's
+    boundary handling moves an injected point near a bound)."""
     history = runner.history
     per_candidate = 1 + len(runner.perturbations)
     used, index, gen = 0, 0, 0
@@ -395,6 +399,8 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str) 
         if es.stop():
             return "CMA-ES stopped: " + ", ".join(str(k) for k in es.stop())
         X = np.array(es.ask())
+        if gen == 0 and first is not None:
+            X[0] = first
         items, infeasible, recorded = [], [], 0
         for n, u in enumerate(X):
             ev = history.find(runner.stage, index + n)
