@@ -330,7 +330,7 @@ def _fit_physics(results: dict) -> None:
 
 @bench("fold")
 def _fold(results: dict) -> None:
-    """Fold-search evaluations (problems/fold.toml's search cloth, 8 x 8) per minute: 8 candidates
+    """Fold-search evaluations (problems/fold.toml's search cloth) per minute: 8 candidates
     one after another against the same 8 on 2 local workers, in 2 interleaved rounds of 4."""
     from .batch import local_cluster
     from .executor import PhysicsExecutor
@@ -491,8 +491,8 @@ DESCRIPTIONS = {
     "1 mm marker noise), 2 local Dask workers (cluster start not included)",
     "fit_physics_runs": "physics runs that fit used",
     "fit_physics_error": "fitted / true membrane stiffness - 1",
-    "fold_evaluations_per_min_serial": "fold-search evaluations (fold.toml, 8 x 8 search cloth, "
-    "motion + 0.5 s fold) per minute, one after another",
+    "fold_evaluations_per_min_serial": "fold-search evaluations (fold.toml's 10 x 10 search "
+    "cloth, motion + 0.5 s fold) per minute, one after another",
     "fold_evaluations_per_min_2_workers": "the same on a warm local cluster of 2 workers",
     "fold_parallel_speedup": "ratio, same run (interleaved rounds)",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
