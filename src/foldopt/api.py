@@ -416,11 +416,10 @@ def fold_to_folder(
         DataError: A history of another search (with ``resume``).
         PhysicsError: Every confirmation run failed.
     """
-    import contextlib
     import shutil
     import time
 
-    from .batch import _connected, local_cluster
+    from .batch import cluster_for
     from .errors import FoldoptError, PhysicsError, SolverError
     from .executor import PhysicsExecutor
     from .foldsearch import History, fold_search, goal_of
@@ -439,13 +438,7 @@ def fold_to_folder(
         stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(path.stat().st_mtime))
         os.replace(path, out / f"evaluations-{stamp}.jsonl.old")
     history = History.load(path)
-    if scheduler is not None:
-        where = _connected(scheduler)
-    elif workers == 0:
-        where = contextlib.nullcontext(None)
-    else:
-        where = local_cluster(workers)
-    with where as client:
+    with cluster_for(workers, scheduler) as client:
         run_on = {"client": client} if client is not None else {"workers": 0}
         full = PhysicsExecutor(**run_on)
         judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)

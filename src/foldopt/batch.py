@@ -41,11 +41,13 @@ import numpy as np
 
 from .errors import FoldoptError, FoldoptWarning, PhysicsError
 from .physics.settings import ENGINE_NAMES, PhysicsRun, PhysicsSettings
+from .util import progress_bar
 
 __all__ = [
     "ENGINES",
     "PhysicsJob",
     "RunOutcome",
+    "cluster_for",
     "local_cluster",
     "resolve_engine",
     "run_batch",
@@ -383,6 +385,17 @@ def local_cluster(workers: int | None = None) -> Iterator:
         cluster.close()
 
 
+def cluster_for(workers: int | None = None, scheduler: str | None = None):
+    """Where a loop's batches go, as a context giving a :class:`distributed.Client` or None:
+    the scheduler's cluster; else, ``workers = 0``, None (run in this process); else a new
+    local cluster of ``workers`` processes (default one per CPU), shut down on leaving."""
+    if scheduler is not None:
+        return _connected(scheduler)
+    if workers == 0:
+        return contextlib.nullcontext(None)
+    return local_cluster(workers)
+
+
 @contextlib.contextmanager
 def _connected(scheduler: str) -> Iterator:
     from distributed import Client
@@ -464,29 +477,15 @@ def run_batch(
         return _run_on(remote, jobs, progress, on_outcome)
 
 
-def _bar(total: int, progress: bool):
-    if not progress:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, unit="run", desc="physics runs")
-
-
 def _run_serial(jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list[RunOutcome]:
-    bar = _bar(len(jobs), progress)
     out = []
-    try:
+    with progress_bar(len(jobs), "physics runs", progress) as bar:
         for k, job in enumerate(jobs):
             out.append(run_job(job, k))
             if on_outcome is not None:
                 on_outcome(out[-1])
             if bar is not None:
                 bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
     return out
 
 
@@ -502,28 +501,33 @@ def _run_on(client, jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> 
     ]
     where = {f.key: k for k, f in enumerate(futures)}
     out: list[RunOutcome | None] = [None] * len(jobs)
-    bar = _bar(len(jobs), progress)
     try:
-        for fut in as_completed(futures):
-            k = where[fut.key]
-            if fut.status == "finished":
-                out[k] = replace(fut.result(), job=jobs[k])
-            else:  # the task itself never raises: a lost worker, or a result that cannot travel
-                try:
-                    exc = fut.exception()
-                except Exception as lost:  # noqa: BLE001 - e.g. cancelled
-                    exc = lost
-                out[k] = RunOutcome(
-                    k, jobs[k], None, type(exc).__name__, _one_line(exc), False, math.nan, "dask"
-                )
-            fut.release()
-            if on_outcome is not None:
-                on_outcome(out[k])
-            if bar is not None:
-                bar.update(1)
+        with progress_bar(len(jobs), "physics runs", progress) as bar:
+            for fut in as_completed(futures):
+                k = where[fut.key]
+                if fut.status == "finished":
+                    out[k] = replace(fut.result(), job=jobs[k])
+                else:  # the task itself never raises: a lost worker, or a result that cannot travel
+                    try:
+                        exc = fut.exception()
+                    except Exception as lost:  # noqa: BLE001 - e.g. cancelled
+                        exc = lost
+                    out[k] = RunOutcome(
+                        k,
+                        jobs[k],
+                        None,
+                        type(exc).__name__,
+                        _one_line(exc),
+                        False,
+                        math.nan,
+                        "dask",
+                    )
+                fut.release()
+                if on_outcome is not None:
+                    on_outcome(out[k])
+                if bar is not None:
+                    bar.update(1)
     finally:
-        if bar is not None:
-            bar.close()
         for fut in futures:
             fut.release()
     return out  # type: ignore[return-value]

@@ -30,6 +30,7 @@ stop (the trajectory's last sample), the fold phase after it.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -355,7 +356,7 @@ class PhysicsExecutor:
                 continue
             jobs += group
             owner += [n] * len(group)
-        pending = {n: owner.count(n) for n in set(owner)}
+        pending = Counter(owner)
         done: dict[int, dict[int, object]] = {n: {} for n in pending}
 
         def collect(outcome) -> None:

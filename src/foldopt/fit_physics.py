@@ -70,6 +70,7 @@ from .identify import (
     smooth_trajectory,
 )
 from .identify import uncertainty as unc
+from .util import progress_bar
 
 __all__ = [
     "BOUNDS",
@@ -446,12 +447,10 @@ def _uncertainty(ev: _Evaluator, z):
 
 def _local_runner(workers, scheduler, client, stack: contextlib.ExitStack):
     """A function running a list of jobs: serially, on a new local cluster, or on Dask."""
-    from .batch import _connected, local_cluster, run_batch
+    from .batch import cluster_for, run_batch
 
-    if client is None and scheduler is not None:
-        client = stack.enter_context(_connected(scheduler))
-    elif client is None and workers != 0:
-        client = stack.enter_context(local_cluster(workers))
+    if client is None:
+        client = stack.enter_context(cluster_for(workers, scheduler))
     if client is None:
         return lambda jobs: run_batch(jobs, workers=0, progress=False)
     return lambda jobs: run_batch(jobs, client=client, progress=False)
@@ -518,7 +517,7 @@ def fit_physics(
     z0 = np.log([start[k] for k in keys])
     with contextlib.ExitStack() as stack:
         runner = _local_runner(workers, scheduler, client, stack)
-        bar = _progress_bar(budget, progress, stack)
+        bar = stack.enter_context(progress_bar(budget, "fit-physics (budget)", progress))
         if bar is not None:
             base = runner
 
@@ -541,18 +540,6 @@ def fit_physics(
         spent = spent or spent_now
         sd, effect = _uncertainty(ev, z)
     return _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, start_time)
-
-
-def _progress_bar(total: int, progress: bool, stack: contextlib.ExitStack):
-    if not progress:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    bar = tqdm(total=total, unit="run", desc="fit-physics (budget)")
-    stack.callback(bar.close)
-    return bar
 
 
 def _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, t0) -> PhysicsFit:

@@ -13,6 +13,25 @@ from pathlib import Path
 import numpy as np
 
 
+@contextlib.contextmanager
+def progress_bar(total: float, desc: str, enabled: bool = True, unit: str = "run") -> Iterator:
+    """A tqdm progress bar for the block (closed on leaving it), or None when not ``enabled``
+    (or tqdm cannot be imported)."""
+    bar = None
+    if enabled:
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover - tqdm is a dependency
+            pass
+        else:
+            bar = tqdm(total=total, unit=unit, desc=desc)
+    try:
+        yield bar
+    finally:
+        if bar is not None:
+            bar.close()
+
+
 def _umask_mode() -> int:
     """The mode a plain ``open()`` would give a new file (0o666 less the umask)."""
     mask = os.umask(0)

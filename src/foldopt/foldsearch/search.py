@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -44,6 +45,7 @@ import numpy as np
 
 from ..errors import DataError, FoldoptError, ProblemError
 from ..executor import Execution
+from ..util import progress_bar
 from .capture import Capture, CaptureGoal, capture_of_execution
 from .family import InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
@@ -182,7 +184,7 @@ class _Runner:
             problems += ps
             trajs += ts
             owner += [n] * len(ts)
-        count = {n: owner.count(n) for n in set(owner)}
+        count = Counter(owner)
         done: dict[int, dict[int, object]] = {n: {} for n in count}
 
         def on_done(k: int, entry) -> None:
@@ -216,15 +218,11 @@ class _Runner:
                 failed = [exc]
         if failed:
             return _failed(item, stage, len(entries), str(failed[0]), wall)
-        index, gen, unit, params, _ = item
         scores = [c.score for c in captures]
         robust = len(scores) > 1
-        return Evaluation(
-            index=index,
-            stage=stage,
-            generation=gen,
-            unit=tuple(map(float, unit)),
-            params=params,
+        return _evaluation_of(
+            item,
+            stage,
             status="ok",
             score=float(np.mean(np.maximum(scores, ROBUST_FLOOR))) if robust else scores[0],
             runs=len(entries),
@@ -237,7 +235,8 @@ class _Runner:
         )
 
 
-def _failed(item, stage: str, runs: int, error: str, wall: float) -> Evaluation:
+def _evaluation_of(item, stage: str, **fields) -> Evaluation:
+    """The evaluation of ``(index, generation, unit, params, _)`` in ``stage``."""
     index, gen, unit, params, _ = item
     return Evaluation(
         index=index,
@@ -245,6 +244,14 @@ def _failed(item, stage: str, runs: int, error: str, wall: float) -> Evaluation:
         generation=gen,
         unit=tuple(map(float, unit)),
         params=params,
+        **fields,
+    )
+
+
+def _failed(item, stage: str, runs: int, error: str, wall: float) -> Evaluation:
+    return _evaluation_of(
+        item,
+        stage,
         status="failed",
         score=FAILED_SCORE,
         runs=runs,
@@ -347,7 +354,7 @@ def fold_search(
 
     if on_stage:
         on_stage("search")
-    with _BarContext(budget, "fold search", progress) as bar:
+    with progress_bar(budget, "fold search", progress) as bar:
         runner = _Runner(problem, search_executor, history, goal, [], bar, "search")
         runners.append(runner)
         if bar is not None:
@@ -357,7 +364,7 @@ def fold_search(
     if ranked and s.robust:
         if on_stage:
             on_stage("robust")
-        with _BarContext(s.robust_budget, "robust stage", progress) as bar:
+        with progress_bar(s.robust_budget, "robust stage", progress) as bar:
             runner = _Runner(problem, search_executor, history, goal, perturbations, bar, "robust")
             runners.append(runner)
             if bar is not None:
@@ -412,7 +419,17 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, 
             try:
                 traj = family.trajectory(params)
             except InfeasibleMotionError as exc:
-                infeasible.append(_infeasible(index + n, gen, u, family, params, exc, runner.stage))
+                item = (index + n, gen, u, family.describe(params), None)
+                infeasible.append(
+                    _evaluation_of(
+                        item,
+                        runner.stage,
+                        status="infeasible",
+                        score=INFEASIBLE_SCORE * (1.0 + exc.excess),
+                        runs=0,
+                        error=str(exc),
+                    )
+                )
                 continue
             items.append((index + n, gen, u, family.describe(params), traj))
         if used + recorded + per_candidate * len(items) > budget:
@@ -466,7 +483,7 @@ def _confirm_and_try(
             params = family.from_unit(np.array(ev.unit))
             todo.append((index, rank, np.array(ev.unit), ev.params, family.trajectory(params)))
         index += 1
-    with _BarContext(len(todo) * (1 + len(perturbations)), "confirm", progress) as bar:
+    with progress_bar(len(todo) * (1 + len(perturbations)), "confirm", progress) as bar:
         runner.bar = bar
         runner.run(todo, "confirm")
     confirmed = [_recorded(history, "confirm", c.unit) for c in chosen]
@@ -491,7 +508,7 @@ def _confirm_and_try(
             index += 1
     trial_runner = _TrialRunner(problem, executor, history, outcome.goal)
     runners.append(trial_runner)
-    with _BarContext(len(todo), "trials", progress) as bar:
+    with progress_bar(len(todo), "trials", progress) as bar:
         trial_runner.bar = bar
         trial_runner.run_trials(todo, traj)
     outcome.trials = [_recorded(history, "trial", best.unit, generation=k) for k in range(s.trials)]
@@ -532,42 +549,6 @@ class _TrialRunner(_Runner):
 
         if trajs:
             self.executor.execute_many(problems, trajs, on_done=on_done)
-
-
-def _infeasible(index, gen, unit, family, params, exc, stage: str) -> Evaluation:
-    return Evaluation(
-        index=index,
-        stage=stage,
-        generation=gen,
-        unit=tuple(map(float, unit)),
-        params=family.describe(params),
-        status="infeasible",
-        score=INFEASIBLE_SCORE * (1.0 + exc.excess),
-        runs=0,
-        error=str(exc),
-    )
-
-
-def _bar(total: int, desc: str, progress: bool):
-    if not progress:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=total, unit="run", desc=desc)
-
-
-class _BarContext:
-    def __init__(self, total, desc, progress) -> None:
-        self.bar = _bar(total, desc, progress)
-
-    def __enter__(self):
-        return self.bar
-
-    def __exit__(self, *exc) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def trials_of(

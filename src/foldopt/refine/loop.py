@@ -12,6 +12,7 @@ from ..executor import Execution, Executor
 from ..plan import Plan, ProfileError, compare_profile
 from ..problem import Problem
 from ..trajectory import Trajectory
+from ..util import progress_bar
 from .law import LAWS, Measured, identify_model, measure, planning_model, propose
 
 
@@ -325,10 +326,9 @@ def refine(
     """
     check_settings(iterations, tol_m, gain, min_gain, law)
     loop = start_loop(problem, plan, law, gain, min_gain)
-    bar = _bar(iterations, progress)
     aim, current, g = problem.target, plan, 0.0
     started = time.perf_counter()
-    try:
+    with progress_bar(iterations, "refine", progress) as bar:
         while True:
             loop.add(current, aim, g, executor.execute(problem, current.trajectory), started)
             _tick(bar, loop)
@@ -346,9 +346,6 @@ def refine(
             if _same_motion(current.trajectory, loop.best or loop.history[-1]):
                 reason = "converged"  # the update no longer changes the motion
                 break
-    finally:
-        if bar is not None:
-            bar.close()
     if loop.best is None:
         raise SolverError(
             f"{problem.source}: refine executed no plan within the limits (the given plan breaks "
@@ -395,11 +392,3 @@ def _tick(bar, loop: Loop) -> None:
         bar.update(1)
         shown = loop.best if loop.best is not None else loop.history[-1]
         bar.set_postfix_str(f"best {1e3 * shown.rms_m:.1f} mm")
-
-
-def _bar(total: int, progress: bool):
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="run", desc="refine")
