@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from foldopt import DataError, PhysicsError, ProblemError, problem_from_string
 from foldopt.executor import Execution, Executor, PhysicsExecutor, execute_each
 from foldopt.foldsearch import (
+    PARAMETERS,
     CaptureGoal,
     Evaluation,
     History,
@@ -22,6 +23,7 @@ from foldopt.foldsearch import (
     family_of,
     fold_search,
     sample_perturbations,
+    start_from,
     success_rate,
 )
 from foldopt.foldsearch.family import Move
@@ -529,3 +531,49 @@ def test_resume_with_a_larger_budget_confirms_the_new_best(tmp_path):
 
 def _same_unit(a, b) -> bool:
     return np.allclose(a.unit, b.unit, atol=1e-12)
+
+
+def test_the_start_is_the_first_candidate_and_the_search_never_ends_worse():
+    problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 16"))
+    family = family_of(problem)
+    near = family.to_unit([-0.1, 0.7, 0.3, 0.9, -0.8, 0.6, 0.3, 0.5])  # near the optimum
+    ex = StandIn()
+    out = fold_search(problem, ex, ex, x0=near, progress=False)
+    first = out.history.find("search", 0)
+    assert np.allclose(first.unit, near, atol=1e-12)
+    start_score = first.score
+    assert out.best.score <= start_score  # the best of the search is never worse than its start
+
+
+def test_start_from_an_earlier_fold(tmp_path):
+    problem = problem_from_string(SEARCH)
+    family = family_of(problem)
+    params = [-0.1, 0.7, 0.3, 0.9, -0.8, 0.6, 0.3, 0.5]
+    folder = tmp_path / "earlier"
+    folder.mkdir()
+    best = {"params": dict(zip(PARAMETERS, params, strict=True))}
+    (folder / "fold.json").write_text(json.dumps({"best": best}))
+    assert np.allclose(family.from_unit(start_from(family, folder)), params)
+    assert np.allclose(start_from(family, folder / "fold.json"), start_from(family, folder))
+    with pytest.raises(DataError, match="cannot read"):
+        start_from(family, tmp_path / "missing")
+    (folder / "fold.json").write_text('{"best": {}}')
+    with pytest.raises(DataError, match="best.params"):
+        start_from(family, folder)
+    best["params"]["wrist_end_rad"] = 99.0  # another problem's range
+    (folder / "fold.json").write_text(json.dumps({"best": best}))
+    with pytest.raises(DataError, match="wrist_end_rad = 99.0 is outside"):
+        start_from(family, folder)
+
+
+def test_foldopt_fold_refuses_a_start_it_cannot_read(tmp_path, capsys):
+    from foldopt.cli import main
+
+    problem = tmp_path / "tiny.toml"
+    problem.write_text(TINY)
+    out = tmp_path / "o"
+    code = main(["fold", str(problem), "-o", str(out), "--start", str(tmp_path / "nope"), "-q"])
+    assert code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0] and "start" in err[0]
+    assert not out.exists()

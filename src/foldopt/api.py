@@ -394,6 +394,7 @@ def fold_to_folder(
     scheduler: str | None = None,
     resume: bool = False,
     progress: bool = True,
+    start=None,
 ):
     """``foldopt fold``: search for a graspable fold with the physics in the loop (issue #12).
 
@@ -406,7 +407,8 @@ def fold_to_folder(
     its evaluations (to resume from). The runs go to a local cluster of
     ``workers`` processes (0: in this process; default one per CPU) or to the Dask
     ``scheduler``; the search runs on ``[search] grid``, confirmation and trials on the
-    problem's ``[physics]`` cloth.
+    problem's ``[physics]`` cloth. ``start``: an earlier fold's folder (or its ``fold.json``),
+    whose best motion is the search's start point and first candidate.
 
     Returns:
         The :class:`~foldopt.foldsearch.search.SearchOutcome`.
@@ -422,7 +424,7 @@ def fold_to_folder(
     from .batch import cluster_for
     from .errors import FoldoptError, PhysicsError, SolverError
     from .executor import PhysicsExecutor
-    from .foldsearch import History, fold_search, goal_of
+    from .foldsearch import History, family_of, fold_search, goal_of, start_from
     from .foldsearch.capture import capture_of_execution
     from .foldsearch.report import fold_summary, model_capture, plan_record
     from .trajectory import check_limits
@@ -431,6 +433,7 @@ def fold_to_folder(
     problem = load_problem(problem_path)
     if problem.fold.goal != "capture":
         raise ProblemError(f'{problem_path}: foldopt fold needs [fold] goal = "capture"')
+    x0 = None if start is None else start_from(family_of(problem), start)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "evaluations.jsonl"
@@ -447,7 +450,9 @@ def fold_to_folder(
             if tuple(problem.search.grid) == tuple(judge_grid)
             else PhysicsExecutor({"grid": tuple(problem.search.grid)}, **run_on)
         )
-        outcome = fold_search(problem, coarse, full, history, budget=budget, progress=progress)
+        outcome = fold_search(
+            problem, coarse, full, history, budget=budget, x0=x0, progress=progress
+        )
         if outcome.best is None:
             raise PhysicsError(
                 f"{problem_path}: no candidate of the search could be confirmed on the "

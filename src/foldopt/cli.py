@@ -160,6 +160,7 @@ def _cmd_fold(args) -> None:  # issue #12
         scheduler=args.scheduler,
         resume=args.resume,
         progress=not args.quiet,
+        start=args.start,
     )
     best = out.best.capture
     verdict = "graspable fold" if out.found else "NO graspable fold"
@@ -291,6 +292,11 @@ def _parser() -> argparse.ArgumentParser:
     where.add_argument("--workers", type=_count, metavar="N", help="local workers (0: serial)")
     where.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler's address")
     s.add_argument("--resume", action="store_true", help="continue from OUT/evaluations.jsonl")
+    s.add_argument(
+        "--start",
+        metavar="FOLD_DIR",
+        help="start from an earlier fold's best motion (its folder or fold.json)",
+    )
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_fold)
     s = sub.add_parser("schema", help="print the problem-file schema")

@@ -35,8 +35,12 @@ Method (:func:`fit_physics`):
    to the parameters grows ever more nonlinear with time (wrinkles, the fold's whip), and a
    search on the whole trial can stop in a local minimum (a 0.3 s swing, 8 x 8 cloth: 1716 N/m
    for 1200, RMS 3.0 mm for 1.73 mm of noise; with the continuation 1200 N/m and 1.73 mm).
-4. Uncertainty at the optimum, from a central-difference Jacobian ``J`` (step
-   :data:`SD_STEP` in the log parameters, one batch): the variance of the log parameters is the
+4. Polish and uncertainty, from a central-difference Jacobian ``J`` (step :data:`SD_STEP`
+   in the log parameters, one batch). SciPy's search on forward differences of 2 % can stop
+   on its step tolerance short of the optimum (notebook 06: a sum of squares 0.4 % above the
+   truth's, intervals that missed it), so up to :data:`POLISH_STEPS` Gauss-Newton steps on
+   ``J`` follow, each kept only if it lowers the sum of squares and ``J`` taken again where it
+   lands, while the budget has room. At the optimum the variance of the log parameters is the
    larger of the Gauss-Newton ``s^2 (J^T J)^-1`` (``s^2 = SSR / (N - p)``) and the time-block
    cluster-robust sandwich of ``fit-lambda`` (:func:`foldopt.identify.uncertainty.
    marker_variance`); the 95 % interval is ``exp(log x +- 1.96 sd)``, clipped to the bounds.
@@ -108,6 +112,7 @@ DEFAULT_FIT = ("drag_normal", "membrane_stiffness", "bending_stiffness", "dampin
 DEFAULT_BUDGET = 200  #: default most physics runs of a fit
 FD_STEP = 0.02  #: forward-difference step in log parameters during the search (2 %)
 SD_STEP = 0.05  #: central-difference step in log parameters for the uncertainty (5 %)
+POLISH_STEPS = 3  #: most Gauss-Newton steps on the central differences after the search
 IDENTIFIED_FACTOR = 1.5  #: identified: 95 % interval within this factor of the estimate
 DIVERGED_M = 1.0  #: residual (m) per coordinate of a run that diverged
 #: continuation: fit the trials' first halves, then the whole (fractions of each duration)
@@ -318,8 +323,10 @@ METHOD = (
     "the trials' first halves, then on the whole trials; "
     f"forward-difference Jacobian (step {FD_STEP} in log), its columns run as one batch; "
     "residuals: markers minus physics joints at the recorded times, hands smoothed as fit-lambda "
-    f"does; 95 % interval exp(log x +- 1.96 sd) from a central-difference Jacobian (step "
-    f"{SD_STEP}), sd^2 = max(Gauss-Newton, time-block sandwich); identified when the interval "
+    f"does; then up to {POLISH_STEPS} Gauss-Newton steps on a central-difference Jacobian "
+    f"(step {SD_STEP}), each kept if it lowers the sum of squares; 95 % interval "
+    "exp(log x +- 1.96 sd) from that Jacobian at the optimum, "
+    "sd^2 = max(Gauss-Newton, time-block sandwich); identified when the interval "
     f"is within a factor {IDENTIFIED_FACTOR} of the estimate and off the bounds. It takes the "
     "physics as right and leaves out hand noise: optimistic on real data"
 )
@@ -421,8 +428,8 @@ def _search(ev: _Evaluator, z0, lo, hi, reserve: int):
     return z, str(res.message), False
 
 
-def _uncertainty(ev: _Evaluator, z):
-    """sd of log parameters, 95 % intervals, identified flags, 10 % effects (steps 4-5)."""
+def _jacobian(ev: _Evaluator, z) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals at ``z`` and their central-difference Jacobian (step :data:`SD_STEP`)."""
     p = z.size
     r = ev.batch([z])[0]
     Z = []
@@ -431,13 +438,52 @@ def _uncertainty(ev: _Evaluator, z):
         Z += [z + e, z - e]
     cols = ev.batch(Z)
     J = np.column_stack([(cols[2 * a] - cols[2 * a + 1]) / (2 * SD_STEP) for a in range(p)])
-    e = np.concatenate([tr.k + 1_000_000 * n for n, tr in enumerate(ev.trials)])
-    sd = np.full(p, math.inf)
+    return r, J
+
+
+def _live_columns(J: np.ndarray) -> list[int]:
+    """The parameters the residuals depend on: a singular ``J^T J`` loses its weakest columns
+    until the rest is invertible."""
     norm = np.sqrt(np.einsum("np,np->p", J, J))
-    live = [a for a in range(p) if norm[a] > 0]
-    # a singular J^T J: leave out the weakest column until the rest is invertible (its sd inf)
+    live = [a for a in range(J.shape[1]) if norm[a] > 0]
     while live and np.linalg.cond(unc.gram(J[:, live])) >= 1e12:
         live.remove(min(live, key=lambda a: norm[a]))
+    return live
+
+
+def _polish(ev: _Evaluator, z, lo, hi) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Gauss-Newton steps on the central-difference Jacobian (module doc, step 4), each kept
+    only if it lowers the sum of squares; ``(z, r, J, steps kept)`` at the end, ``J`` ready for
+    the uncertainty. Stops after :data:`POLISH_STEPS`, at a step that does not help, or when the
+    budget has no room for one more step and its Jacobian."""
+    r, J = _jacobian(ev, z)
+    kept = 0
+    per_step = len(ev.trials) * (1 + 2 * z.size)
+    for _ in range(POLISH_STEPS):
+        live = _live_columns(J)
+        if not live or ev.used + per_step > ev.budget:
+            break
+        dz = np.zeros_like(z)
+        dz[live] = -np.linalg.lstsq(J[:, live], r, rcond=None)[0]
+        trial = np.clip(z + dz, lo, hi)
+        if np.max(np.abs(trial - z)) < 1e-4:  # within 0.01 %: converged
+            break
+        r_trial = ev.batch([trial])[0]
+        if unc.sumsq(r_trial) >= unc.sumsq(r):
+            break
+        z = trial
+        r, J = _jacobian(ev, z)
+        kept += 1
+    return z, r, J, kept
+
+
+def _uncertainty(ev: _Evaluator, r, J):
+    """sd of log parameters and 10 % effects at the optimum (steps 4-5), from its residuals
+    ``r`` and Jacobian ``J``."""
+    p = J.shape[1]
+    e = np.concatenate([tr.k + 1_000_000 * n for n, tr in enumerate(ev.trials)])
+    sd = np.full(p, math.inf)
+    live = _live_columns(J)
     if live:
         sd[live] = np.sqrt(unc.marker_variance(J[:, live], r, e))
     P = r.size // 3
@@ -538,7 +584,10 @@ def fit_physics(
                 break
         z, message, spent_now = _search(ev, z, lo, hi, reserve=2 * p * n)
         spent = spent or spent_now
-        sd, effect = _uncertainty(ev, z)
+        z, r, J, polished = _polish(ev, z, lo, hi)
+        if polished:
+            message += f"; then {polished} Gauss-Newton step(s) on the central differences"
+        sd, effect = _uncertainty(ev, r, J)
     return _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, start_time)
 
 

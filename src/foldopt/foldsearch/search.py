@@ -5,6 +5,7 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 1. **search**: CMA-ES (``cma``) on the unit cube of the family's parameters
    (:mod:`~foldopt.foldsearch.family`), minimising the capture score
    (:mod:`~foldopt.foldsearch.capture`) of each candidate run once by the *search executor*
+   (the start point itself the first candidate: the search never ends worse than its start)
    (``[search] grid``, a coarse cloth or the problem's own). A candidate whose motion does not
    fit the duration is scored without a run (a penalty above every real score, growing with
    the excess); a run that fails (diverges) is recorded as failed, scored with a penalty, and
@@ -47,7 +48,7 @@ from ..errors import DataError, FoldoptError, ProblemError
 from ..executor import Execution
 from ..util import progress_bar
 from .capture import Capture, CaptureGoal, capture_of_execution
-from .family import InfeasibleMotionError, MotionFamily, family_of
+from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import sample_perturbations, success_rate
 
@@ -57,6 +58,7 @@ __all__ = [
     "SearchOutcome",
     "default_start",
     "fold_search",
+    "start_from",
     "goal_of",
     "trials_of",
 ]
@@ -97,6 +99,35 @@ def default_start(family: MotionFamily) -> np.ndarray:
         ]
     )
     return family.to_unit(np.clip(p, family.lower, family.upper))
+
+
+def start_from(family: MotionFamily, path) -> np.ndarray:
+    """A start point in the unit cube: an earlier fold's best motion (its ``fold.json``, or the
+    folder that holds it), for example to make a found fold robust in a second search.
+
+    Raises:
+        DataError: No readable ``fold.json``, no ``best.params`` in it, or a parameter missing,
+            not finite or outside this problem's family (another problem's limits).
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    file = path / "fold.json" if path.is_dir() else path
+    try:
+        params = json.loads(file.read_text())["best"]["params"]
+        values = np.array([float(params[name]) for name in PARAMETERS])
+    except OSError as exc:
+        raise DataError(f"{file}: cannot read the start fold ({exc.strerror or exc})") from exc
+    except (ValueError, KeyError, TypeError) as exc:
+        raise DataError(f"{file}: not a fold.json with best.params ({exc!r})") from exc
+    for name, v, lo, hi in zip(PARAMETERS, values, family.lower, family.upper, strict=True):
+        if not (np.isfinite(v) and lo - 1e-9 <= v <= hi + 1e-9):
+            raise DataError(
+                f"{file}: start parameter {name} = {v} is outside this problem's range "
+                f"[{lo:.6g}, {hi:.6g}]"
+            )
+    return family.to_unit(values)
 
 
 @dataclass
@@ -318,7 +349,8 @@ def fold_search(
         confirm_executor: Runs the confirm and trial stages (the problem's cloth).
         history: Evaluations so far (resume) and where new ones go; default a new one in memory.
         budget: Physics runs of the search stage (default ``[search] budget``).
-        x0: Start point in the unit cube (default :func:`default_start`).
+        x0: Start point in the unit cube (default :func:`default_start`), run first; for
+            example an earlier search's best (:func:`start_from`).
         progress: A tqdm progress bar per stage.
         on_stage: Called with each stage's name as it begins.
 
@@ -359,7 +391,9 @@ def fold_search(
         runners.append(runner)
         if bar is not None:
             bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
-        outcome.stop_reason = _search(runner, _cma(x0, s, s.sigma, s.seed), family, budget, where)
+        es = _cma(x0, s, s.sigma, s.seed)
+        es.inject([x0], force=True)  # the start itself is the first candidate: never worse
+        outcome.stop_reason = _search(runner, es, family, budget, where, first=x0)
     ranked = sorted((e for e in history.of_stage("search") if e.status == "ok"), key=rank_key)
     if ranked and s.robust:
         if on_stage:
