@@ -85,6 +85,12 @@ def test_recovers_membrane_stiffness_with_an_interval_holding_the_truth():
     assert fit.rms_after_m[0] == pytest.approx(math.sqrt(3) * NOISE_M, rel=0.05)
     assert fit.rms_before_m[0] > 1.5 * fit.rms_after_m[0]  # 2000 N/m is visibly wrong
     assert fit.runs_used <= fit.budget
+    # the interval's two parts: the total is their root sum of squares
+    stat = fit.sd_log_statistical["membrane_stiffness"]
+    chaos = fit.sd_log_chaos["membrane_stiffness"]
+    assert stat > 0 and chaos >= 0
+    assert fit.sd_log["membrane_stiffness"] == pytest.approx(math.hypot(stat, chaos), rel=1e-12)
+    assert math.log(hi / lo) == pytest.approx(2 * 1.959964 * math.hypot(stat, chaos), rel=1e-4)
 
 
 def test_drag_in_a_vacuum_is_reported_not_identified():
@@ -115,7 +121,7 @@ def test_the_dask_path_equals_the_serial_one():
 
     problem = _problem()
     trial = _trial(problem, {"drag_normal": 2.0})
-    kw = dict(fit=("drag_normal",), budget=8, smooth_s=0.0)
+    kw = dict(fit=("drag_normal",), budget=12, smooth_s=0.0)
     serial = fit_physics(problem, [trial], workers=0, **kw)
     with local_cluster(2) as client:
         dask = fit_physics(problem, [trial], client=client, **kw)
@@ -140,7 +146,7 @@ def test_bad_settings_are_errors():
     trial = _trial(problem, {})
     with pytest.raises(SolverError, match="--fit must name"):
         fit_physics(problem, [trial], fit=("stiffness",), workers=0)
-    with pytest.raises(SolverError, match="budget must be an integer >= 5"):
+    with pytest.raises(SolverError, match="budget must be an integer >= 9"):
         fit_physics(problem, [trial], fit=("damping",), budget=4, workers=0)
     with pytest.raises(DataError, match="no trial"):
         fit_physics(problem, [], workers=0)
@@ -162,11 +168,11 @@ def test_cli_writes_physics_json_and_the_figure(files, tmp_path, capsys):
     problem_path, data = files
     out = tmp_path / "out"
     argv = ["fit-physics", str(data), "--problem", str(problem_path), "-o", str(out)]
-    status = main([*argv, "--fit", "membrane_stiffness", "--budget", "5", "--workers", "0", "-q"])
+    status = main([*argv, "--fit", "membrane_stiffness", "--budget", "9", "--workers", "0", "-q"])
     assert status == 0, capsys.readouterr().err
     summary = json.loads((out / "physics.json").read_text())
     assert set(summary["physics"]) == {"membrane_stiffness"}
-    assert summary["runs_used"] <= 5 and summary["budget_spent"]
+    assert summary["runs_used"] <= 9 and summary["budget_spent"]
     assert summary["trials"][0]["data"] == str(data)
     assert (out / "physics_fit.png").stat().st_size > 0
     assert "membrane_stiffness = " in capsys.readouterr().out

@@ -562,7 +562,7 @@ def test_start_from_an_earlier_fold(tmp_path):
         start_from(family, folder)
     best["params"]["wrist_end_rad"] = 99.0  # another problem's range
     (folder / "fold.json").write_text(json.dumps({"best": best}))
-    with pytest.raises(DataError, match="wrist_end_rad = 99.0 is outside"):
+    with pytest.raises(DataError, match="wrist_end_rad = 99.0 is not within"):
         start_from(family, folder)
 
 
@@ -577,3 +577,19 @@ def test_foldopt_fold_refuses_a_start_it_cannot_read(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope" in err[0] and "start" in err[0]
     assert not out.exists()
+
+
+def test_a_start_motion_in_the_problem_file():
+    params = dict(zip(PARAMETERS, [-0.1, 0.7, 0.3, 0.9, -0.8, 0.6, 0.3, 0.5], strict=True))
+    table = "start = {" + ", ".join(f"{k} = {v}" for k, v in params.items()) + "}\n"
+    problem = problem_from_string(SEARCH.replace("budget = 150\n", "budget = 8\n" + table))
+    assert problem.search.start == params
+    out = fold_search(problem, StandIn(), StandIn(), progress=False)
+    first = out.history.find("search", 0)
+    assert np.allclose(family_of(problem).from_unit(first.unit), list(params.values()))
+    lacking = "start = {" + ", ".join(f"{k} = {v}" for k, v in list(params.items())[:7]) + "}\n"
+    bad = problem_from_string(SEARCH.replace("budget = 150\n", "budget = 8\n" + lacking), "p.toml")
+    with pytest.raises(ProblemError, match=r"p.toml: \[search\] start: .* lacks wrist_timing"):
+        fold_search(bad, StandIn(), StandIn(), progress=False)
+    with pytest.raises(ProblemError, match=r"\[search\] start: must be a table"):
+        problem_from_string(SEARCH.replace("budget = 150\n", 'start = "fast"\n'))

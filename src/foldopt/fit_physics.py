@@ -35,17 +35,27 @@ Method (:func:`fit_physics`):
    to the parameters grows ever more nonlinear with time (wrinkles, the fold's whip), and a
    search on the whole trial can stop in a local minimum (a 0.3 s swing, 8 x 8 cloth: 1716 N/m
    for 1200, RMS 3.0 mm for 1.73 mm of noise; with the continuation 1200 N/m and 1.73 mm).
-4. Polish and uncertainty, from a central-difference Jacobian ``J`` (step :data:`SD_STEP`
-   in the log parameters, one batch). SciPy's search on forward differences of 2 % can stop
-   on its step tolerance short of the optimum (notebook 06: a sum of squares 0.4 % above the
-   truth's, intervals that missed it), so up to :data:`POLISH_STEPS` Gauss-Newton steps on
-   ``J`` follow, each kept only if it lowers the sum of squares and ``J`` taken again where it
-   lands, while the budget has room. At the optimum the variance of the log parameters is the
-   larger of the Gauss-Newton ``s^2 (J^T J)^-1`` (``s^2 = SSR / (N - p)``) and the time-block
-   cluster-robust sandwich of ``fit-lambda`` (:func:`foldopt.identify.uncertainty.
-   marker_variance`); the 95 % interval is ``exp(log x +- 1.96 sd)``, clipped to the bounds.
-   It takes the physics as right (so it is optimistic where it is not) and leaves out the
-   hands' noise, which the smoother reduces.
+4. Uncertainty at the optimum, from a central-difference Jacobian ``J`` (step
+   :data:`SD_STEP` in the log parameters, one batch), in two parts:
+
+   - *statistical*: the larger of the Gauss-Newton ``s^2 (J^T J)^-1`` (``s^2 = SSR / (N - p)``)
+     and the time-block cluster-robust sandwich of ``fit-lambda``
+     (:func:`foldopt.identify.uncertainty.marker_variance`). It takes the physics as a smooth
+     function of the parameters, which it is not:
+   - *chaos*: the cloth amplifies any difference of its state (README, "Error budget"), and a
+     parameter changes the settled state, so the residuals carry a part that is not a smooth
+     function of the parameters; the least-squares surface is rough on the scale of the fit's
+     own precision, and the search stops somewhere on its floor (notebook 06: a sum of squares
+     0.4 % above the truth's, the statistical intervals 0.1-0.3 % wide, missing the truth by
+     0.2-0.9 %; Gauss-Newton steps from there do not lower it). So the trials are run again at
+     the optimum from :data:`CHAOS_MEMBERS` settled states perturbed by
+     :data:`CHAOS_PERTURB_M` (the ensembles' perturbation), and the parameter shift that
+     explains each run's change of the residuals, ``J^+ (r_k - r)``, gives the chaos sd (RMS
+     over the runs).
+
+   The total sd is the root sum of squares of both; the 95 % interval is
+   ``exp(log x +- 1.96 sd)``, clipped to the bounds. It leaves out the hands' noise, which the
+   smoother reduces.
 5. Identifiability: a parameter is *identified* when its 95 % interval lies within a factor
    :data:`IDENTIFIED_FACTOR` of the estimate and the estimate is not on a search bound. A
    parameter the markers do not depend on (``J``'s column zero, e.g. the drag in a vacuum, or
@@ -112,7 +122,10 @@ DEFAULT_FIT = ("drag_normal", "membrane_stiffness", "bending_stiffness", "dampin
 DEFAULT_BUDGET = 200  #: default most physics runs of a fit
 FD_STEP = 0.02  #: forward-difference step in log parameters during the search (2 %)
 SD_STEP = 0.05  #: central-difference step in log parameters for the uncertainty (5 %)
-POLISH_STEPS = 3  #: most Gauss-Newton steps on the central differences after the search
+#: Runs per trial at the optimum from settled states perturbed by ``CHAOS_PERTURB_M`` (the
+#: chaos term of the uncertainty, module doc step 4)
+CHAOS_MEMBERS = 4
+CHAOS_PERTURB_M = 1e-6  #: RMS perturbation (m) of the settled state for the chaos term
 IDENTIFIED_FACTOR = 1.5  #: identified: 95 % interval within this factor of the estimate
 DIVERGED_M = 1.0  #: residual (m) per coordinate of a run that diverged
 #: continuation: fit the trials' first halves, then the whole (fractions of each duration)
@@ -221,6 +234,10 @@ def prepare_trial(data: MarkerData, link_m: float, smooth_s: float = SMOOTH_S) -
     )
 
 
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
 @dataclass(frozen=True, eq=False)
 class PhysicsFit:
     """The calibrated ``[physics]`` parameters and how well the data determine them.
@@ -230,7 +247,9 @@ class PhysicsFit:
         values: Fitted values (units in :data:`KEYS`).
         start: Values the search started from (the problem's, clipped into the bounds).
         intervals: 95 % intervals (lo, hi), clipped to the bounds.
-        sd_log: sd of the natural log of each value (inf: not determined at all).
+        sd_log: sd of the natural log of each value (inf: not determined at all): the root
+            sum of squares of ``sd_log_statistical`` and ``sd_log_chaos`` (module doc, step 4).
+        sd_log_statistical, sd_log_chaos: Its two parts.
         identified: Whether the data identify each value (module doc, step 5).
         effect_m: RMS marker displacement (m) a 10 % change of each value causes (linearised).
         bounds: Search bounds.
@@ -270,6 +289,8 @@ class PhysicsFit:
     settings: object = field(repr=False)
     runs_before: tuple = field(repr=False, default=())
     runs_after: tuple = field(repr=False, default=())
+    sd_log_statistical: dict = field(default_factory=dict)
+    sd_log_chaos: dict = field(default_factory=dict)
 
     def toml(self) -> str:
         """The fitted values as a ``[physics]`` section to paste into a problem file."""
@@ -290,7 +311,9 @@ class PhysicsFit:
                     "unit": KEYS[k][1],
                     "interval95": list(self.intervals[k]),
                     "identified": bool(self.identified[k]),
-                    "sd_log": self.sd_log[k] if math.isfinite(self.sd_log[k]) else None,
+                    "sd_log": _finite(self.sd_log[k]),
+                    "sd_log_statistical": _finite(self.sd_log_statistical.get(k, math.inf)),
+                    "sd_log_chaos": _finite(self.sd_log_chaos.get(k, math.inf)),
                     "effect_of_10pc_m": self.effect_m[k],
                     "start": self.start[k],
                     "bounds": list(self.bounds[k]),
@@ -323,10 +346,10 @@ METHOD = (
     "the trials' first halves, then on the whole trials; "
     f"forward-difference Jacobian (step {FD_STEP} in log), its columns run as one batch; "
     "residuals: markers minus physics joints at the recorded times, hands smoothed as fit-lambda "
-    f"does; then up to {POLISH_STEPS} Gauss-Newton steps on a central-difference Jacobian "
-    f"(step {SD_STEP}), each kept if it lowers the sum of squares; 95 % interval "
-    "exp(log x +- 1.96 sd) from that Jacobian at the optimum, "
-    "sd^2 = max(Gauss-Newton, time-block sandwich); identified when the interval "
+    f"does; 95 % interval exp(log x +- 1.96 sd) from a central-difference Jacobian (step "
+    f"{SD_STEP}), sd^2 = max(Gauss-Newton, time-block sandwich) + the chaos term (the "
+    f"parameter shift J^+ (r_k - r) of {CHAOS_MEMBERS} runs from settled states perturbed by "
+    f"{CHAOS_PERTURB_M} m); identified when the interval "
     f"is within a factor {IDENTIFIED_FACTOR} of the estimate and off the bounds. It takes the "
     "physics as right and leaves out hand noise: optimistic on real data"
 )
@@ -349,17 +372,15 @@ class _Evaluator:
         values = {KEYS[k][0]: float(math.exp(v)) for k, v in zip(self.keys, z, strict=True)}
         return replace(self.problem.physics, **values)
 
-    def batch(self, Z: list[np.ndarray], reserve: int = 0) -> list[np.ndarray]:
-        """Residual vectors of each ``z`` in ``Z`` (all trials, concatenated)."""
+    def jobs(self, z: np.ndarray, seed: int | None = None) -> list:
+        """One physics job per trial at ``z``; with a ``seed``, from a settled state perturbed
+        by :data:`CHAOS_PERTURB_M`."""
         from .batch import PhysicsJob
 
-        todo = [z for z in Z if z.tobytes() not in self.cache]
-        todo = list({z.tobytes(): z for z in todo}.values())
-        need = len(todo) * len(self.trials)
-        if self.used + need > self.budget - reserve:
-            raise _BudgetSpentError(f"run budget of {self.budget} spent")
         cloth = self.problem.cloth
-        jobs = [
+        perturbed = seed is not None
+        note = f", perturbed ({seed})" if perturbed else ""
+        return [
             PhysicsJob(
                 cloth.rows,
                 cloth.cols,
@@ -368,11 +389,22 @@ class _Evaluator:
                 tr.hands,
                 settings=self.settings(z),
                 sample_dt_s=tr.sample_dt_s,
-                label=f"{tr.source} at {np.exp(z)}",
+                perturb_m=CHAOS_PERTURB_M if perturbed else 0.0,
+                seed=seed,
+                label=f"{tr.source} at {np.exp(z)}{note}",
             )
-            for z in todo
             for tr in self.trials
         ]
+
+    def batch(self, Z: list[np.ndarray], reserve: int = 0) -> list[np.ndarray]:
+        """Residual vectors of each ``z`` in ``Z`` (all trials, concatenated)."""
+
+        todo = [z for z in Z if z.tobytes() not in self.cache]
+        todo = list({z.tobytes(): z for z in todo}.values())
+        need = len(todo) * len(self.trials)
+        if self.used + need > self.budget - reserve:
+            raise _BudgetSpentError(f"run budget of {self.budget} spent")
+        jobs = [job for z in todo for job in self.jobs(z)]
         outcomes = self.runner(jobs) if jobs else []
         self.used += len(jobs)
         n = len(self.trials)
@@ -394,6 +426,27 @@ class _Evaluator:
             if self.best is None or cost < self.best[0]:
                 self.best = (cost, z.copy())
         return [self.cache[z.tobytes()][0] for z in Z]
+
+    def perturbed(self, z: np.ndarray, members: int) -> list[np.ndarray]:
+        """Residual vectors at ``z`` from ``members`` perturbed settled states (seeds 1, 2, ...;
+        not cached, not candidates for the best); a run that diverges is an error."""
+
+        need = members * len(self.trials)
+        if self.used + need > self.budget:
+            raise _BudgetSpentError(f"run budget of {self.budget} spent")
+        jobs = [job for k in range(1, members + 1) for job in self.jobs(z, k)]
+        outcomes = self.runner(jobs)
+        self.used += len(jobs)
+        out, n = [], len(self.trials)
+        for k in range(members):
+            res = []
+            for b, tr in enumerate(self.trials):
+                o = outcomes[k * n + b]
+                if not o.ok:
+                    raise SolverError(f"fit-physics: a perturbed run failed: {o.describe()}")
+                res.append((tr.physics_at(o.run) - tr.xyz).ravel())
+            out.append(np.concatenate(res))
+        return out
 
     def runs(self, z: np.ndarray) -> list:
         return self.cache[z.tobytes()][1]
@@ -451,44 +504,21 @@ def _live_columns(J: np.ndarray) -> list[int]:
     return live
 
 
-def _polish(ev: _Evaluator, z, lo, hi) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Gauss-Newton steps on the central-difference Jacobian (module doc, step 4), each kept
-    only if it lowers the sum of squares; ``(z, r, J, steps kept)`` at the end, ``J`` ready for
-    the uncertainty. Stops after :data:`POLISH_STEPS`, at a step that does not help, or when the
-    budget has no room for one more step and its Jacobian."""
-    r, J = _jacobian(ev, z)
-    kept = 0
-    per_step = len(ev.trials) * (1 + 2 * z.size)
-    for _ in range(POLISH_STEPS):
-        live = _live_columns(J)
-        if not live or ev.used + per_step > ev.budget:
-            break
-        dz = np.zeros_like(z)
-        dz[live] = -np.linalg.lstsq(J[:, live], r, rcond=None)[0]
-        trial = np.clip(z + dz, lo, hi)
-        if np.max(np.abs(trial - z)) < 1e-4:  # within 0.01 %: converged
-            break
-        r_trial = ev.batch([trial])[0]
-        if unc.sumsq(r_trial) >= unc.sumsq(r):
-            break
-        z = trial
-        r, J = _jacobian(ev, z)
-        kept += 1
-    return z, r, J, kept
-
-
-def _uncertainty(ev: _Evaluator, r, J):
-    """sd of log parameters and 10 % effects at the optimum (steps 4-5), from its residuals
-    ``r`` and Jacobian ``J``."""
+def _uncertainty(ev: _Evaluator, z, r, J):
+    """sd of log parameters (statistical, from the chaos, total) and 10 % effects at the
+    optimum ``z`` (steps 4-5), from its residuals ``r`` and Jacobian ``J``."""
     p = J.shape[1]
     e = np.concatenate([tr.k + 1_000_000 * n for n, tr in enumerate(ev.trials)])
-    sd = np.full(p, math.inf)
+    stat, chaos = np.full(p, math.inf), np.full(p, math.inf)
     live = _live_columns(J)
     if live:
-        sd[live] = np.sqrt(unc.marker_variance(J[:, live], r, e))
+        stat[live] = np.sqrt(unc.marker_variance(J[:, live], r, e))
+        pinv = np.linalg.pinv(J[:, live])
+        shifts = np.array([pinv @ (rk - r) for rk in ev.perturbed(z, CHAOS_MEMBERS)])
+        chaos[live] = np.sqrt(np.mean(shifts**2, axis=0))
     P = r.size // 3
     effect = np.sqrt(np.einsum("np,np->p", J, J) / P) * math.log(1.1)
-    return sd, effect
+    return stat, chaos, np.sqrt(stat**2 + chaos**2), effect
 
 
 def _local_runner(workers, scheduler, client, stack: contextlib.ExitStack):
@@ -548,7 +578,7 @@ def fit_physics(
     if not trials:
         raise DataError("fit-physics: no trial given")
     p, n = len(keys), len(trials)
-    minimum = n * (1 + 1 + p + 2 * p)
+    minimum = n * (1 + 1 + p + 2 * p + CHAOS_MEMBERS)
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < minimum:
         raise SolverError(
             f"fit-physics: budget must be an integer >= {minimum} runs "
@@ -578,21 +608,21 @@ def fit_physics(
         for fraction in STAGES[:-1]:  # continuation: the trials' beginnings first
             part = [tr.until(fraction) for tr in trials]
             early = _Evaluator(problem, part, keys, budget - ev.used, runner)
-            z, _, spent = _search(early, z, lo, hi, reserve=n * (2 + 3 * p))
+            z, _, spent = _search(early, z, lo, hi, reserve=n * (2 + 3 * p + CHAOS_MEMBERS))
             ev.used += early.used
             if spent:
                 break
-        z, message, spent_now = _search(ev, z, lo, hi, reserve=2 * p * n)
+        z, message, spent_now = _search(ev, z, lo, hi, reserve=(2 * p + CHAOS_MEMBERS) * n)
         spent = spent or spent_now
-        z, r, J, polished = _polish(ev, z, lo, hi)
-        if polished:
-            message += f"; then {polished} Gauss-Newton step(s) on the central differences"
-        sd, effect = _uncertainty(ev, r, J)
-    return _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, start_time)
+        r, J = _jacobian(ev, z)
+        sd_stat, sd_chaos, sd, effect = _uncertainty(ev, z, r, J)
+    sds = (sd, sd_stat, sd_chaos)
+    return _result(ev, keys, z, z0, start, r0, sds, effect, lo, hi, message, spent, start_time)
 
 
-def _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, t0) -> PhysicsFit:
+def _result(ev, keys, z, z0, start, r0, sds, effect, lo, hi, message, spent, t0) -> PhysicsFit:
     values = {k: float(math.exp(v)) for k, v in zip(keys, z, strict=True)}
+    sd, sd_stat, sd_chaos = sds
     intervals, identified, sd_log = {}, {}, {}
     for a, k in enumerate(keys):
         half = unc.Z95 * sd[a]
@@ -615,6 +645,8 @@ def _result(ev, keys, z, z0, start, r0, sd, effect, lo, hi, message, spent, t0) 
         start=start,
         intervals=intervals,
         sd_log=sd_log,
+        sd_log_statistical={k: float(v) for k, v in zip(keys, sd_stat, strict=True)},
+        sd_log_chaos={k: float(v) for k, v in zip(keys, sd_chaos, strict=True)},
         identified=identified,
         effect_m={k: float(e) for k, e in zip(keys, effect, strict=True)},
         bounds={k: BOUNDS[k] for k in keys},

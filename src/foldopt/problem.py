@@ -255,6 +255,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "robust_sigma": Key(
             "float", 0.08, "fold search: CMA-ES initial step of the robust stage", _positive
         ),
+        "start": Key(
+            "table",
+            None,
+            "fold search: start motion {slider_end_m = ..., ...}, all eight parameters of "
+            "foldopt.foldsearch.family (its first candidate); default the paper's motion in "
+            "outline",
+        ),
     },
     "physics": {
         "mass": Key("float", _PHYSICS.mass_kg, "cloth mass (kg)", _positive, attr="mass_kg"),
@@ -352,6 +359,9 @@ def _kind_ok(kind: str, v: Any) -> tuple[bool, Any]:
             )
         )
         return ok, [float(x) for x in v] if ok else v
+    if kind == "table":
+        ok = isinstance(v, dict) and all(_kind_ok("float", x)[0] for x in v.values())
+        return ok, {str(k): float(x) for k, x in v.items()} if ok else v
     if kind == "points":
         ok = isinstance(v, list) and len(v) >= 2 and all(_kind_ok("pair", p)[0] for p in v)
         return ok, np.array(v, dtype=float) if ok else v
@@ -368,6 +378,7 @@ _KIND_TEXT = {
     "intpair": "two integers >= 2 [rows, cols]",
     "points": "a list of at least 2 pairs [[x, z], ...]",
     "float|free": 'a positive number or "free"',
+    "table": "a table of finite numbers {name = value, ...}",
 }
 
 
@@ -457,6 +468,7 @@ class SearchSettings:
     robust: int
     robust_budget: int
     robust_sigma: float
+    start: dict | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))

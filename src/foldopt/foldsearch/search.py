@@ -36,11 +36,14 @@ with a larger budget that finds a better candidate confirms and tries that one.
 
 from __future__ import annotations
 
+import json
 import math
 import time
+import warnings
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -59,6 +62,7 @@ __all__ = [
     "default_start",
     "fold_search",
     "start_from",
+    "start_of",
     "goal_of",
     "trials_of",
 ]
@@ -101,33 +105,52 @@ def default_start(family: MotionFamily) -> np.ndarray:
     return family.to_unit(np.clip(p, family.lower, family.upper))
 
 
+def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError) -> np.ndarray:
+    """The unit-cube point of a start motion given by its eight parameters by name
+    (:data:`~foldopt.foldsearch.family.PARAMETERS`; ``duration_s`` and other extra keys, as an
+    earlier ``fold.json`` holds them, are ignored).
+
+    Raises:
+        ``error`` (ProblemError): A parameter missing, not a finite number, or outside this
+            problem's family (another problem's limits); the message names ``where``.
+    """
+    missing = [name for name in PARAMETERS if name not in params]
+    if missing:
+        raise error(f"{where}: the start motion lacks {', '.join(missing)}")
+    values = []
+    for name, lo, hi in zip(PARAMETERS, family.lower, family.upper, strict=True):
+        try:
+            v = float(params[name])
+        except (TypeError, ValueError):
+            v = math.nan
+        if not (math.isfinite(v) and lo - 1e-9 <= v <= hi + 1e-9):
+            raise error(
+                f"{where}: start parameter {name} = {params[name]!r} is not within this "
+                f"problem's range [{lo:.6g}, {hi:.6g}]"
+            )
+        values.append(v)
+    return family.to_unit(values)
+
+
 def start_from(family: MotionFamily, path) -> np.ndarray:
     """A start point in the unit cube: an earlier fold's best motion (its ``fold.json``, or the
     folder that holds it), for example to make a found fold robust in a second search.
 
     Raises:
         DataError: No readable ``fold.json``, no ``best.params`` in it, or a parameter missing,
-            not finite or outside this problem's family (another problem's limits).
+            not finite or outside this problem's family (:func:`start_of`).
     """
-    import json
-    from pathlib import Path
-
     path = Path(path)
     file = path / "fold.json" if path.is_dir() else path
     try:
         params = json.loads(file.read_text())["best"]["params"]
-        values = np.array([float(params[name]) for name in PARAMETERS])
     except OSError as exc:
         raise DataError(f"{file}: cannot read the start fold ({exc.strerror or exc})") from exc
     except (ValueError, KeyError, TypeError) as exc:
         raise DataError(f"{file}: not a fold.json with best.params ({exc!r})") from exc
-    for name, v, lo, hi in zip(PARAMETERS, values, family.lower, family.upper, strict=True):
-        if not (np.isfinite(v) and lo - 1e-9 <= v <= hi + 1e-9):
-            raise DataError(
-                f"{file}: start parameter {name} = {v} is outside this problem's range "
-                f"[{lo:.6g}, {hi:.6g}]"
-            )
-    return family.to_unit(values)
+    if not isinstance(params, dict):
+        raise DataError(f"{file}: best.params is not a table of the motion's parameters")
+    return start_of(family, params, str(file), DataError)
 
 
 @dataclass
@@ -349,8 +372,9 @@ def fold_search(
         confirm_executor: Runs the confirm and trial stages (the problem's cloth).
         history: Evaluations so far (resume) and where new ones go; default a new one in memory.
         budget: Physics runs of the search stage (default ``[search] budget``).
-        x0: Start point in the unit cube (default :func:`default_start`), run first; for
-            example an earlier search's best (:func:`start_from`).
+        x0: Start point in the unit cube, run first; default ``[search] start``
+            (:func:`start_of`), else :func:`default_start`; for example an earlier search's
+            best (:func:`start_from`).
         progress: A tqdm progress bar per stage.
         on_stage: Called with each stage's name as it begins.
 
@@ -378,7 +402,13 @@ def fold_search(
             f"{problem.source}: [search] robust_budget = {s.robust_budget} runs is less than one "
             f"generation (population {s.population} x {1 + s.robust} runs per candidate)"
         )
-    x0 = default_start(family) if x0 is None else np.asarray(x0, float)
+    if x0 is None:
+        x0 = (
+            default_start(family)
+            if s.start is None
+            else start_of(family, s.start, f"{problem.source}: [search] start")
+        )
+    x0 = np.asarray(x0, float)
     if x0.shape != (family.dimension,) or not np.all((x0 >= 0) & (x0 <= 1)):
         raise ProblemError(f"x0 must be {family.dimension} numbers in [0, 1], got {x0.tolist()}")
     outcome = SearchOutcome(family, goal, history, None, None, budget=budget)
@@ -433,6 +463,8 @@ def fold_search(
 def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, first=None) -> str:
     """The search stage; returns why it stopped. ``first``: the exact first candidate (CMA-ES's
     boundary handling moves an injected point near a bound)."""
+    import cma
+
     history = runner.history
     per_candidate = 1 + len(runner.perturbations)
     used, index, gen = 0, 0, 0
@@ -476,7 +508,11 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, 
             ev = history.find(runner.stage, index + n)
             scores.append(ev.score)
             used += ev.runs
-        es.tell(list(X), scores)
+        with warnings.catch_warnings():
+            # the first generation's first candidate is the exact start, not CMA-ES's
+            # boundary-handled copy of it: CMA-ES calls the injected point orphaned, harmlessly
+            warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
+            es.tell(list(X), scores)
         index += len(X)
         gen += 1
 
