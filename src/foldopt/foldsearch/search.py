@@ -5,8 +5,9 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 1. **search**: CMA-ES (``cma``) on the unit cube of the family's parameters
    (:mod:`~foldopt.foldsearch.family`), minimising the capture score
    (:mod:`~foldopt.foldsearch.capture`) of each candidate run once by the *search executor*
-   (the start point itself the first candidate: the search never ends worse than its start)
-   (``[search] grid``, a coarse cloth or the problem's own). A candidate whose motion does not
+   (``[search] grid``, a coarse cloth or the problem's own), from a start point (``[search]
+   start``, ``--start``, or the paper's motion in outline) that is itself the first candidate,
+   so that the search never ends worse than its start. A candidate whose motion does not
    fit the duration is scored without a run (a penalty above every real score, growing with
    the excess); a run that fails (diverges) is recorded as failed, scored with a penalty, and
    the search goes on. The stage stops when the next generation would take it beyond
@@ -61,9 +62,9 @@ __all__ = [
     "SearchOutcome",
     "default_start",
     "fold_search",
+    "goal_of",
     "start_from",
     "start_of",
-    "goal_of",
     "trials_of",
 ]
 
