@@ -88,8 +88,8 @@ def test_recovers_membrane_stiffness_with_an_interval_holding_the_truth():
     # the interval's two parts: the total is their root sum of squares
     stat = fit.sd_log_statistical["membrane_stiffness"]
     chaos = fit.sd_log_chaos["membrane_stiffness"]
-    assert stat > 0 and chaos >= 0
-    assert fit.sd_log["membrane_stiffness"] == pytest.approx(math.hypot(stat, chaos), rel=1e-12)
+    # (a 1 um perturbation of the settled state moves the markers, so the chaos part is > 0)
+    assert 0 < stat < math.inf and 0 < chaos < math.inf
     assert math.log(hi / lo) == pytest.approx(2 * 1.959964 * math.hypot(stat, chaos), rel=1e-4)
 
 
@@ -174,6 +174,8 @@ def test_cli_writes_physics_json_and_the_figure(files, tmp_path, capsys):
     assert set(summary["physics"]) == {"membrane_stiffness"}
     assert summary["runs_used"] <= 9 and summary["budget_spent"]
     assert summary["trials"][0]["data"] == str(data)
+    entry = summary["parameters"]["membrane_stiffness"]
+    assert {"interval95", "sd_log", "sd_log_statistical", "sd_log_chaos"} <= set(entry)
     assert (out / "physics_fit.png").stat().st_size > 0
     assert "membrane_stiffness = " in capsys.readouterr().out
 

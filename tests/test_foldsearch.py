@@ -533,7 +533,7 @@ def _same_unit(a, b) -> bool:
     return np.allclose(a.unit, b.unit, atol=1e-12)
 
 
-def test_the_start_is_the_first_candidate_and_the_search_never_ends_worse():
+def test_the_start_is_the_first_candidate():
     problem = problem_from_string(SEARCH.replace("budget = 150", "budget = 16"))
     family = family_of(problem)
     near = family.to_unit([-0.1, 0.7, 0.3, 0.9, -0.8, 0.6, 0.3, 0.5])  # near the optimum
@@ -541,8 +541,6 @@ def test_the_start_is_the_first_candidate_and_the_search_never_ends_worse():
     out = fold_search(problem, ex, ex, x0=near, progress=False)
     first = out.history.find("search", 0)
     assert np.allclose(first.unit, near, atol=1e-12)
-    start_score = first.score
-    assert out.best.score <= start_score  # the best of the search is never worse than its start
 
 
 def test_start_from_an_earlier_fold(tmp_path):
@@ -577,13 +575,22 @@ def test_foldopt_fold_refuses_a_start_it_cannot_read(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope" in err[0] and "start" in err[0]
     assert not out.exists()
+    # a bad start in the problem file: refused before an earlier search's records are touched
+    out.mkdir()
+    (out / "evaluations.jsonl").write_text("")
+    problem.write_text(TINY.replace("[search]\n", "[search]\nstart = {slider_end_m = 0.1}\n"))
+    assert main(["fold", str(problem), "-o", str(out), "--workers", "0", "-q"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[search] start" in err[0] and "lacks" in err[0]
+    assert [p.name for p in out.iterdir()] == ["evaluations.jsonl"]
 
 
 def test_a_start_motion_in_the_problem_file():
     params = dict(zip(PARAMETERS, [-0.1, 0.7, 0.3, 0.9, -0.8, 0.6, 0.3, 0.5], strict=True))
     table = "start = {" + ", ".join(f"{k} = {v}" for k, v in params.items()) + "}\n"
     problem = problem_from_string(SEARCH.replace("budget = 150\n", "budget = 8\n" + table))
-    assert problem.search.start == params
+    assert dict(problem.search.start) == params
+    hash(problem.search)  # frozen settings stay hashable
     out = fold_search(problem, StandIn(), StandIn(), progress=False)
     first = out.history.find("search", 0)
     assert np.allclose(family_of(problem).from_unit(first.unit), list(params.values()))

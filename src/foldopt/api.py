@@ -408,7 +408,8 @@ def fold_to_folder(
     ``workers`` processes (0: in this process; default one per CPU) or to the Dask
     ``scheduler``; the search runs on ``[search] grid``, confirmation and trials on the
     problem's ``[physics]`` cloth. ``start``: an earlier fold's folder (or its ``fold.json``),
-    whose best motion is the search's start point and first candidate.
+    whose best motion is the search's start point and first candidate (instead of ``[search]
+    start``).
 
     Returns:
         The :class:`~foldopt.foldsearch.search.SearchOutcome`.
@@ -424,7 +425,7 @@ def fold_to_folder(
     from .batch import cluster_for
     from .errors import FoldoptError, PhysicsError, SolverError
     from .executor import PhysicsExecutor
-    from .foldsearch import History, family_of, fold_search, goal_of, start_from
+    from .foldsearch import History, family_of, fold_search, goal_of, start_point
     from .foldsearch.capture import capture_of_execution
     from .foldsearch.report import fold_summary, model_capture, plan_record
     from .trajectory import check_limits
@@ -433,7 +434,7 @@ def fold_to_folder(
     problem = load_problem(problem_path)
     if problem.fold.goal != "capture":
         raise ProblemError(f'{problem_path}: foldopt fold needs [fold] goal = "capture"')
-    x0 = None if start is None else start_from(family_of(problem), start)
+    x0 = start_point(problem, family_of(problem), start)  # checked before anything is touched
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "evaluations.jsonl"

@@ -46,12 +46,16 @@ Method (:func:`fit_physics`):
      parameter changes the settled state, so the residuals carry a part that is not a smooth
      function of the parameters; the least-squares surface is rough on the scale of the fit's
      own precision, and the search stops somewhere on its floor (notebook 06: a sum of squares
-     0.4 % above the truth's, the statistical intervals 0.1-0.3 % wide, missing the truth by
-     0.2-0.9 %; Gauss-Newton steps from there do not lower it). So the trials are run again at
+     0.4 % above the truth's, 0.2-0.9 % from the true values, while the statistical sd is
+     0.01-0.16 %; Gauss-Newton steps from there do not lower it). So the trials are run again at
      the optimum from :data:`CHAOS_MEMBERS` settled states perturbed by
      :data:`CHAOS_PERTURB_M` (the ensembles' perturbation), and the parameter shift that
-     explains each run's change of the residuals, ``J^+ (r_k - r)``, gives the chaos sd (RMS
-     over the runs).
+     explains each run's change of the residuals, ``J^+ (r_k - r)``, gives the chaos sd: their
+     RMS over the runs. That is the spread between two chaotic outcomes (a perturbed run's and
+     the fit's), which is what separates a fit from the truth: the data are one outcome at the
+     true values, the fit's runs another at its own. From 4 runs it is a rough figure (its
+     relative error is about 35 %); a member whose run diverges is left out (none left: the
+     chaos sd is infinite, the parameter not identified).
 
    The total sd is the root sum of squares of both; the 95 % interval is
    ``exp(log x +- 1.96 sd)``, clipped to the bounds. It leaves out the hands' noise, which the
@@ -429,7 +433,7 @@ class _Evaluator:
 
     def perturbed(self, z: np.ndarray, members: int) -> list[np.ndarray]:
         """Residual vectors at ``z`` from ``members`` perturbed settled states (seeds 1, 2, ...;
-        not cached, not candidates for the best); a run that diverges is an error."""
+        not cached, not candidates for the best); a member with a diverged run is left out."""
 
         need = members * len(self.trials)
         if self.used + need > self.budget:
@@ -439,13 +443,19 @@ class _Evaluator:
         self.used += len(jobs)
         out, n = [], len(self.trials)
         for k in range(members):
-            res = []
-            for b, tr in enumerate(self.trials):
-                o = outcomes[k * n + b]
-                if not o.ok:
-                    raise SolverError(f"fit-physics: a perturbed run failed: {o.describe()}")
-                res.append((tr.physics_at(o.run) - tr.xyz).ravel())
-            out.append(np.concatenate(res))
+            runs = outcomes[k * n : (k + 1) * n]
+            if any(not o.ok and not o.expected for o in runs):  # a bug or a lost worker
+                bad = next(o for o in runs if not o.ok)
+                raise SolverError(f"fit-physics: perturbed physics run failed: {bad.describe()}")
+            if all(o.ok for o in runs):  # a member that diverged is left out
+                out.append(
+                    np.concatenate(
+                        [
+                            (tr.physics_at(o.run) - tr.xyz).ravel()
+                            for tr, o in zip(self.trials, runs, strict=True)
+                        ]
+                    )
+                )
         return out
 
     def runs(self, z: np.ndarray) -> list:
@@ -515,7 +525,8 @@ def _uncertainty(ev: _Evaluator, z, r, J):
         stat[live] = np.sqrt(unc.marker_variance(J[:, live], r, e))
         pinv = np.linalg.pinv(J[:, live])
         shifts = np.array([pinv @ (rk - r) for rk in ev.perturbed(z, CHAOS_MEMBERS)])
-        chaos[live] = np.sqrt(np.mean(shifts**2, axis=0))
+        if len(shifts):  # else every member diverged: the chaos part stays infinite
+            chaos[live] = np.sqrt(np.mean(shifts**2, axis=0))
     P = r.size // 3
     effect = np.sqrt(np.einsum("np,np->p", J, J) / P) * math.log(1.1)
     return stat, chaos, np.sqrt(stat**2 + chaos**2), effect

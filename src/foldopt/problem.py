@@ -468,10 +468,13 @@ class SearchSettings:
     robust: int
     robust_budget: int
     robust_sigma: float
-    start: dict | None = None
+    start: tuple[tuple[str, float], ...] | None = None  # (name, value) pairs, as in the file
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))
+        if self.start is not None:
+            pairs = self.start.items() if isinstance(self.start, dict) else self.start
+            object.__setattr__(self, "start", tuple((str(k), float(v)) for k, v in pairs))
 
 
 def section_settings(section: str, values: dict[str, Any] | None = None, **extra):

@@ -13,7 +13,15 @@ from .capture import Capture, CaptureGoal, capture
 from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import FACTORS, Perturbation, sample_perturbations, success_rate
-from .search import SearchOutcome, fold_search, goal_of, start_from, start_of, trials_of
+from .search import (
+    SearchOutcome,
+    fold_search,
+    goal_of,
+    start_from,
+    start_of,
+    start_point,
+    trials_of,
+)
 
 __all__ = [
     "FACTORS",
@@ -33,6 +41,7 @@ __all__ = [
     "sample_perturbations",
     "start_from",
     "start_of",
+    "start_point",
     "success_rate",
     "trials_of",
 ]

@@ -5,13 +5,14 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 1. **search**: CMA-ES (``cma``) on the unit cube of the family's parameters
    (:mod:`~foldopt.foldsearch.family`), minimising the capture score
    (:mod:`~foldopt.foldsearch.capture`) of each candidate run once by the *search executor*
-   (``[search] grid``, a coarse cloth or the problem's own), from a start point (``[search]
-   start``, ``--start``, or the paper's motion in outline) that is itself the first candidate,
-   so that the search never ends worse than its start. A candidate whose motion does not
-   fit the duration is scored without a run (a penalty above every real score, growing with
-   the excess); a run that fails (diverges) is recorded as failed, scored with a penalty, and
-   the search goes on. The stage stops when the next generation would take it beyond
-   ``[search] budget`` runs, or when CMA-ES stops.
+   (``[search] grid``, a coarse cloth or the problem's own), from a start point (``--start``,
+   ``[search] start``, or the paper's motion in outline; :func:`start_point`) that is itself the
+   first candidate, so that the stage's best is never worse than its start by the search
+   cloth's score (confirmation and the robust stage then rank on their own cloths). A
+   candidate whose motion does not fit the duration is scored without a run (a penalty above
+   every real score, growing with the excess); a run that fails (diverges) is recorded as
+   failed, scored with a penalty, and the search goes on. The stage stops when the next
+   generation would take it beyond ``[search] budget`` runs, or when CMA-ES stops.
 2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best with the
    step ``robust_sigma`` (the search's best itself its first candidate), each candidate run on
    the nominal cloth and on K perturbed ones (:mod:`~foldopt.foldsearch.perturb`; one fixed
@@ -65,6 +66,7 @@ __all__ = [
     "goal_of",
     "start_from",
     "start_of",
+    "start_point",
     "trials_of",
 ]
 
@@ -115,22 +117,37 @@ def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError)
         ``error`` (ProblemError): A parameter missing, not a finite number, or outside this
             problem's family (another problem's limits); the message names ``where``.
     """
+    params = dict(params)
     missing = [name for name in PARAMETERS if name not in params]
     if missing:
         raise error(f"{where}: the start motion lacks {', '.join(missing)}")
     values = []
     for name, lo, hi in zip(PARAMETERS, family.lower, family.upper, strict=True):
-        try:
-            v = float(params[name])
-        except (TypeError, ValueError):
-            v = math.nan
-        if not (math.isfinite(v) and lo - 1e-9 <= v <= hi + 1e-9):
+        v = params[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise error(f"{where}: start parameter {name} = {v!r} is not a finite number")
+        if not lo - 1e-9 <= v <= hi + 1e-9:
             raise error(
-                f"{where}: start parameter {name} = {params[name]!r} is not within this "
-                f"problem's range [{lo:.6g}, {hi:.6g}]"
+                f"{where}: start parameter {name} = {v!r} is not within this problem's range "
+                f"[{lo:.6g}, {hi:.6g}]"
             )
-        values.append(v)
+        values.append(float(v))
     return family.to_unit(values)
+
+
+def start_point(problem, family: MotionFamily, start=None) -> np.ndarray:
+    """The search's start point: an earlier fold's (``start``, :func:`start_from`), else
+    ``[search] start`` (:func:`start_of`), else :func:`default_start`.
+
+    Raises:
+        DataError: A ``start`` fold that cannot be read or does not fit this problem.
+        ProblemError: A ``[search] start`` that does not fit this problem.
+    """
+    if start is not None:
+        return start_from(family, start)
+    if problem.search.start is not None:
+        return start_of(family, problem.search.start, f"{problem.source}: [search] start")
+    return default_start(family)
 
 
 def start_from(family: MotionFamily, path) -> np.ndarray:
@@ -373,9 +390,8 @@ def fold_search(
         confirm_executor: Runs the confirm and trial stages (the problem's cloth).
         history: Evaluations so far (resume) and where new ones go; default a new one in memory.
         budget: Physics runs of the search stage (default ``[search] budget``).
-        x0: Start point in the unit cube, run first; default ``[search] start``
-            (:func:`start_of`), else :func:`default_start`; for example an earlier search's
-            best (:func:`start_from`).
+        x0: Start point in the unit cube, run first; default :func:`start_point` (``[search]
+            start``, else :func:`default_start`).
         progress: A tqdm progress bar per stage.
         on_stage: Called with each stage's name as it begins.
 
@@ -403,13 +419,7 @@ def fold_search(
             f"{problem.source}: [search] robust_budget = {s.robust_budget} runs is less than one "
             f"generation (population {s.population} x {1 + s.robust} runs per candidate)"
         )
-    if x0 is None:
-        x0 = (
-            default_start(family)
-            if s.start is None
-            else start_of(family, s.start, f"{problem.source}: [search] start")
-        )
-    x0 = np.asarray(x0, float)
+    x0 = start_point(problem, family) if x0 is None else np.asarray(x0, float)
     if x0.shape != (family.dimension,) or not np.all((x0 >= 0) & (x0 <= 1)):
         raise ProblemError(f"x0 must be {family.dimension} numbers in [0, 1], got {x0.tolist()}")
     outcome = SearchOutcome(family, goal, history, None, None, budget=budget)
@@ -510,9 +520,10 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, 
             scores.append(ev.score)
             used += ev.runs
         with warnings.catch_warnings():
-            # the first generation's first candidate is the exact start, not CMA-ES's
-            # boundary-handled copy of it: CMA-ES calls the injected point orphaned, harmlessly
-            warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
+            if gen == 0 and first is not None:
+                # the first candidate is the exact start, not CMA-ES's boundary-handled copy
+                # of it: CMA-ES calls the injected point orphaned, harmlessly
+                warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
             es.tell(list(X), scores)
         index += len(X)
         gen += 1
