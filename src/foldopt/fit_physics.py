@@ -47,7 +47,7 @@ Method (:func:`fit_physics`):
      function of the parameters; the least-squares surface is rough on the scale of the fit's
      own precision, and the search stops somewhere on its floor (notebook 06: a sum of squares
      0.4 % above the truth's, 0.2-0.9 % from the true values, while the statistical sd is
-     0.01-0.16 %; Gauss-Newton steps from there do not lower it). So the trials are run again at
+     0.01-0.16 %; Gauss-Newton steps from there do not get nearer). So the trials are run again at
      the optimum from :data:`CHAOS_MEMBERS` settled states perturbed by
      :data:`CHAOS_PERTURB_M` (the ensembles' perturbation), and the parameter shift that
      explains each run's change of the residuals, ``J^+ (r_k - r)``, gives the chaos sd: their
