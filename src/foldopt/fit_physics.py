@@ -400,32 +400,40 @@ class _Evaluator:
             for tr in self.trials
         ]
 
-    def batch(self, Z: list[np.ndarray], reserve: int = 0) -> list[np.ndarray]:
-        """Residual vectors of each ``z`` in ``Z`` (all trials, concatenated)."""
-
-        todo = [z for z in Z if z.tobytes() not in self.cache]
-        todo = list({z.tobytes(): z for z in todo}.values())
-        need = len(todo) * len(self.trials)
-        if self.used + need > self.budget - reserve:
+    def run(self, jobs: list, reserve: int = 0) -> list:
+        """The outcomes of ``jobs``, within the budget less ``reserve``; a run that failed for
+        another reason than divergence (a bug, a lost worker) is an error."""
+        if self.used + len(jobs) > self.budget - reserve:
             raise _BudgetSpentError(f"run budget of {self.budget} spent")
-        jobs = [job for z in todo for job in self.jobs(z)]
         outcomes = self.runner(jobs) if jobs else []
         self.used += len(jobs)
+        for o in outcomes:
+            if not o.ok and not o.expected:
+                raise SolverError(f"fit-physics: physics run failed: {o.describe()}")
+        return outcomes
+
+    def residual(self, outcomes: list) -> np.ndarray:
+        """Markers minus physics, all trials concatenated, from one outcome per trial; a
+        diverged run counts :data:`DIVERGED_M` per coordinate."""
+        return np.concatenate(
+            [
+                (tr.physics_at(o.run) - tr.xyz).ravel()
+                if o.ok
+                else np.full(tr.xyz.size, DIVERGED_M)
+                for tr, o in zip(self.trials, outcomes, strict=True)
+            ]
+        )
+
+    def batch(self, Z: list[np.ndarray], reserve: int = 0) -> list[np.ndarray]:
+        """Residual vectors of each ``z`` in ``Z`` (all trials, concatenated)."""
+        todo = [z for z in Z if z.tobytes() not in self.cache]
+        todo = list({z.tobytes(): z for z in todo}.values())
+        outcomes = self.run([job for z in todo for job in self.jobs(z)], reserve)
         n = len(self.trials)
         for a, z in enumerate(todo):
-            res, runs = [], []
-            for b, tr in enumerate(self.trials):
-                o = outcomes[a * n + b]
-                if not o.ok and not o.expected:  # a bug or a lost worker, not a divergence
-                    raise SolverError(f"fit-physics: physics run failed: {o.describe()}")
-                runs.append(o.run)
-                res.append(
-                    (tr.physics_at(o.run) - tr.xyz).ravel()
-                    if o.ok
-                    else np.full(tr.xyz.size, DIVERGED_M)
-                )
-            r = np.concatenate(res)
-            self.cache[z.tobytes()] = (r, runs)
+            mine = outcomes[a * n : (a + 1) * n]
+            r = self.residual(mine)
+            self.cache[z.tobytes()] = (r, [o.run for o in mine])
             cost = unc.sumsq(r)
             if self.best is None or cost < self.best[0]:
                 self.best = (cost, z.copy())
@@ -434,29 +442,10 @@ class _Evaluator:
     def perturbed(self, z: np.ndarray, members: int) -> list[np.ndarray]:
         """Residual vectors at ``z`` from ``members`` perturbed settled states (seeds 1, 2, ...;
         not cached, not candidates for the best); a member with a diverged run is left out."""
-
-        need = members * len(self.trials)
-        if self.used + need > self.budget:
-            raise _BudgetSpentError(f"run budget of {self.budget} spent")
-        jobs = [job for k in range(1, members + 1) for job in self.jobs(z, k)]
-        outcomes = self.runner(jobs)
-        self.used += len(jobs)
-        out, n = [], len(self.trials)
-        for k in range(members):
-            runs = outcomes[k * n : (k + 1) * n]
-            if any(not o.ok and not o.expected for o in runs):  # a bug or a lost worker
-                bad = next(o for o in runs if not o.ok)
-                raise SolverError(f"fit-physics: perturbed physics run failed: {bad.describe()}")
-            if all(o.ok for o in runs):  # a member that diverged is left out
-                out.append(
-                    np.concatenate(
-                        [
-                            (tr.physics_at(o.run) - tr.xyz).ravel()
-                            for tr, o in zip(self.trials, runs, strict=True)
-                        ]
-                    )
-                )
-        return out
+        outcomes = self.run([job for k in range(1, members + 1) for job in self.jobs(z, k)])
+        n = len(self.trials)
+        members_runs = [outcomes[k * n : (k + 1) * n] for k in range(members)]
+        return [self.residual(runs) for runs in members_runs if all(o.ok for o in runs)]
 
     def runs(self, z: np.ndarray) -> list:
         return self.cache[z.tobytes()][1]
