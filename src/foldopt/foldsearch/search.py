@@ -433,8 +433,7 @@ def fold_search(
         if bar is not None:
             bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
         es = _cma(x0, s, s.sigma, s.seed)
-        es.inject([x0], force=True)  # the start itself is the first candidate: never worse
-        outcome.stop_reason = _search(runner, es, family, budget, where, first=x0)
+        outcome.stop_reason = _search(runner, es, x0, family, budget, where)
     ranked = sorted((e for e in history.of_stage("search") if e.status == "ok"), key=rank_key)
     if ranked and s.robust:
         if on_stage:
@@ -444,12 +443,9 @@ def fold_search(
             runners.append(runner)
             if bar is not None:
                 bar.update(min(s.robust_budget, sum(e.runs for e in history.of_stage("robust"))))
-            es = _cma(np.array(ranked[0].unit), s, s.robust_sigma, s.seed + 1)
-            # the search's best itself is the first candidate: the stage never ends worse
-            es.inject([np.array(ranked[0].unit)], force=True)
-            reason = _search(
-                runner, es, family, s.robust_budget, where, first=np.array(ranked[0].unit)
-            )
+            best = np.array(ranked[0].unit)  # the search's best
+            es = _cma(best, s, s.robust_sigma, s.seed + 1)
+            reason = _search(runner, es, best, family, s.robust_budget, where)
             outcome.stop_reason += f"; robust stage: {reason}"
         robust = [e for e in history.of_stage("robust") if e.status == "ok"]
         ranked = sorted(robust, key=rank_key) or ranked
@@ -471,11 +467,16 @@ def fold_search(
     return outcome
 
 
-def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, first=None) -> str:
-    """The search stage; returns why it stopped. ``first``: the exact first candidate (CMA-ES's
-    boundary handling moves an injected point near a bound)."""
+def _search(
+    runner: _Runner, es, first: np.ndarray, family: MotionFamily, budget: int, where: str
+) -> str:
+    """A CMA-ES stage from ``es`` (centred on ``first``); returns why it stopped. ``first``
+    itself is the stage's first candidate, injected and then set exactly (CMA-ES's boundary
+    handling moves an injected point near a bound), so that the stage never ends worse than it
+    started."""
     import cma
 
+    es.inject([first], force=True)
     history = runner.history
     per_candidate = 1 + len(runner.perturbations)
     used, index, gen = 0, 0, 0
@@ -483,7 +484,7 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, 
         if es.stop():
             return "CMA-ES stopped: " + ", ".join(str(k) for k in es.stop())
         X = np.array(es.ask())
-        if gen == 0 and first is not None:
+        if gen == 0:
             X[0] = first
         items, infeasible, recorded = [], [], 0
         for n, u in enumerate(X):
@@ -520,7 +521,7 @@ def _search(runner: _Runner, es, family: MotionFamily, budget: int, where: str, 
             scores.append(ev.score)
             used += ev.runs
         with warnings.catch_warnings():
-            if gen == 0 and first is not None:
+            if gen == 0:
                 # the first candidate is the exact start, not CMA-ES's boundary-handled copy
                 # of it: CMA-ES calls the injected point orphaned, harmlessly
                 warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
