@@ -600,3 +600,20 @@ def test_a_start_motion_in_the_problem_file():
         fold_search(bad, StandIn(), StandIn(), progress=False)
     with pytest.raises(ProblemError, match=r"\[search\] start: must be a table"):
         problem_from_string(SEARCH.replace("budget = 150\n", 'start = "fast"\n'))
+
+
+@pytest.mark.parametrize("name", ["fold.toml", "fold_robust.toml", "fold_small.toml"])
+def test_the_shipped_fold_problems_load_and_their_start_fits(name):
+    from pathlib import Path
+
+    from foldopt import load_problem
+    from foldopt.foldsearch import start_point
+
+    problem = load_problem(Path(__file__).parent.parent / "problems" / name)
+    assert problem.fold.goal == "capture"
+    family = family_of(problem)
+    x0 = start_point(problem, family)  # a start beyond this problem's limits is an error
+    assert x0.shape == (8,) and np.all((x0 >= 0) & (x0 <= 1))
+    if problem.search.start is not None:  # given in the file: the very motion, not a clipped one
+        given = dict(problem.search.start)
+        assert np.allclose(family.from_unit(x0), [given[k] for k in PARAMETERS])
