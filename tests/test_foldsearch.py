@@ -617,3 +617,19 @@ def test_the_shipped_fold_problems_load_and_their_start_fits(name):
     if problem.search.start is not None:  # given in the file: the very motion, not a clipped one
         given = dict(problem.search.start)
         assert np.allclose(family.from_unit(x0), [given[k] for k in PARAMETERS])
+
+
+def test_the_search_cloth_is_what_search_grid_and_timestep_change():
+    from foldopt.api import search_cloth
+
+    judge = "[physics]\ngrid = [8, 8]\ntimestep = 0.0005\n"
+    same = problem_from_string(SEARCH + "grid = [8, 8]\n" + judge)
+    assert search_cloth(same) == {}  # the search runs on the judge itself: nothing re-run
+    step = problem_from_string(SEARCH + "grid = [8, 8]\ntimestep = 0.001\n" + judge)
+    assert step.search.timestep_s == 0.001
+    assert search_cloth(step) == {"timestep_s": 0.001}
+    both = problem_from_string(SEARCH + "grid = [6, 6]\ntimestep = 0.001\n" + judge)
+    assert search_cloth(both) == {"grid": (6, 6), "timestep_s": 0.001}
+    assert PhysicsExecutor(search_cloth(both)).settings_for(both).timestep_s == 0.001
+    with pytest.raises(ProblemError, match=r"p.toml: \[search\] timestep: must be positive"):
+        problem_from_string(SEARCH + "timestep = -0.001\n", "p.toml")

@@ -386,6 +386,19 @@ def with_fold_of(problem, plan: Plan) -> Plan:
     return with_fold(problem, plan)
 
 
+def search_cloth(problem) -> dict:
+    """The ``[physics]`` settings the fold search's cloth changes (``[search] grid`` and
+    ``timestep``); empty when the search runs on the judge cloth itself."""
+    judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
+    changed = {}
+    if tuple(problem.search.grid) != tuple(judge_grid):
+        changed["grid"] = tuple(problem.search.grid)
+    step = problem.search.timestep_s
+    if step is not None and step != problem.physics.timestep_s:
+        changed["timestep_s"] = float(step)
+    return changed
+
+
 def fold_to_folder(
     problem_path,
     out: Path,
@@ -406,10 +419,10 @@ def fold_to_folder(
     evaluation records; a search that fails leaves the folder as it was, with the records of
     its evaluations (to resume from). The runs go to a local cluster of
     ``workers`` processes (0: in this process; default one per CPU) or to the Dask
-    ``scheduler``; the search runs on ``[search] grid``, confirmation and trials on the
-    problem's ``[physics]`` cloth. ``start``: an earlier fold's folder (or its ``fold.json``),
-    whose best motion is the search's start point and first candidate (instead of ``[search]
-    start``).
+    ``scheduler``; the search runs on ``[search] grid`` (and ``timestep``), confirmation and trials
+    on the problem's ``[physics]`` cloth. ``start``: an earlier fold's folder (or its
+    ``fold.json``), whose best motion is the search's start point and first candidate (instead of
+    ``[search] start``).
 
     Returns:
         The :class:`~foldopt.foldsearch.search.SearchOutcome`.
@@ -445,11 +458,9 @@ def fold_to_folder(
     with cluster_for(workers, scheduler) as client:
         run_on = {"client": client} if client is not None else {"workers": 0}
         full = PhysicsExecutor(**run_on)
-        judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
+        searcher = search_cloth(problem)
         coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
-            full
-            if tuple(problem.search.grid) == tuple(judge_grid)
-            else PhysicsExecutor({"grid": tuple(problem.search.grid)}, **run_on)
+            full if not searcher else PhysicsExecutor(searcher, **run_on)
         )
         outcome = fold_search(
             problem, coarse, full, history, budget=budget, x0=x0, progress=progress

@@ -332,6 +332,7 @@ def _fit_physics(results: dict) -> None:
 def _fold(results: dict) -> None:
     """Fold-search evaluations (problems/fold.toml's search cloth) per minute: 8 candidates
     one after another against the same 8 on 2 local workers, in 2 interleaved rounds of 4."""
+    from .api import search_cloth
     from .batch import local_cluster
     from .executor import PhysicsExecutor
     from .foldsearch import family_of
@@ -346,7 +347,7 @@ def _fold(results: dict) -> None:
             trajs.append(fam.trajectory(fam.from_unit(rng.uniform(0.2, 0.8, fam.dimension))))
         except FoldoptError:
             continue
-    grid = {"grid": tuple(problem.search.grid)}
+    grid = search_cloth(problem)  # the search's own cloth ([search] grid and timestep)
     serial_s = parallel_s = 0.0
     PhysicsExecutor(grid, workers=0).execute(problem, trajs[0])  # settle cached, imports warm
     with local_cluster(2) as client:

@@ -223,6 +223,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "fold search: [rows, cols] of the coarse physics cloth the search runs on (the "
             "best candidates are confirmed on the [physics] cloth)",
         ),
+        "timestep": Key(
+            "float",
+            None,
+            "fold search: time step of the search cloth (s); default the [physics] timestep",
+            _positive,
+            attr="timestep_s",
+        ),
         "population": Key(
             "int", 10, "fold search: CMA-ES population (candidates per generation)", _at_least_two
         ),
@@ -469,6 +476,7 @@ class SearchSettings:
     robust_budget: int
     robust_sigma: float
     start: tuple[tuple[str, float], ...] | None = None  # (name, value) pairs, as in the file
+    timestep_s: float | None = None  # None: the [physics] timestep
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))

@@ -5,13 +5,13 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 1. **search**: CMA-ES (``cma``) on the unit cube of the family's parameters
    (:mod:`~foldopt.foldsearch.family`), minimising the capture score
    (:mod:`~foldopt.foldsearch.capture`) of each candidate run once by the *search executor*
-   (``[search] grid``, a coarse cloth or the problem's own), from a start point (``--start``,
-   ``[search] start``, or the paper's motion in outline; :func:`start_point`) that is itself the
-   first candidate, so that the stage's best is never worse than its start by the search
-   cloth's score (confirmation and the robust stage then rank on their own cloths). A
-   candidate whose motion does not fit the duration is scored without a run (a penalty above
-   every real score, growing with the excess); a run that fails (diverges) is recorded as
-   failed, scored with a penalty, and the search goes on. The stage stops when the next
+   (``[search] grid`` and ``timestep``: a coarser cloth, or the problem's own), from a start point
+   (``--start``, ``[search] start``, or the paper's motion in outline; :func:`start_point`) that is
+   itself the first candidate, so that the stage's best is never worse than its start by the search
+   cloth's score (confirmation and the robust stage then rank on their own cloths). A candidate
+   whose motion does not fit the duration is scored without a run (a penalty above every real score,
+   growing with the excess); a run that fails (diverges) is recorded as failed, scored with a
+   penalty, and the search goes on. The stage stops when the next
    generation would take it beyond ``[search] budget`` runs, or when CMA-ES stops.
 2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best with the
    step ``robust_sigma`` (the search's best itself its first candidate), each candidate run on
