@@ -41,10 +41,11 @@ def test_identify_law_reaches_the_target_on_a_stand_in(small):
     assert r.best.lam == pytest.approx(0.9 * problem.cloth.lam_s_per_m, rel=0.02)
 
 
-@pytest.mark.parametrize("law", ["ilc", "shift", "identify"])
+@pytest.mark.parametrize("law", ["ilc", "shift", "identify", "surrogate"])
 def test_never_worse_never_beyond_a_limit(small, law):
     problem, plan, reality = small
-    r = refine(problem, plan, reality, iterations=4, tol_m=0.0, law=law)
+    surrogate = ModelExecutor() if law == "surrogate" else None  # the plan's own model
+    r = refine(problem, plan, reality, iterations=4, tol_m=0.0, law=law, surrogate=surrogate)
     eligible = [it for it in r.iterations if it.eligible]
     assert r.best.rms_m == min(it.rms_m for it in eligible)
     assert r.best.rms_m <= r.iterations[0].rms_m  # never worse than the plan it was given
@@ -151,3 +152,120 @@ def test_markers_workflow_keeps_its_history_and_refuses_a_mismatched_trial(tmp_p
     # one identified update takes this stand-in (in the model family) to the target
     assert r2.iterations[1].rms_m < 0.2 * r2.iterations[0].rms_m
     assert (out / "refine" / "trajectory_001.csv").exists() and (out / "refine.png").exists()
+
+
+def test_surrogate_law_reaches_the_target_through_a_surrogate(small):
+    from foldopt.refine.surrogate import RADIUS
+
+    problem, plan, reality = small
+    # the surrogate is the plan's own model: its sensitivity is near reality's, its profile
+    # is not (the plan is exact in it); the executed profile is what the step corrects. Within
+    # the budget of 10 executions, to 1 mm (from 11.4)
+    r = refine(
+        problem,
+        plan,
+        reality,
+        iterations=10,
+        tol_m=1e-3,
+        law="surrogate",
+        surrogate=ModelExecutor(),
+    )
+    first = r.iterations[0].rms_m
+    assert first > 5e-3
+    assert r.best.rms_m <= 1e-3 and r.stop_reason == "tolerance"
+    for it in r.iterations[1:]:
+        c = np.asarray(it.plan.record.coefficients)
+        # within the trust radius (IPOPT relaxes bounds by 1e-8 relative: bound_relax_factor)
+        assert np.abs(c).max() <= it.gain * RADIUS * (1 + 1e-7)
+        assert it.plan.limits.ok and it.plan.converged
+    assert r.settings["surrogate_runs"] >= 13  # one batch of finite differences at least
+
+
+def test_surrogate_law_needs_a_surrogate(small):
+    problem, plan, reality = small
+    with pytest.raises(SolverError, match="surrogate law needs a surrogate executor"):
+        refine(problem, plan, reality, law="surrogate")
+
+
+def test_smooth_steps_keep_the_start_and_end_at_rest(small):
+    from foldopt.refine.surrogate import SCALE, STEPS, smooth_steps, stepped
+
+    problem, plan, _ = small
+    traj = plan.trajectory
+    steps = smooth_steps(traj.t)
+    assert steps.shape == (len(traj.t), STEPS)
+    assert np.all(steps[0] == 0)  # from rest at 0
+    np.testing.assert_allclose(steps[-1], 1.0, rtol=0, atol=1e-12)  # done at T (rounding)
+    assert np.all(np.diff(steps, axis=0) >= 0)  # each a monotone rest-to-rest step
+    c = np.linspace(-1, 1, 2 * STEPS)
+    moved = stepped(traj, c, problem.robot)
+    np.testing.assert_allclose(moved.q[0], traj.q[0], atol=1e-15)  # the start stays
+    np.testing.assert_allclose(moved.q[:, 0], moved.q[:, 2])  # both hands alike
+    dq = moved.q - traj.q
+    # rest to rest: sigma(u) = 10 u^3 - ... , so the change over the first and the last sample
+    # is at most 10 (dt / w)^3 per unit step (w = 2T / (STEPS + 1)): zero speed and
+    # acceleration at both ends, to that order
+    dt, w = traj.t[1], 2 * traj.t[-1] / (STEPS + 1)
+    bound = 10 * (dt / w) ** 3 * max(SCALE) * np.abs(c).sum()
+    assert np.abs(dq[1] - dq[0]).max() <= bound and np.abs(dq[-1] - dq[-2]).max() <= bound
+
+
+def test_a_surrogate_step_stays_within_the_limits_it_touches(small):
+    from foldopt.refine.surrogate import STEPS, step_within_limits, stepped
+    from foldopt.trajectory import check_limits
+
+    problem, plan, _ = small
+    traj, lim = plan.trajectory, problem.robot.limits
+    n = 2 * STEPS
+    J = np.zeros((2 * len(problem.target), n))
+    J[0, :] = 1.0  # every coefficient moves one coordinate by 1 m per unit
+    error = np.zeros_like(J[:, 0])
+    error[0] = 1e5  # unreachable: steps of 5000 units (25 m of slider) each would not do
+    c = step_within_limits(traj, lim, error, J, radius=1e4)
+    report = check_limits(stepped(traj, c, problem.robot), lim)
+    assert report.ok  # the QP stops at a limit, not beyond
+    touched = max(report.max_speed_ratio, report.max_accel_ratio) > 0.99
+    stepped_q = stepped(traj, c, problem.robot).q
+    at_range = np.isclose(stepped_q, lim.lower, atol=1e-6) | np.isclose(
+        stepped_q, lim.upper, atol=1e-6
+    )
+    assert touched or at_range.any()  # and does reach one
+    # unconstrained (a tiny error), the step is the least-squares one
+    J = np.random.default_rng(0).normal(size=(2 * len(problem.target), n))
+    want = np.full(n, 0.01)
+    c = step_within_limits(traj, lim, -J @ want, J, radius=1.0)
+    np.testing.assert_allclose(c, want, atol=1e-6)
+
+
+def test_markers_workflow_with_the_surrogate_law(tmp_path):
+    from foldopt import load_problem
+
+    path, out = _problem_file(tmp_path)
+    problem = load_problem(path)
+    reality = ModelExecutor({"lam": 0.9 * problem.cloth.lam_s_per_m, "sag": 0.2})
+    first = _trial(problem, out, reality, tmp_path / "trial0.csv")
+    api.refine_to_folder(out, markers=first, law="surrogate", surrogate=ModelExecutor())
+    saved = json.loads((out / "refine.json").read_text())
+    assert saved["law"] == "surrogate" and saved["surrogate_runs"] == 21  # 2 x 10 steps + base
+    written = json.loads((out / "plan.json").read_text())
+    assert written["status"] == "qp_solved" and written["refine"]["executed"] is False
+    second = _trial(problem, out, reality, tmp_path / "trial1.csv")
+    r = api.refine_to_folder(out, markers=second, surrogate=ModelExecutor())
+    assert [it.index for it in r.iterations] == [0, 1]
+    assert r.iterations[1].rms_m < r.iterations[0].rms_m  # the step through the surrogate helped
+    assert all(it.plan.limits.ok for it in r.iterations)
+
+
+@pytest.mark.parametrize(
+    ("rows", "cols", "grid"),
+    [(20, 20, (10, 10)), (12, 12, (6, 6)), (17, 16, (17, 16)), (21, 11, (11, 6))],
+)
+def test_the_default_surrogate_is_a_coarser_cloth_of_square_cells(tmp_path, rows, cols, grid):
+    from foldopt import problem_from_string
+    from foldopt.refine.surrogate import SURROGATE_STEP_S, surrogate_cloth
+
+    problem = problem_from_string(problem_text(rows, cols, 0.3))
+    got = surrogate_cloth(problem)
+    assert got == {"grid": grid, "timestep_s": SURROGATE_STEP_S}
+    # square cells: the physics refuses others (17 x 16 has no coarser grid of them)
+    assert (grid[0] - 1) * (cols - 1) == (grid[1] - 1) * (rows - 1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import replace
@@ -265,11 +266,12 @@ def refine_to_folder(
     iterations: int = 10,
     tol_m: float = 0.005,
     markers: Path | None = None,
-    law: str = "ilc",
+    law: str = "surrogate",
     gain: float = 1.0,
     problem_path=None,
     executor=None,
     progress: bool = False,
+    surrogate=None,
 ):
     """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
 
@@ -277,7 +279,9 @@ def refine_to_folder(
     runs up to ``iterations`` executions and the folder gets the best plan. With ``markers``
     (a recorded execution of the folder's current plan) the trial is added to the history kept
     in ``refine.json`` and the folder gets the next plan to execute. The folder is replaced
-    whole, only when the command succeeds.
+    whole, only when the command succeeds. The ``surrogate`` law's cheaper physics is
+    ``surrogate`` (default: :func:`~foldopt.refine.surrogate.surrogate_cloth` on a local
+    cluster, one worker per CPU).
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
@@ -302,22 +306,31 @@ def refine_to_folder(
     check_settings(iterations, tol_m, gain, min(0.1, gain), law)
     plan = folder_plan(problem, plan_dir)
     pending = None
-    if markers is None:
-        if executor is None:
-            from .executor import PhysicsExecutor
+    with _surrogate_for(problem, law, surrogate) as surrogate:
+        if markers is None:
+            if executor is None:
+                from .executor import PhysicsExecutor
 
-            executor = PhysicsExecutor()
-        result = refine(
-            problem, plan, executor, iterations, tol_m, gain, law=law, progress=progress
-        )
-        best = result.best
-        out_plan = as_refined(
-            problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
-        )
-    else:
-        result, out_plan, pending = _refine_from_trial(
-            problem, plan, plan_dir, Path(markers), law, gain, tol_m
-        )
+                executor = PhysicsExecutor()
+            result = refine(
+                problem,
+                plan,
+                executor,
+                iterations,
+                tol_m,
+                gain,
+                law=law,
+                progress=progress,
+                surrogate=surrogate,
+            )
+            best = result.best
+            out_plan = as_refined(
+                problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
+            )
+        else:
+            result, out_plan, pending = _refine_from_trial(
+                problem, plan, plan_dir, Path(markers), law, gain, tol_m, surrogate
+            )
     summary = result.summary()
     summary["next"] = pending
     with staged_output(plan_dir) as stage:
@@ -332,7 +345,23 @@ def refine_to_folder(
     return result
 
 
-def _refine_from_trial(problem, plan: Plan, plan_dir: Path, markers: Path, law, gain, tol_m):
+@contextlib.contextmanager
+def _surrogate_for(problem, law: str, surrogate):
+    """The ``surrogate`` law's executor for the length of a refine (None for other laws)."""
+    if law != "surrogate" or surrogate is not None:
+        yield surrogate
+        return
+    from .batch import local_cluster
+    from .executor import PhysicsExecutor
+    from .refine.surrogate import surrogate_cloth
+
+    with local_cluster() as client:
+        yield PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0, client=client)
+
+
+def _refine_from_trial(
+    problem, plan: Plan, plan_dir: Path, markers: Path, law, gain, tol_m, surrogate=None
+):
     """The markers workflow: the trial (a recorded execution of the folder's plan) added to
     the history in ``refine.json``, and the next plan to execute (or the best, at the
     tolerance). Returns the refinement, the plan to write and the pending update (or None)."""
@@ -360,6 +389,7 @@ def _refine_from_trial(problem, plan: Plan, plan_dir: Path, markers: Path, law, 
     else:
         loop = start_loop(problem, plan, law, gain, min(0.1, gain))
         aim, g = problem.target, 0.0
+    loop.surrogate = surrogate
     executed = RecordedExecutor(markers).execute(problem, plan.trajectory)
     columns = executed.cloth[executed.stop_index][:, [0, -1]]
     if not np.isfinite(columns).all():

@@ -201,18 +201,30 @@ def _refine(results: dict) -> None:
     import warnings
 
     from . import planners
+    from .batch import local_cluster
     from .errors import FoldoptWarning
     from .executor import PhysicsExecutor
     from .problem import problem_from_string
     from .refine import refine
+    from .refine.surrogate import surrogate_cloth
 
     warnings.simplefilter("ignore", FoldoptWarning)
     problem = problem_from_string(_paper_fold_text())
     plan = planners.solve(problem, fold=False)
-    t0 = time.perf_counter()
-    r = refine(problem, plan, PhysicsExecutor(horizon_s=0.0), iterations=10)
-    results["refine_s"] = time.perf_counter() - t0
+    with local_cluster(2) as client:
+        surrogate = PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0, client=client)
+        t0 = time.perf_counter()
+        r = refine(
+            problem,
+            plan,
+            PhysicsExecutor(horizon_s=0.0),
+            iterations=10,
+            law="surrogate",
+            surrogate=surrogate,
+        )
+        results["refine_s"] = time.perf_counter() - t0
     results["refine_iterations"] = float(len(r.iterations))
+    results["refine_surrogate_runs"] = float(r.settings["surrogate_runs"])
     results["refine_start_rms_m"] = r.iterations[0].rms_m
     results["refine_best_rms_m"] = r.best.rms_m
 
@@ -483,9 +495,11 @@ DESCRIPTIONS = {
     "engines_stop_rms_m": "MuJoCo vs springs at the stop, all joints (m)",
     "engines_springs_profile_rms_m": "springs hand column at the stop vs the target (m)",
     "engines_mujoco_profile_rms_m": "MuJoCo hand column at the stop vs the target (m)",
-    "refine_s": "refine paper_fold on the physics (default law, stop profile only: "
-    "PhysicsExecutor(horizon_s=0.0)), at most 10 executions, from the plan to the best",
+    "refine_s": "refine paper_fold on the physics (surrogate law, stop profile only: "
+    "PhysicsExecutor(horizon_s=0.0)), at most 10 executions, from the plan to the best; "
+    "its surrogate (10 x 10 at 1 ms) on 2 local workers",
     "refine_iterations": "physics executions refine used (iteration 0 included)",
+    "refine_surrogate_runs": "runs of the surrogate cloth (one batch of finite differences)",
     "refine_start_rms_m": "physics hand 1 profile error at the stop of the unrefined plan (m)",
     "refine_best_rms_m": "the same for refine's best plan (m)",
     "fit_physics_s": "fit-physics, membrane stiffness on one trial (6 x 6 cloth, 0.15 s swing, "

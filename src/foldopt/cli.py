@@ -277,7 +277,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DATA.csv",
         help="a recorded execution of the folder's plan: one update, the next plan written",
     )
-    s.add_argument("--law", choices=["ilc", "identify", "shift"], default="ilc")
+    s.add_argument(
+        "--law",
+        choices=["surrogate", "ilc", "identify", "shift"],
+        default="surrogate",
+        help="update law (default surrogate: through a cheaper physics cloth's sensitivity)",
+    )
     s.add_argument("--gain", type=float, default=1.0, help="learning gain (default 1)")
     s.add_argument("--problem", help="problem file (default: the one plan.json names)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

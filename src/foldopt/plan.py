@@ -52,8 +52,10 @@ class PlannerRecord(Protocol):
         """JSON-ready values, merged into ``plan.json``."""
 
 
-#: Statuses of a converged plan: IPOPT's success, or the paper's algebraic solution.
-CONVERGED_STATUSES = ("Solve_Succeeded", "algebraic")
+#: Status of a refine step solved as a QP (:mod:`foldopt.refine.surrogate`).
+QP_STATUS = "qp_solved"
+#: Statuses of a converged plan: IPOPT's success, the paper's algebraic solution, a refine QP.
+CONVERGED_STATUSES = ("Solve_Succeeded", "algebraic", QP_STATUS)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,10 @@ model's own profile by the measured error, solved near the base trajectory: the 
 profile stage with ``rho |x - x_b|^2`` added, a norm-optimal ILC step through the model's
 sensitivity); ``identify`` (the ``ilc`` step on a planning model whose lambda and kappa are
 re-fitted to the best execution by ``fit-lambda``, so that the step corrects only what the
-re-fitted model does not explain). Their measured behaviour is in the README ("Refinement").
+re-fitted model does not explain); ``surrogate`` (no optimiser: smooth steps of the joints,
+both hands alike, solved as a QP within every limit through the stop profile's sensitivity
+measured on a cheaper physics cloth and corrected by each execution;
+:mod:`foldopt.refine.surrogate`). Their measured behaviour is in the README ("Refinement").
 
 **Executors.** Any :class:`~foldopt.executor.Executor`: the physics, a recorded trial, or the
 model with other parameters standing in for reality (:mod:`foldopt.executor`).

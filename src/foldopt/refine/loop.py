@@ -14,6 +14,7 @@ from ..problem import Problem
 from ..trajectory import Trajectory
 from ..util import progress_bar
 from .law import LAWS, Measured, identify_model, measure, planning_model, propose
+from .surrogate import Sensitivity, SurrogateRecord, sensitivity, surrogate_step
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,9 @@ class Loop:
         sag: kappa of the planning model before any execution.
         history: Every execution so far.
         next_gain: The gain of the next update.
+        surrogate: The ``surrogate`` law's cheaper physics (:mod:`foldopt.refine.surrogate`).
+        sensitivity: Its sensitivity, taken at the first base and secant-corrected by every
+            execution since; surrogate_runs: how many runs it took.
     """
 
     problem: Problem
@@ -199,6 +203,9 @@ class Loop:
     sag: float
     history: list[Iteration] = field(default_factory=list)
     next_gain: float = 1.0
+    surrogate: Executor | None = None
+    sensitivity: Sensitivity | None = field(default=None, repr=False)
+    surrogate_runs: int = 0
 
     @property
     def best(self) -> Iteration | None:
@@ -231,6 +238,11 @@ class Loop:
         if improved and self.law == "identify":
             fitted = identify_model(model, executed)
             step = replace(step, lam=fitted.cloth.lam_s_per_m, sag=fitted.cloth.sag)
+        if self.sensitivity is not None and isinstance(plan.record, SurrogateRecord):
+            # what the executed cloth did for the step from the base corrects J (Broyden)
+            base = before if before is not None else self.history[-1]  # as propose chose it
+            change = step.measured.profile - base.measured.profile
+            self.sensitivity = self.sensitivity.corrected(plan.record.coefficients, change)
         self.history.append(step)
         self.next_gain = self.gain if (improved or len(self.history) == 1) else 0.5 * gain
         return step
@@ -246,9 +258,14 @@ class Loop:
         g = self.next_gain
         while g >= self.min_gain:
             try:
-                aim, plan = propose(
-                    self.model(), self.problem.target, base, g, self.law, self.start_xz
-                )
+                if self.law == "surrogate":
+                    aim, plan = surrogate_step(
+                        self.model(), self.problem.target, base, g, self._sensitivity_at(base)
+                    )
+                else:
+                    aim, plan = propose(
+                        self.model(), self.problem.target, base, g, self.law, self.start_xz
+                    )
                 return aim, plan, g
             except SolverError:
                 g *= 0.5
@@ -256,6 +273,18 @@ class Loop:
             f"{self.problem.source}: refine could not plan a step from iteration {base.index} "
             f"(the optimiser failed down to gain {self.min_gain})"
         )
+
+    def _sensitivity_at(self, base: Iteration) -> Sensitivity:
+        """The surrogate's sensitivity: its runs at the first base, then secant-corrected by
+        every execution (:meth:`add`)."""
+        if self.sensitivity is None:
+            if self.surrogate is None:
+                raise SolverError("refine: the surrogate law needs a surrogate executor")
+            self.sensitivity = sensitivity(
+                self.problem, base.plan.trajectory, self.surrogate, base.index
+            )
+            self.surrogate_runs += self.sensitivity.runs
+        return self.sensitivity
 
     def stop_reason(self, iterations: int, tol_m: float) -> str | None:
         """Why the loop should stop now, or None to go on."""
@@ -279,6 +308,7 @@ class Loop:
             "duration_s": self.duration_s,
             "lam": self.lam,
             "sag": self.sag,
+            "surrogate_runs": self.surrogate_runs,
         }
         return Refinement(
             list(self.history),
@@ -301,6 +331,7 @@ def refine(
     min_gain: float = 0.1,
     law: str = "ilc",
     progress: bool = False,
+    surrogate: Executor | None = None,
 ) -> Refinement:
     """Refine ``plan`` by executing it and correcting the optimiser's aim (module docstring).
 
@@ -312,8 +343,11 @@ def refine(
         tol_m: Stop when the executed profile is within this RMS of the target (m).
         gain: First learning gain (> 0).
         min_gain: Stop when the gain would fall below this without improvement.
-        law: ``"ilc"``, ``"shift"`` or ``"identify"`` (module docstring).
+        law: ``"ilc"``, ``"shift"``, ``"identify"`` or ``"surrogate"`` (module docstring).
         progress: Show a progress bar over the executions.
+        surrogate: The ``surrogate`` law's cheaper physics (required by it; for example
+            ``PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0)``,
+            :mod:`foldopt.refine.surrogate`).
 
     Returns:
         The :class:`Refinement`; ``.plan`` is the best eligible execution's plan.
@@ -325,7 +359,10 @@ def refine(
             :class:`~foldopt.errors.PhysicsError`).
     """
     check_settings(iterations, tol_m, gain, min_gain, law)
+    if law == "surrogate" and surrogate is None:
+        raise SolverError("refine: the surrogate law needs a surrogate executor")
     loop = start_loop(problem, plan, law, gain, min_gain)
+    loop.surrogate = surrogate
     aim, current, g = problem.target, plan, 0.0
     started = time.perf_counter()
     with progress_bar(iterations, "refine", progress) as bar:

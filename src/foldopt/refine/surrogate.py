@@ -1,0 +1,255 @@
+r"""The ``surrogate`` law of :mod:`foldopt.refine`: a step through a cheaper physics cloth.
+
+The ``ilc`` law steps through the algebraic model's sensitivity of the stop profile; on the
+physics that sensitivity is 2-9 times too weak and points elsewhere (README, "Refinement"), so
+its steps stall. This law takes the sensitivity from a *surrogate*: a cheaper physics cloth (by
+default the problem's ``[physics]`` on half the grid, at a 1 ms step, :func:`surrogate_cloth`),
+whose stop profile responds to a change of the motion much as the executed cloth's does, even
+where the two profiles differ by a centimetre or two.
+
+**The step.** The base (the best execution so far) is changed by smooth steps, the same for
+both hands (a symmetric motion stays symmetric):
+
+.. math:: q(t) = q_b(t) + \sum_i c_i\, s_i\, \sigma\bigl((t - a_i) / w\bigr),
+
+``sigma(u) = 10u^3 - 15u^4 + 6u^5`` on [0, 1] (0 before, 1 after: rest to rest), ``STEPS``
+transitions of width ``w = 2T / (STEPS + 1)`` spread over the motion for the sliders and as many
+for the wrists, scaled by ``s_i`` (``SCALE``: 5 mm, 0.05 rad per unit). The start stays where it
+was (so the cloth hangs the same before every execution), the motion still ends at rest at T,
+and the samples stay the base's. The surrogate runs the base and each unit step once (one
+batch, ``2 STEPS + 1`` runs): its finite differences give the sensitivity ``J`` of the stop
+profile, once, at the given plan. The step solves
+
+.. math:: \min_c\; \lVert (y_b - p) + J c \rVert^2 \quad \text{s.t.}\;
+          |c_i| \le g\, R,\ \text{every limit on every sample},
+
+a convex QP (IPOPT): ``y_b`` the executed profile, ``p`` the target, ``R`` the trust radius
+(``RADIUS`` units at gain ``g = 1``; the loop halves ``g`` after a worse execution). The speeds
+and accelerations are the samples' finite differences, as
+:func:`~foldopt.trajectory.check_limits` measures them (at rest before and after), held within
+``MARGIN`` of the limits (or the base's own value, if it is nearer a limit), so the step is
+within every limit by construction and checked on its samples again. After each execution,
+``J`` is corrected by the change it measured from its base (Broyden's secant update): the
+surrogate gives the first sensitivity, the executed cloth corrects it where the steps go.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SolverError
+from ..executor import Execution, Executor
+from ..plan import QP_STATUS, Plan, finish_plan
+from ..problem import Problem
+from ..trajectory import Trajectory
+from .law import measure
+
+#: Smooth steps per joint kind (slider, wrist). Measured on paper_fold (issue #11): with 6 the
+#: predicted floor was 7-11 mm and the executions stalled at 12.3 mm; with 10, 8.4 mm.
+STEPS = 10
+#: Size of a unit step: slider (m), wrist (rad).
+SCALE = (0.005, 0.05)
+#: Trust radius at gain 1 (units of ``SCALE``). Measured on small_cloth (issue #11): at 1 and
+#: 2 every step was worse than its base; at 0.5 most steps improve.
+RADIUS = 0.5
+#: Share of a speed or acceleration limit a step may use, and how far (m, rad) it stays inside
+#: a joint's range (or the base's own value, if nearer), above IPOPT's tolerances; the samples
+#: are checked again.
+MARGIN = 0.999
+POSITION_MARGIN = 1e-6
+#: Default surrogate: the problem's physics on (about) half its grid, at this step (s).
+SURROGATE_STEP_S = 1e-3
+
+
+def surrogate_cloth(problem: Problem) -> dict:
+    """The default surrogate's ``[physics]`` overrides: a 1 ms step, on the coarsest grid of
+    square cells (the physics needs them) with at most about half the rows, else the
+    problem's own grid (:class:`~foldopt.executor.PhysicsExecutor` settings)."""
+    rows, cols = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
+    g = math.gcd(rows - 1, cols - 1)  # grids of square cells: k (rows-1)/g + 1 rows, k = 1..g
+    k = max(
+        (k for k in range(1, g + 1) if k * (rows - 1) // g + 1 <= max(3, -(-rows // 2))),
+        default=g,
+    )
+    grid = (k * (rows - 1) // g + 1, k * (cols - 1) // g + 1)
+    return {"grid": grid, "timestep_s": SURROGATE_STEP_S}
+
+
+def smooth_steps(t: np.ndarray, n: int = STEPS) -> np.ndarray:
+    """``n`` rest-to-rest smooth steps over the motion ``t`` (K,), (K, n), each 0 -> 1."""
+    t = np.asarray(t, float)
+    T = float(t[-1])
+    w = 2.0 * T / (n + 1)
+    u = np.clip((t[:, None] - np.linspace(0.0, T - w, n)[None, :]) / w, 0.0, 1.0)
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u)
+
+
+def _displacement(t: np.ndarray) -> np.ndarray:
+    """(K * 4, 2 STEPS): the joint samples' change (row-major (K, 4)) per unit coefficient."""
+    steps = smooth_steps(t)
+    out = np.zeros((len(t), 4, 2 * STEPS))
+    for kind in range(2):  # slider, wrist; both hands alike
+        cols = slice(kind * STEPS, (kind + 1) * STEPS)
+        out[:, kind, cols] = out[:, kind + 2, cols] = SCALE[kind] * steps
+    return out.reshape(len(t) * 4, 2 * STEPS)
+
+
+def stepped(trajectory: Trajectory, c: np.ndarray, robot) -> Trajectory:
+    """``trajectory`` changed by the step coefficients ``c`` (2 STEPS,), grasp points filled."""
+    t = trajectory.t
+    dq = (_displacement(t) @ np.asarray(c, float)).reshape(len(t), 4)
+    return Trajectory(t, trajectory.q + dq).with_grasp(robot)
+
+
+@dataclass(frozen=True)
+class Sensitivity:
+    """The surrogate's stop profile at a base and its sensitivity to the step coefficients.
+
+    Attributes:
+        base_index: The execution it was taken at.
+        profile: The surrogate's stop profile at the base (N, 2) (m).
+        jacobian: d(profile) / dc, (2N, 2 STEPS) (m per unit), secant-corrected.
+        runs: Surrogate runs it took.
+        wall_time_s: Their wall time (s).
+    """
+
+    base_index: int
+    profile: np.ndarray
+    jacobian: np.ndarray
+    runs: int
+    wall_time_s: float
+
+    def corrected(self, c: np.ndarray, change: np.ndarray) -> Sensitivity:
+        """Broyden's update by an executed step ``c`` and the measured profile change."""
+        c = np.asarray(c, float)
+        J = self.jacobian
+        J = J + np.outer(np.ravel(change) - J @ c, c) / float(c @ c)
+        return Sensitivity(self.base_index, self.profile, J, self.runs, self.wall_time_s)
+
+
+def sensitivity(
+    problem: Problem, trajectory: Trajectory, surrogate: Executor, base_index: int
+) -> Sensitivity:
+    """The surrogate's finite differences at ``trajectory``: one batch of 2 STEPS + 1 runs.
+
+    Raises:
+        PhysicsError: A surrogate run failed (the executor's error).
+    """
+    started = time.perf_counter()
+    n = 2 * STEPS
+    trajs = [trajectory] + [stepped(trajectory, np.eye(n)[i], problem.robot) for i in range(n)]
+    runs = surrogate.execute_many(problem, trajs)
+    for r in runs:
+        if not isinstance(r, Execution):
+            raise r
+    target = problem.target
+    profiles = [measure(problem, r, target).profile for r in runs]
+    J = np.stack([(p - profiles[0]).ravel() for p in profiles[1:]], axis=1)
+    return Sensitivity(base_index, profiles[0], J, len(runs), time.perf_counter() - started)
+
+
+def step_within_limits(
+    trajectory: Trajectory, limits, error: np.ndarray, jacobian: np.ndarray, radius: float
+) -> np.ndarray:
+    """The step coefficients of the QP in the module docstring.
+
+    Raises:
+        SolverError: IPOPT did not solve it.
+    """
+    import casadi as ca
+
+    t, q = trajectory.t, trajectory.q
+    K = len(t)
+    n = jacobian.shape[1]
+    D = _displacement(t)
+    opti = ca.Opti()
+    c = opti.variable(n)
+    Q = ca.reshape(q.ravel() + ca.mtimes(D, c), 4, K).T  # (K, 4)
+    dt = np.diff(t)
+    pad = np.r_[dt[0], dt, dt[-1]]  # at rest one sample before and after, as check_limits
+    Qp = ca.vertcat(Q[0, :], Q, Q[K - 1, :])
+    V = (Qp[1:, :] - Qp[:-1, :]) / np.repeat(pad[:, None], 4, axis=1)
+    tm = np.cumsum(pad) - 0.5 * pad  # midpoints of the padded intervals
+    A = (V[1:, :] - V[:-1, :]) / np.repeat(np.diff(tm)[:, None], 4, axis=1)
+    qpad = np.vstack([q[:1], q, q[-1:]])
+    v0 = np.diff(qpad, axis=0) / pad[:, None]
+    a0 = np.diff(v0, axis=0) / np.diff(tm)[:, None]
+    for j in range(4):
+        vlim = np.minimum(
+            limits.velocity[j], np.maximum(MARGIN * limits.velocity[j], np.abs(v0[:, j]))
+        )
+        alim = np.minimum(
+            limits.acceleration[j], np.maximum(MARGIN * limits.acceleration[j], np.abs(a0[:, j]))
+        )
+        opti.subject_to(opti.bounded(-vlim, V[:, j], vlim))
+        opti.subject_to(opti.bounded(-alim, A[:, j], alim))
+        lower = np.minimum(q[:, j], limits.lower[j] + POSITION_MARGIN)
+        upper = np.maximum(q[:, j], limits.upper[j] - POSITION_MARGIN)
+        opti.subject_to(opti.bounded(lower, Q[:, j], upper))
+    opti.subject_to(opti.bounded(-radius, c, radius))
+    opti.minimize(ca.sumsqr(np.ravel(error) + ca.mtimes(jacobian, c)))
+    opti.solver(
+        "ipopt",
+        {"print_time": False},
+        {"print_level": 0, "sb": "yes", "tol": 1e-10, "constr_viol_tol": 1e-10},
+    )
+    try:
+        solution = opti.solve()
+    except RuntimeError as exc:
+        raise SolverError(f"refine (surrogate): the step's QP failed ({exc})") from None
+    return np.asarray(solution.value(c), float).ravel()
+
+
+@dataclass(frozen=True)
+class SurrogateRecord:
+    """What a surrogate step adds to its plan (``plan.json``)."""
+
+    radius: float
+    predicted_rms_m: float
+    surrogate_runs: int
+    coefficients: np.ndarray
+
+    def as_dict(self) -> dict:
+        return {
+            "law": "surrogate",
+            "steps": STEPS,
+            "scale": list(SCALE),
+            "radius": self.radius,
+            "predicted_rms_m": self.predicted_rms_m,
+            "surrogate_runs": self.surrogate_runs,
+            "coefficients": self.coefficients,
+        }
+
+
+def surrogate_step(
+    model: Problem, target: np.ndarray, base, gain: float, sens: Sensitivity
+) -> tuple[np.ndarray, Plan]:
+    """The next aim (the profile the step predicts) and plan from the ``base`` execution.
+
+    Raises:
+        SolverError: The QP failed.
+    """
+    started = time.perf_counter()
+    error = base.measured.profile - target
+    radius = gain * RADIUS
+    c = step_within_limits(base.plan.trajectory, model.robot.limits, error, sens.jacobian, radius)
+    predicted = base.measured.profile + (sens.jacobian @ c).reshape(-1, 2)
+    rms = float(np.sqrt(np.mean(np.sum((predicted - target) ** 2, axis=1))))
+    traj = stepped(base.plan.trajectory, c, model.robot)
+    plan = finish_plan(
+        model,
+        base.plan.method,
+        QP_STATUS,
+        traj,
+        predicted,
+        time.perf_counter() - started,
+        0.0,
+        0,
+        SurrogateRecord(radius, rms, sens.runs, c),
+        warn_target=False,
+    )
+    return predicted, plan
