@@ -269,3 +269,17 @@ def test_the_default_surrogate_is_a_coarser_cloth_of_square_cells(tmp_path, rows
     assert got == {"grid": grid, "timestep_s": SURROGATE_STEP_S}
     # square cells: the physics refuses others (17 x 16 has no coarser grid of them)
     assert (grid[0] - 1) * (cols - 1) == (grid[1] - 1) * (rows - 1)
+
+
+def test_the_secant_update_matches_the_measured_change():
+    from foldopt.refine.surrogate import Sensitivity
+
+    rng = np.random.default_rng(1)
+    s = Sensitivity(0, np.zeros((3, 2)), rng.normal(size=(6, 4)), 5, 0.0)
+    c, change = rng.normal(size=4), rng.normal(size=6)
+    new = s.corrected(c, change)
+    np.testing.assert_allclose(new.jacobian @ c, change)  # the step now predicts what it did
+    d = rng.normal(size=4)
+    d -= (d @ c) / (c @ c) * c
+    np.testing.assert_allclose(new.jacobian @ d, s.jacobian @ d)  # unchanged across the step
+    assert s.corrected(np.zeros(4), change) is s  # no step, nothing learnt

@@ -126,6 +126,8 @@ class Sensitivity:
     def corrected(self, c: np.ndarray, change: np.ndarray) -> Sensitivity:
         """Broyden's update by an executed step ``c`` and the measured profile change."""
         c = np.asarray(c, float)
+        if float(c @ c) < 1e-24:  # no step: nothing to learn from
+            return self
         J = self.jacobian
         J = J + np.outer(np.ravel(change) - J @ c, c) / float(c @ c)
         return Sensitivity(self.base_index, self.profile, J, self.runs, self.wall_time_s)
