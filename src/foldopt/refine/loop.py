@@ -256,12 +256,12 @@ class Loop:
         """
         base = self.best if self.best is not None else self.history[-1]
         g = self.next_gain
+        # the surrogate's runs (and a missing surrogate) are errors of their own, not a step
+        sens = self._sensitivity_at(base) if self.law == "surrogate" else None
         while g >= self.min_gain:
             try:
-                if self.law == "surrogate":
-                    aim, plan = surrogate_step(
-                        self.model(), self.problem.target, base, g, self._sensitivity_at(base)
-                    )
+                if sens is not None:
+                    aim, plan = surrogate_step(self.model(), self.problem.target, base, g, sens)
                 else:
                     aim, plan = propose(
                         self.model(), self.problem.target, base, g, self.law, self.start_xz
