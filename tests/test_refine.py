@@ -275,7 +275,7 @@ def test_the_secant_update_matches_the_measured_change():
     from foldopt.refine.surrogate import Sensitivity
 
     rng = np.random.default_rng(1)
-    s = Sensitivity(0, np.zeros((3, 2)), rng.normal(size=(6, 4)), 5, 0.0)
+    s = Sensitivity(rng.normal(size=(6, 4)), 5)
     c, change = rng.normal(size=4), rng.normal(size=6)
     new = s.corrected(c, change)
     np.testing.assert_allclose(new.jacobian @ c, change)  # the step now predicts what it did

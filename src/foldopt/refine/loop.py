@@ -239,9 +239,8 @@ class Loop:
             fitted = identify_model(model, executed)
             step = replace(step, lam=fitted.cloth.lam_s_per_m, sag=fitted.cloth.sag)
         if self.sensitivity is not None and isinstance(plan.record, SurrogateRecord):
-            # what the executed cloth did for the step from the base corrects J (Broyden)
-            base = before if before is not None else self.history[-1]  # as propose chose it
-            change = step.measured.profile - base.measured.profile
+            # what the executed cloth did for the step from its base corrects J (Broyden)
+            change = step.measured.profile - self.base().measured.profile
             self.sensitivity = self.sensitivity.corrected(plan.record.coefficients, change)
         self.history.append(step)
         self.next_gain = self.gain if (improved or len(self.history) == 1) else 0.5 * gain
@@ -254,7 +253,7 @@ class Loop:
         Raises:
             SolverError: No step down to ``min_gain`` could be planned.
         """
-        base = self.best if self.best is not None else self.history[-1]
+        base = self.base()
         g = self.next_gain
         # the surrogate's runs (and a missing surrogate) are errors of their own, not a step
         sens = self._sensitivity_at(base) if self.law == "surrogate" else None
@@ -274,15 +273,17 @@ class Loop:
             f"(the optimiser failed down to gain {self.min_gain})"
         )
 
+    def base(self) -> Iteration:
+        """The execution the next step starts from: the best, or the last if none is eligible."""
+        return self.best if self.best is not None else self.history[-1]
+
     def _sensitivity_at(self, base: Iteration) -> Sensitivity:
         """The surrogate's sensitivity: its runs at the first base, then secant-corrected by
         every execution (:meth:`add`)."""
         if self.sensitivity is None:
             if self.surrogate is None:
                 raise SolverError("refine: the surrogate law needs a surrogate executor")
-            self.sensitivity = sensitivity(
-                self.problem, base.plan.trajectory, self.surrogate, base.index
-            )
+            self.sensitivity = sensitivity(self.problem, base.plan.trajectory, self.surrogate)
             self.surrogate_runs += self.sensitivity.runs
         return self.sensitivity
 

@@ -107,21 +107,16 @@ def stepped(trajectory: Trajectory, c: np.ndarray, robot) -> Trajectory:
 
 @dataclass(frozen=True)
 class Sensitivity:
-    """The surrogate's stop profile at a base and its sensitivity to the step coefficients.
+    """The sensitivity of the stop profile to the step coefficients.
 
     Attributes:
-        base_index: The execution it was taken at.
-        profile: The surrogate's stop profile at the base (N, 2) (m).
-        jacobian: d(profile) / dc, (2N, 2 STEPS) (m per unit), secant-corrected.
+        jacobian: d(profile) / dc, (2N, 2 STEPS) (m per unit): the surrogate's finite
+            differences, then secant-corrected.
         runs: Surrogate runs it took.
-        wall_time_s: Their wall time (s).
     """
 
-    base_index: int
-    profile: np.ndarray
     jacobian: np.ndarray
     runs: int
-    wall_time_s: float
 
     def corrected(self, c: np.ndarray, change: np.ndarray) -> Sensitivity:
         """Broyden's update by an executed step ``c`` and the measured profile change."""
@@ -130,18 +125,15 @@ class Sensitivity:
             return self
         J = self.jacobian
         J = J + np.outer(np.ravel(change) - J @ c, c) / float(c @ c)
-        return Sensitivity(self.base_index, self.profile, J, self.runs, self.wall_time_s)
+        return Sensitivity(J, self.runs)
 
 
-def sensitivity(
-    problem: Problem, trajectory: Trajectory, surrogate: Executor, base_index: int
-) -> Sensitivity:
+def sensitivity(problem: Problem, trajectory: Trajectory, surrogate: Executor) -> Sensitivity:
     """The surrogate's finite differences at ``trajectory``: one batch of 2 STEPS + 1 runs.
 
     Raises:
         PhysicsError: A surrogate run failed (the executor's error).
     """
-    started = time.perf_counter()
     n = 2 * STEPS
     trajs = [trajectory] + [stepped(trajectory, np.eye(n)[i], problem.robot) for i in range(n)]
     runs = surrogate.execute_many(problem, trajs)
@@ -151,7 +143,7 @@ def sensitivity(
     target = problem.target
     profiles = [measure(problem, r, target).profile for r in runs]
     J = np.stack([(p - profiles[0]).ravel() for p in profiles[1:]], axis=1)
-    return Sensitivity(base_index, profiles[0], J, len(runs), time.perf_counter() - started)
+    return Sensitivity(J, len(runs))
 
 
 def step_within_limits(
