@@ -94,6 +94,24 @@ class LimitReport:
         )
 
 
+def sample_rates(t: np.ndarray, q: np.ndarray, at_rest: bool = True):
+    """Speeds and accelerations of samples ``q`` (K, ...) at times ``t`` (K,) by finite
+    differences, as the robot's controller sees them: (K - 1 or K + 1, ...) and (one fewer,
+    ...). With ``at_rest`` the samples are padded by one at rest before the start and after
+    the end. Linear in ``q``."""
+    t, q = np.asarray(t, float), np.asarray(q, float)
+    if at_rest:
+        dt0, dt1 = t[1] - t[0], t[-1] - t[-2]
+        q = np.concatenate([q[:1], q, q[-1:]])
+        t = np.r_[t[0] - dt0, t, t[-1] + dt1]
+    shape = (-1,) + (1,) * (q.ndim - 1)
+    v = np.diff(q, axis=0) / np.diff(t).reshape(shape)
+    tm = 0.5 * (t[1:] + t[:-1])
+    if len(tm) < 2:
+        return v, np.zeros((1,) + q.shape[1:])
+    return v, np.diff(v, axis=0) / np.diff(tm).reshape(shape)
+
+
 def check_limits(traj: Trajectory, limits: Limits, at_rest: bool = True) -> LimitReport:
     """Compare a trajectory's samples with ``limits``.
 
@@ -103,15 +121,9 @@ def check_limits(traj: Trajectory, limits: Limits, at_rest: bool = True) -> Limi
     (hands start and end at rest), so a trajectory that starts or stops with a jump in speed
     shows that jump as the acceleration it is.
     """
-    q, t = traj.q, traj.t
+    q = traj.q
     pos_ok = bool(np.all(q >= limits.lower - 1e-9) and np.all(q <= limits.upper + 1e-9))
-    if at_rest:
-        dt0, dt1 = t[1] - t[0], t[-1] - t[-2]
-        q = np.vstack([q[:1], q, q[-1:]])
-        t = np.r_[t[0] - dt0, t, t[-1] + dt1]
-    v = np.diff(q, axis=0) / np.diff(t)[:, None]
-    tm = 0.5 * (t[1:] + t[:-1])
-    a = np.diff(v, axis=0) / np.diff(tm)[:, None] if len(tm) >= 2 else np.zeros((1, 4))
+    v, a = sample_rates(traj.t, q, at_rest)
     sv = np.abs(v).max(axis=0) / limits.velocity
     sa = np.abs(a).max(axis=0) / limits.acceleration
     return LimitReport(

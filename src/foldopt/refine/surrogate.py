@@ -45,7 +45,7 @@ from ..errors import SolverError
 from ..executor import Execution, Executor
 from ..plan import QP_STATUS, Plan, finish_plan
 from ..problem import Problem
-from ..trajectory import Trajectory
+from ..trajectory import Trajectory, sample_rates
 from .law import measure
 
 #: Smooth steps per joint kind (slider, wrist). Measured on paper_fold (issue #11): with 6 the
@@ -157,21 +157,14 @@ def step_within_limits(
     import casadi as ca
 
     t, q = trajectory.t, trajectory.q
-    K = len(t)
-    n = jacobian.shape[1]
-    D = _displacement(t)
+    K, n = len(t), jacobian.shape[1]
+    D = _displacement(t).reshape(K, 4, n)  # the joints' change per unit coefficient
+    # finite differences are linear: the step's rates are the base's plus the steps', as
+    # check_limits measures both
+    v0, a0 = sample_rates(t, q)
+    Dv, Da = sample_rates(t, D)
     opti = ca.Opti()
     c = opti.variable(n)
-    Q = ca.reshape(q.ravel() + ca.mtimes(D, c), 4, K).T  # (K, 4)
-    dt = np.diff(t)
-    pad = np.r_[dt[0], dt, dt[-1]]  # at rest one sample before and after, as check_limits
-    Qp = ca.vertcat(Q[0, :], Q, Q[K - 1, :])
-    V = (Qp[1:, :] - Qp[:-1, :]) / np.repeat(pad[:, None], 4, axis=1)
-    tm = np.cumsum(pad) - 0.5 * pad  # midpoints of the padded intervals
-    A = (V[1:, :] - V[:-1, :]) / np.repeat(np.diff(tm)[:, None], 4, axis=1)
-    qpad = np.vstack([q[:1], q, q[-1:]])
-    v0 = np.diff(qpad, axis=0) / pad[:, None]
-    a0 = np.diff(v0, axis=0) / np.diff(tm)[:, None]
     for j in range(4):
         vlim = np.minimum(
             limits.velocity[j], np.maximum(MARGIN * limits.velocity[j], np.abs(v0[:, j]))
@@ -179,11 +172,11 @@ def step_within_limits(
         alim = np.minimum(
             limits.acceleration[j], np.maximum(MARGIN * limits.acceleration[j], np.abs(a0[:, j]))
         )
-        opti.subject_to(opti.bounded(-vlim, V[:, j], vlim))
-        opti.subject_to(opti.bounded(-alim, A[:, j], alim))
+        opti.subject_to(opti.bounded(-vlim, v0[:, j] + ca.mtimes(Dv[:, j, :], c), vlim))
+        opti.subject_to(opti.bounded(-alim, a0[:, j] + ca.mtimes(Da[:, j, :], c), alim))
         lower = np.minimum(q[:, j], limits.lower[j] + POSITION_MARGIN)
         upper = np.maximum(q[:, j], limits.upper[j] - POSITION_MARGIN)
-        opti.subject_to(opti.bounded(lower, Q[:, j], upper))
+        opti.subject_to(opti.bounded(lower, q[:, j] + ca.mtimes(D[:, j, :], c), upper))
     opti.subject_to(opti.bounded(-radius, c, radius))
     opti.minimize(ca.sumsqr(np.ravel(error) + ca.mtimes(jacobian, c)))
     opti.solver(
