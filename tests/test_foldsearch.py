@@ -23,6 +23,7 @@ from foldopt.foldsearch import (
     family_of,
     fold_search,
     sample_perturbations,
+    search_cloth,
     start_from,
     success_rate,
 )
@@ -620,8 +621,6 @@ def test_the_shipped_fold_problems_load_and_their_start_fits(name):
 
 
 def test_the_search_cloth_is_what_search_grid_and_timestep_change():
-    from foldopt.api import search_cloth
-
     judge = "[physics]\ngrid = [8, 8]\ntimestep = 0.0005\n"
     same = problem_from_string(SEARCH + "grid = [8, 8]\n" + judge)
     assert search_cloth(same) == {}  # the search runs on the judge itself: nothing re-run

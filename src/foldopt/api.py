@@ -416,19 +416,6 @@ def with_fold_of(problem, plan: Plan) -> Plan:
     return with_fold(problem, plan)
 
 
-def search_cloth(problem) -> dict:
-    """The ``[physics]`` settings the fold search's cloth changes (``[search] grid`` and
-    ``timestep``); empty when the search runs on the judge cloth itself."""
-    judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
-    changed = {}
-    if tuple(problem.search.grid) != tuple(judge_grid):
-        changed["grid"] = tuple(problem.search.grid)
-    step = problem.search.timestep_s
-    if step is not None and step != problem.physics.timestep_s:
-        changed["timestep_s"] = float(step)
-    return changed
-
-
 def fold_to_folder(
     problem_path,
     out: Path,
@@ -468,7 +455,7 @@ def fold_to_folder(
     from .batch import cluster_for
     from .errors import FoldoptError, PhysicsError, SolverError
     from .executor import PhysicsExecutor
-    from .foldsearch import History, family_of, fold_search, goal_of, start_point
+    from .foldsearch import History, family_of, fold_search, goal_of, search_cloth, start_point
     from .foldsearch.capture import capture_of_execution
     from .foldsearch.report import fold_summary, model_capture, plan_record
     from .trajectory import check_limits

@@ -344,10 +344,9 @@ def _fit_physics(results: dict) -> None:
 def _fold(results: dict) -> None:
     """Fold-search evaluations (problems/fold.toml's search cloth) per minute: 8 candidates
     one after another against the same 8 on 2 local workers, in 2 interleaved rounds of 4."""
-    from .api import search_cloth
     from .batch import local_cluster
     from .executor import PhysicsExecutor
-    from .foldsearch import family_of
+    from .foldsearch import family_of, search_cloth
     from .problem import load_problem
 
     problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "fold.toml")

@@ -64,6 +64,7 @@ __all__ = [
     "default_start",
     "fold_search",
     "goal_of",
+    "search_cloth",
     "start_from",
     "start_of",
     "start_point",
@@ -82,6 +83,19 @@ def goal_of(problem) -> CaptureGoal:
     """The problem's ``[fold]`` capture goal."""
     f = problem.fold
     return CaptureGoal(f.capture_radius_m, f.capture_speed_mps, f.dwell_s)
+
+
+def search_cloth(problem) -> dict:
+    """The ``[physics]`` settings the fold search's cloth changes (``[search] grid`` and
+    ``timestep``); empty when the search runs on the judge cloth itself."""
+    judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
+    changed = {}
+    if tuple(problem.search.grid) != tuple(judge_grid):
+        changed["grid"] = tuple(problem.search.grid)
+    step = problem.search.timestep_s
+    if step is not None and step != problem.physics.timestep_s:
+        changed["timestep_s"] = float(step)
+    return changed
 
 
 def default_start(family: MotionFamily) -> np.ndarray:
