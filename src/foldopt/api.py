@@ -306,7 +306,7 @@ def refine_to_folder(
     check_settings(iterations, tol_m, gain, min(0.1, gain), law)
     plan = folder_plan(problem, plan_dir)
     pending = None
-    with _surrogate_for(problem, law, surrogate) as surrogate:
+    with _surrogate_for(problem, law, surrogate, progress) as surrogate:
         if markers is None:
             if executor is None:
                 from .executor import PhysicsExecutor
@@ -346,8 +346,9 @@ def refine_to_folder(
 
 
 @contextlib.contextmanager
-def _surrogate_for(problem, law: str, surrogate):
-    """The ``surrogate`` law's executor for the length of a refine (None for other laws)."""
+def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
+    """The ``surrogate`` law's executor for the length of a refine (None for other laws); with
+    ``progress``, a bar over its batch of runs."""
     if law != "surrogate" or surrogate is not None:
         yield surrogate
         return
@@ -356,7 +357,9 @@ def _surrogate_for(problem, law: str, surrogate):
     from .refine.surrogate import surrogate_cloth
 
     with local_cluster() as client:
-        yield PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0, client=client)
+        yield PhysicsExecutor(
+            surrogate_cloth(problem), horizon_s=0.0, client=client, progress=progress
+        )
 
 
 def _refine_from_trial(
