@@ -252,6 +252,13 @@ def test_refine_on_the_physics_writes_the_best_plan(tmp_path):
     plan = json.loads((out / "plan.json").read_text())
     assert plan["limits_ok"] and plan["refine"]["iteration"] == best
     assert {"refine.png", "trajectory.csv", "refine"} <= {p.name for p in out.iterdir()}
+    # the refined plan re-run 4 times from perturbed starts, as the loop measures it
+    check = history["check"]
+    assert check["runs"] == 4 and check["error"] is None and check["seeds"] == [1, 2, 3, 4]
+    rms = check["physics_profile_rms_m"]
+    assert rms["count"] == 4 and 0 < rms["min"] <= rms["median"] <= rms["max"]
+    assert len(check["each_rms_m"]) == 4 and check["spread_rms_m"]["min"] >= 0
+    assert "check: the refined plan re-run 4 times" in res.stdout
 
 
 def test_refine_of_a_missing_folder_is_one_line(tmp_path):

@@ -283,3 +283,49 @@ def test_the_secant_update_matches_the_measured_change():
     d -= (d @ c) / (c @ c) * c
     np.testing.assert_allclose(new.jacobian @ d, s.jacobian @ d)  # unchanged across the step
     assert s.corrected(np.zeros(4), change) is s  # no step, nothing learnt
+
+
+# ---------------------------------------------------------------- the check of the refined plan
+def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
+    """Unperturbed re-runs reproduce the execution's figure exactly (the engine is
+    deterministic), with no spread; perturbed ones are each measured like an execution."""
+    from foldopt import load_problem
+    from foldopt.executor import PhysicsExecutor
+    from foldopt.refine import check_plan, measure
+
+    from .test_cli import SMALL
+
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    problem = load_problem(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FoldoptWarning)
+        plan = solve(problem, fold=False)
+    physics = PhysicsExecutor(workers=0, horizon_s=0.0)
+    once = measure(problem, physics.execute(problem, plan.trajectory), problem.target).hand1
+    same = check_plan(problem, plan, physics, runs=2, perturb_m=0.0)
+    assert same.error is None and same.runs == 2
+    np.testing.assert_array_equal(same.rms_m, [once.rms_m, once.rms_m])
+    np.testing.assert_allclose(same.spread_m, 0.0, atol=1e-15)
+    moved = check_plan(problem, plan, physics, runs=3)
+    assert moved.runs == 3 and np.all(np.isfinite(moved.rms_m)) and np.all(moved.spread_m > 0)
+    d = moved.as_dict()
+    assert d["physics_profile_rms_m"]["count"] == 3 and d["seeds"] == [1, 2, 3]
+    with pytest.raises(SolverError, match="at least 2 re-runs"):
+        check_plan(problem, plan, physics, runs=1)
+
+
+def test_a_failed_check_is_recorded_not_raised(small):
+    from foldopt.executor import PhysicsExecutor
+    from foldopt.refine import check_plan
+
+    problem, plan, _ = small
+    physics = PhysicsExecutor(engine=f"{__name__}:_diverging", workers=0, horizon_s=0.0)
+    c = check_plan(problem, plan, physics, runs=2)
+    assert c.runs == 0 and "diverged at t = 0.1000 s" in c.error
+    assert c.line().startswith("check: a re-run failed") and c.as_dict()["error"] == c.error
+
+
+def _diverging(*args, perturb_m=0.0, seed=0, **kwargs):
+    """A physics engine whose every run diverges."""
+    raise PhysicsError("stand-in: diverged at t = 0.1000 s")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -12,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import plots
-from .errors import ProblemError
+from .errors import FoldoptWarning, ProblemError
 from .plan import Plan
 from .problem import load_problem
 from .simulate import Simulation, simulate
@@ -272,6 +273,7 @@ def refine_to_folder(
     executor=None,
     progress: bool = False,
     surrogate=None,
+    check: int | None = None,
 ):
     """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
 
@@ -281,7 +283,9 @@ def refine_to_folder(
     in ``refine.json`` and the folder gets the next plan to execute. The folder is replaced
     whole, only when the command succeeds. The ``surrogate`` law's cheaper physics is
     ``surrogate`` (default: :func:`~foldopt.refine.surrogate.surrogate_cloth` on a local
-    cluster, one worker per CPU).
+    cluster, one worker per CPU). With a physics executor, the refined plan is then re-run
+    ``check`` times from perturbed settled states (:mod:`foldopt.refine.check`; default
+    ``CHECK_RUNS``, 0: not).
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
@@ -289,8 +293,11 @@ def refine_to_folder(
     """
     from . import plots
     from .refine import (
+        CHECK_RUNS,
         RefineRecord,
         as_refined,
+        check_plan,
+        check_runs,
         check_settings,
         refine,
         trajectory_file,
@@ -306,12 +313,16 @@ def refine_to_folder(
     check_settings(iterations, tol_m, gain, min(0.1, gain), law)
     plan = folder_plan(problem, plan_dir)
     pending = None
-    with _surrogate_for(problem, law, surrogate, progress) as surrogate:
-        if markers is None:
-            if executor is None:
-                from .executor import PhysicsExecutor
+    check = CHECK_RUNS if check is None else check
+    if check:
+        check_runs(check)
+    if executor is None and markers is None:
+        from .executor import PhysicsExecutor
 
-                executor = PhysicsExecutor()
+        executor = PhysicsExecutor()
+    checked = bool(check) and markers is None and _is_physics(executor)
+    with _refine_cluster(problem, law, surrogate, checked, progress) as (client, surrogate):
+        if markers is None:
             result = refine(
                 problem,
                 plan,
@@ -327,6 +338,11 @@ def refine_to_folder(
             out_plan = as_refined(
                 problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
             )
+            if checked:
+                result = replace(
+                    result, check=check_plan(problem, best.plan, executor, check, client=client)
+                )
+                _warn_if_lucky(plan_dir, result)
         else:
             result, out_plan, pending = _refine_from_trial(
                 problem, plan, plan_dir, Path(markers), law, gain, tol_m, surrogate
@@ -346,19 +362,42 @@ def refine_to_folder(
 
 
 @contextlib.contextmanager
-def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
-    """The ``surrogate`` law's executor for the length of a refine (None for other laws); with
-    ``progress``, a bar over its batch of runs."""
-    if law != "surrogate" or surrogate is not None:
-        yield surrogate
+def _refine_cluster(problem, law: str, surrogate, checked: bool, progress: bool = False):
+    """``(client, surrogate)`` for the length of a refine: a local cluster (one worker per CPU)
+    when the ``surrogate`` law needs its default surrogate or the plan is to be checked, else
+    None; the surrogate (a bar over its batch of runs with ``progress``), None for other laws."""
+    default_surrogate = law == "surrogate" and surrogate is None
+    if not (default_surrogate or checked):
+        yield None, surrogate
         return
     from .batch import local_cluster
     from .executor import PhysicsExecutor
     from .refine.surrogate import surrogate_cloth
 
     with local_cluster() as client:
-        yield PhysicsExecutor(
-            surrogate_cloth(problem), horizon_s=0.0, client=client, progress=progress
+        if default_surrogate:
+            surrogate = PhysicsExecutor(
+                surrogate_cloth(problem), horizon_s=0.0, client=client, progress=progress
+            )
+        yield client, surrogate
+
+
+def _is_physics(executor) -> bool:
+    from .executor import PhysicsExecutor
+
+    return isinstance(executor, PhysicsExecutor)
+
+
+def _warn_if_lucky(plan_dir: Path, result) -> None:
+    """Warn when the best execution's figure lies below every re-run of its plan."""
+    c, best = result.check, result.best
+    if c.error is None and best.rms_m < float(c.rms_m.min()):
+        warnings.warn(
+            f"{plan_dir}: the best execution's {1e3 * best.rms_m:.1f} mm is one draw of a "
+            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * c.rms_m.min():.1f}-"
+            f"{1e3 * c.rms_m.max():.1f} mm (refine.json, check)",
+            FoldoptWarning,
+            stacklevel=2,
         )
 
 

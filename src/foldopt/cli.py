@@ -132,6 +132,7 @@ def _cmd_refine(args) -> None:
         gain=args.gain,
         problem_path=args.problem,
         progress=not args.quiet,
+        check=args.check,
     )
     first, best = r.iterations[0], r.best
     if args.markers:
@@ -147,6 +148,8 @@ def _cmd_refine(args) -> None:
         f"in {len(r.iterations)} executions (best: {best.index}, {r.stop_reason}); limits met; "
         f"wrote {args.plan}/"
     )
+    if r.check is not None:
+        print(r.check.line())
 
 
 def _cmd_fold(args) -> None:  # issue #12
@@ -194,6 +197,14 @@ def _count(text: str) -> int:
         value = -1
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def _check_count(text: str) -> int:
+    """0, or an integer >= 2 (argparse type of ``refine --check``: one re-run has no spread)."""
+    value = _count(text)
+    if value == 1:
+        raise argparse.ArgumentTypeError("must be 0 or at least 2, got '1'")
     return value
 
 
@@ -284,6 +295,13 @@ def _parser() -> argparse.ArgumentParser:
         help="update law (default surrogate: through a cheaper physics cloth's sensitivity)",
     )
     s.add_argument("--gain", type=float, default=1.0, help="learning gain (default 1)")
+    s.add_argument(
+        "--check",
+        type=_check_count,
+        metavar="N",
+        help="re-run the refined plan N times from perturbed starts, its figure's spread "
+        "(default 4; 0: no check; the physics only)",
+    )
     s.add_argument("--problem", help="problem file (default: the one plan.json names)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_refine)

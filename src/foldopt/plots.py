@@ -236,6 +236,12 @@ def refinement(result, path: Path):
     ax.semilogy(k, [1e3 * it.measured.hand1.max_m for it in its], ".--", label="hand 1, max")
     ax.semilogy(k, [1e3 * it.measured.hand2.rms_m for it in its], "x:", label="hand 2, RMS")
     ax.plot([best.index], [1e3 * best.rms_m], "r*", ms=12, label="best")
+    check = getattr(result, "check", None)
+    if check is not None and check.error is None:
+        x = best.index + 0.15
+        ax.plot([x] * check.runs, 1e3 * check.rms_m, "_", color="tab:red", ms=10)
+        ax.vlines(x, 1e3 * check.rms_m.min(), 1e3 * check.rms_m.max(), color="tab:red", lw=1)
+        ax.plot([], [], "_", color="tab:red", label=f"best, re-run x {check.runs}")
     ax.set_xlabel("execution")
     ax.set_ylabel("executed profile at the stop vs target (mm)")
     ax.set_title(f"refine ({result.law}): {result.stop_reason}", fontsize=10)

@@ -37,22 +37,31 @@ both hands alike, solved as a QP within every limit through the stop profile's s
 measured on a cheaper physics cloth and corrected by each execution;
 :mod:`foldopt.refine.surrogate`). Their measured behaviour is in the README ("Refinement").
 
+**The check.** The stop profile can be chaotic, so the best of the executions is an optimistic
+draw; :func:`check_plan` re-runs the refined plan from perturbed settled states and gives what
+to expect of it (:mod:`foldopt.refine.check`; ``foldopt refine`` does it by default).
+
 **Executors.** Any :class:`~foldopt.executor.Executor`: the physics, a recorded trial, or the
 model with other parameters standing in for reality (:mod:`foldopt.executor`).
 """
 
+from .check import CHECK_RUNS, Check, check_plan, check_runs
 from .history import RefineRecord, as_refined, restore_loop
 from .law import LAWS, Measured, correct_links, measure, propose
 from .loop import Iteration, Loop, Refinement, check_settings, refine, start_loop, trajectory_file
 
 __all__ = [
+    "CHECK_RUNS",
     "LAWS",
+    "Check",
     "Iteration",
     "Loop",
     "Measured",
     "RefineRecord",
     "Refinement",
     "as_refined",
+    "check_plan",
+    "check_runs",
     "check_settings",
     "correct_links",
     "measure",

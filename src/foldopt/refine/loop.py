@@ -13,6 +13,7 @@ from ..plan import Plan, ProfileError, compare_profile
 from ..problem import Problem
 from ..trajectory import Trajectory
 from ..util import progress_bar
+from .check import Check
 from .law import LAWS, Measured, identify_model, measure, planning_model, propose
 from .surrogate import Sensitivity, SurrogateRecord, sensitivity, surrogate_step
 
@@ -100,6 +101,8 @@ class Refinement:
         target: The target profile (N, 2) (m).
         law: The update law.
         next_gain: The gain the next update would use (for the markers workflow).
+        check: The best plan re-run from perturbed starts (:mod:`foldopt.refine.check`),
+            None when not checked.
     """
 
     iterations: list[Iteration]
@@ -109,6 +112,7 @@ class Refinement:
     law: str = "ilc"
     next_gain: float = 1.0
     settings: dict = field(default_factory=dict)
+    check: Check | None = None
 
     @property
     def best(self) -> Iteration:
@@ -130,6 +134,7 @@ class Refinement:
             "stop_reason": self.stop_reason,
             "law": self.law,
             "next_gain": self.next_gain,
+            "check": None if self.check is None else self.check.as_dict(),
             "target": self.target,
             **self.settings,
         }
