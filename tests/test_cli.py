@@ -258,6 +258,10 @@ def test_refine_on_the_physics_writes_the_best_plan(tmp_path):
     rms = check["physics_profile_rms_m"]
     assert rms["count"] == 4 and 0 < rms["min"] <= rms["median"] <= rms["max"]
     assert len(check["each_rms_m"]) == 4 and check["spread_rms_m"]["min"] >= 0
+    # the best plan was re-run: a 1e-6 m perturbation of this 5 x 5 cloth moves its stop
+    # profile by micrometres (measured: 3e-6 m), far below the loop's steps
+    best_rms = entries[best]["physics_profile_rms_m"]
+    assert max(abs(r - best_rms) for r in check["each_rms_m"]) < 1e-4
     assert "check: the refined plan re-run 4 times" in res.stdout
 
 

@@ -148,6 +148,7 @@ def test_markers_workflow_keeps_its_history_and_refuses_a_mismatched_trial(tmp_p
     r2 = api.refine_to_folder(out, markers=second)
     saved = json.loads((out / "refine.json").read_text())
     assert [e["iteration"] for e in saved["iterations"]] == [0, 1]
+    assert saved["check"] is None and r2.check is None  # a real trial cannot be re-run
     assert saved["iterations"][0]["physics_profile_rms_m"] == pytest.approx(r1.iterations[0].rms_m)
     # one identified update takes this stand-in (in the model family) to the target
     assert r2.iterations[1].rms_m < 0.2 * r2.iterations[0].rms_m
@@ -287,8 +288,9 @@ def test_the_secant_update_matches_the_measured_change():
 
 # ---------------------------------------------------------------- the check of the refined plan
 def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
-    """Unperturbed re-runs reproduce the execution's figure exactly (the engine is
-    deterministic), with no spread; perturbed ones are each measured like an execution."""
+    """Unperturbed re-runs reproduce the loop's execution (default horizon) exactly, on the
+    executor's own physics settings (the engine is deterministic), with no spread; perturbed
+    ones are each measured like an execution."""
     from foldopt import load_problem
     from foldopt.executor import PhysicsExecutor
     from foldopt.refine import check_plan, measure
@@ -301,18 +303,26 @@ def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FoldoptWarning)
         plan = solve(problem, fold=False)
-    physics = PhysicsExecutor(workers=0, horizon_s=0.0)
-    once = measure(problem, physics.execute(problem, plan.trajectory), problem.target).hand1
-    same = check_plan(problem, plan, physics, runs=2, perturb_m=0.0)
-    assert same.error is None and same.runs == 2
-    np.testing.assert_array_equal(same.rms_m, [once.rms_m, once.rms_m])
-    np.testing.assert_allclose(same.spread_m, 0.0, atol=1e-15)
+    target = problem.target
+    figures = []
+    for overrides in ({}, {"drag_normal": 3.0}):
+        physics = PhysicsExecutor(overrides, workers=0)
+        once = measure(problem, physics.execute(problem, plan.trajectory), target).hand1
+        same = check_plan(problem, plan, physics, runs=2, perturb_m=0.0)
+        assert same.error is None and same.runs == 2
+        np.testing.assert_array_equal(same.rms_m, [once.rms_m, once.rms_m])
+        np.testing.assert_allclose(same.spread_m, 0.0, atol=1e-15)
+        figures.append(once.rms_m)
+    # the overrides reached the re-runs: another cloth, another figure
+    assert abs(figures[1] - figures[0]) > 1e-4
     moved = check_plan(problem, plan, physics, runs=3)
-    assert moved.runs == 3 and np.all(np.isfinite(moved.rms_m)) and np.all(moved.spread_m > 0)
-    d = moved.as_dict()
-    assert d["physics_profile_rms_m"]["count"] == 3 and d["seeds"] == [1, 2, 3]
+    assert moved.seeds == (1, 2, 3) and np.all(np.isfinite(moved.rms_m))
+    assert np.all(moved.spread_m > 0)  # three different perturbations, three profiles
+    assert moved.as_dict()["physics_profile_rms_m"]["count"] == 3
     with pytest.raises(SolverError, match="at least 2 re-runs"):
         check_plan(problem, plan, physics, runs=1)
+    with pytest.raises(PhysicsError, match="perturb_m"):
+        check_plan(problem, plan, physics, runs=2, perturb_m=float("nan"))
 
 
 def test_a_failed_check_is_recorded_not_raised(small):
@@ -322,8 +332,9 @@ def test_a_failed_check_is_recorded_not_raised(small):
     problem, plan, _ = small
     physics = PhysicsExecutor(engine=f"{__name__}:_diverging", workers=0, horizon_s=0.0)
     c = check_plan(problem, plan, physics, runs=2)
-    assert c.runs == 0 and "diverged at t = 0.1000 s" in c.error
-    assert c.line().startswith("check: a re-run failed") and c.as_dict()["error"] == c.error
+    assert c.runs == 2 and c.rms_m.size == 0 and "diverged at t = 0.1000 s" in c.error
+    assert c.median_rms_m is None and c.as_dict()["error"] == c.error
+    assert c.line().startswith("check: a re-run of the refined plan failed")
 
 
 def _diverging(*args, perturb_m=0.0, seed=0, **kwargs):

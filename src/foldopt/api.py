@@ -290,6 +290,7 @@ def refine_to_folder(
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
         DataError: A trial that does not match the plan, or a malformed history.
+        SolverError: Bad settings (a ``check`` of 1), or no plan within the limits.
     """
     from . import plots
     from .refine import (
@@ -314,14 +315,14 @@ def refine_to_folder(
     plan = folder_plan(problem, plan_dir)
     pending = None
     check = CHECK_RUNS if check is None else check
-    if check:
+    if check and markers is None:
         check_runs(check)
     if executor is None and markers is None:
         from .executor import PhysicsExecutor
 
         executor = PhysicsExecutor()
     checked = bool(check) and markers is None and _is_physics(executor)
-    with _refine_cluster(problem, law, surrogate, checked, progress) as (client, surrogate):
+    with _surrogate_for(problem, law, surrogate, progress) as (client, surrogate):
         if markers is None:
             result = refine(
                 problem,
@@ -339,10 +340,11 @@ def refine_to_folder(
                 problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
             )
             if checked:
-                result = replace(
-                    result, check=check_plan(problem, best.plan, executor, check, client=client)
+                found = check_plan(
+                    problem, best.plan, executor, check, client=client, progress=progress
                 )
-                _warn_if_lucky(plan_dir, result)
+                result = replace(result, check=found)
+                _warn_if_optimistic(plan_dir, result, tol_m)
         else:
             result, out_plan, pending = _refine_from_trial(
                 problem, plan, plan_dir, Path(markers), law, gain, tol_m, surrogate
@@ -362,12 +364,12 @@ def refine_to_folder(
 
 
 @contextlib.contextmanager
-def _refine_cluster(problem, law: str, surrogate, checked: bool, progress: bool = False):
-    """``(client, surrogate)`` for the length of a refine: a local cluster (one worker per CPU)
-    when the ``surrogate`` law needs its default surrogate or the plan is to be checked, else
-    None; the surrogate (a bar over its batch of runs with ``progress``), None for other laws."""
-    default_surrogate = law == "surrogate" and surrogate is None
-    if not (default_surrogate or checked):
+def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
+    """``(client, surrogate)`` for the length of a refine: the ``surrogate`` law's default
+    surrogate (:func:`~foldopt.refine.surrogate.surrogate_cloth`, a bar over its batch of runs
+    with ``progress``) on a local cluster (one worker per CPU) and its client; else
+    ``(None, surrogate)``."""
+    if law != "surrogate" or surrogate is not None:
         yield None, surrogate
         return
     from .batch import local_cluster
@@ -375,11 +377,12 @@ def _refine_cluster(problem, law: str, surrogate, checked: bool, progress: bool 
     from .refine.surrogate import surrogate_cloth
 
     with local_cluster() as client:
-        if default_surrogate:
-            surrogate = PhysicsExecutor(
+        yield (
+            client,
+            PhysicsExecutor(
                 surrogate_cloth(problem), horizon_s=0.0, client=client, progress=progress
-            )
-        yield client, surrogate
+            ),
+        )
 
 
 def _is_physics(executor) -> bool:
@@ -388,14 +391,15 @@ def _is_physics(executor) -> bool:
     return isinstance(executor, PhysicsExecutor)
 
 
-def _warn_if_lucky(plan_dir: Path, result) -> None:
-    """Warn when the best execution's figure lies below every re-run of its plan."""
+def _warn_if_optimistic(plan_dir: Path, result, tol_m: float) -> None:
+    """Warn when the refined plan's re-runs are worse than its execution by more than the
+    tolerance: the loop's figure was a lucky draw of a chaotic stop."""
     c, best = result.check, result.best
-    if c.error is None and best.rms_m < float(c.rms_m.min()):
+    if c.error is None and c.median_rms_m - best.rms_m > tol_m:
         warnings.warn(
-            f"{plan_dir}: the best execution's {1e3 * best.rms_m:.1f} mm is one draw of a "
-            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * c.rms_m.min():.1f}-"
-            f"{1e3 * c.rms_m.max():.1f} mm (refine.json, check)",
+            f"{plan_dir}: the best execution's {1e3 * best.rms_m:.1f} mm is a lucky draw of a "
+            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * c.median_rms_m:.1f} mm "
+            f"(median; {1e3 * c.rms_m.min():.1f}-{1e3 * c.rms_m.max():.1f}; refine.json, check)",
             FoldoptWarning,
             stacklevel=2,
         )

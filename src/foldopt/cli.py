@@ -202,9 +202,12 @@ def _count(text: str) -> int:
 
 def _check_count(text: str) -> int:
     """0, or an integer >= 2 (argparse type of ``refine --check``: one re-run has no spread)."""
-    value = _count(text)
-    if value == 1:
-        raise argparse.ArgumentTypeError("must be 0 or at least 2, got '1'")
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0 or value == 1:
+        raise argparse.ArgumentTypeError(f"must be 0 or an integer >= 2, got {text!r}")
     return value
 
 

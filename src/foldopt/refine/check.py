@@ -20,6 +20,7 @@ import numpy as np
 from ..ensemble import DEFAULT_PERTURB_M, spread
 from ..errors import FoldoptError, SolverError
 from ..executor import PhysicsExecutor
+from ..physics.settings import check_perturbation
 from ..plan import Plan
 from ..problem import Problem
 from .law import measure
@@ -30,16 +31,18 @@ CHECK_RUNS = 4
 
 @dataclass(frozen=True)
 class Check:
-    """The refined plan re-run ``len(rms_m)`` times from perturbed settled states.
+    """The refined plan re-run from perturbed settled states.
 
     Attributes:
+        seeds: The re-runs' perturbation seeds, one per re-run asked for.
         rms_m: Hand 1's profile error at the stop of each re-run (m RMS), against the target.
         spread_m: Each re-run's profile (hand 1) from the re-runs' mean profile (m RMS): the
             chaos of the stop, independent of the target.
         perturb_m: RMS perturbation (m) of each re-run's settled state.
-        error: A failed re-run's message (then the arrays are empty).
+        error: A failed re-run's message (then ``rms_m`` and ``spread_m`` are empty).
     """
 
+    seeds: tuple[int, ...]
     rms_m: np.ndarray
     spread_m: np.ndarray
     perturb_m: float
@@ -47,14 +50,20 @@ class Check:
 
     @property
     def runs(self) -> int:
-        return int(self.rms_m.size)
+        """Re-runs asked for."""
+        return len(self.seeds)
+
+    @property
+    def median_rms_m(self) -> float | None:
+        """The re-runs' median profile error (m RMS), None if one failed."""
+        return None if self.error is not None else float(np.median(self.rms_m))
 
     def as_dict(self) -> dict:
         """The ``check`` section of ``refine.json``."""
         return {
             "runs": self.runs,
             "perturb_m": self.perturb_m,
-            "seeds": [1 + k for k in range(self.runs)],
+            "seeds": list(self.seeds),
             "physics_profile_rms_m": spread(self.rms_m),
             "spread_rms_m": spread(self.spread_m),
             "each_rms_m": self.rms_m,
@@ -64,13 +73,13 @@ class Check:
     def line(self) -> str:
         """One line for the command line."""
         if self.error is not None:
-            return f"check: a re-run failed ({self.error})"
+            return f"check: a re-run of the refined plan failed ({self.error})"
         r, s = spread(self.rms_m), spread(self.spread_m)
         return (
             f"check: the refined plan re-run {self.runs} times (settled state perturbed "
             f"{self.perturb_m:g} m): {1e3 * r['median']:.1f} mm RMS [{1e3 * r['min']:.1f}, "
-            f"{1e3 * r['max']:.1f}]; the re-runs differ from their mean by "
-            f"{1e3 * s['median']:.1f} mm RMS (median)"
+            f"{1e3 * r['max']:.1f}]; each re-run {1e3 * s['median']:.1f} mm RMS from their "
+            "mean (median)"
         )
 
 
@@ -88,34 +97,42 @@ def check_plan(
     runs: int = CHECK_RUNS,
     perturb_m: float = DEFAULT_PERTURB_M,
     client=None,
+    progress: bool = False,
 ) -> Check:
     """Run ``plan`` ``runs`` times on ``executor``'s physics from perturbed settled states.
 
-    The stop profile only (no fold phase); on ``client`` if given, else where ``executor``
-    runs. A failed re-run is recorded in the :class:`Check`, not raised: the refined plan
-    stands, its check says what went wrong.
+    The stop profile only (no fold phase; the stop is the same sample whatever the horizon).
+    The runs go where ``executor`` sends its runs, or to ``client`` if the executor names no
+    place (by default a local cluster, one worker per CPU). A failed re-run is recorded in the
+    :class:`Check`, not raised: the refined plan stands, its check says what went wrong.
 
     Raises:
-        SolverError: ``runs`` < 2 (one re-run has no spread).
+        SolverError: ``runs`` < 2.
+        PhysicsError: A bad ``perturb_m``.
     """
     check_runs(runs)
-    where = {"client": client} if client is not None else dict(executor.where)
+    perturb_m = check_perturbation(perturb_m)
+    where = dict(executor.where)
+    if client is not None and all(v is None for v in where.values()):
+        where["client"] = client
+    seed = 1
     repeat = PhysicsExecutor(
         executor.overrides,
         engine=executor.engine,
         ensemble=runs,
         perturb_m=perturb_m,
-        seed=1,
+        seed=seed,
         horizon_s=0.0,
+        progress=progress,
         **where,
     )
+    seeds = tuple(range(seed, seed + runs))
     try:
         executed = repeat.execute(problem, plan.trajectory)
     except FoldoptError as exc:
-        return Check(np.zeros(0), np.zeros(0), perturb_m, str(exc))
-    members = executed.members or (executed,)
-    hand1 = [measure(problem, m, problem.target).hand1 for m in members]
+        return Check(seeds, np.zeros(0), np.zeros(0), perturb_m, str(exc))
+    hand1 = [measure(problem, m, problem.target).hand1 for m in executed.members]
     profiles = np.stack([h.achieved for h in hand1])
     mean = profiles.mean(axis=0)
     spread_m = np.sqrt(np.mean(np.sum((profiles - mean) ** 2, axis=-1), axis=-1))
-    return Check(np.array([h.rms_m for h in hand1]), spread_m, perturb_m)
+    return Check(seeds, np.array([h.rms_m for h in hand1]), spread_m, perturb_m)
