@@ -499,6 +499,56 @@ def test_the_robust_stage_scores_the_mean_over_perturbed_runs():
     assert out.best.extra["graspable_share"] == 1.0
 
 
+def _screened(robust_budget: int = 64) -> str:
+    return SEARCH.replace("budget = 150", "budget = 24").replace(
+        "trials = 0",
+        f"trials = 0\nrobust = 3\nrobust_budget = {robust_budget}\nrobust_screen = 2.0\n"
+        "robust_sigma = 0.3",
+    )
+
+
+def test_a_screened_robust_stage_runs_the_perturbed_cloths_only_near_a_fold(tmp_path):
+    problem = problem_from_string(_screened())
+    ex = StandIn()
+    out = fold_search(problem, ex, ex, progress=False)
+    robust = [e for e in out.history.of_stage("robust") if e.status == "ok"]
+    screened = [e for e in robust if e.extra.get("screened")]
+    full = [e for e in robust if not e.extra.get("screened")]
+    assert screened and full
+    for e in robust:
+        s_end, w_end = e.params["slider_end_m"], e.params["wrist_end_rad"]
+        score = (0.01 + abs(s_end - StandIn.OPT[0]) + 0.1 * abs(w_end - StandIn.OPT[1])) / 0.03
+        if e in screened:  # far from a fold: one run, scored by it, nothing caught
+            assert e.runs == 1 and score > 2.0 and e.score == pytest.approx(score, rel=1e-9)
+            assert e.extra["graspable_share"] == 0.0
+        else:  # near: the nominal and the three perturbed cloths, as unscreened
+            assert e.runs == 4 and e.capture["score"] <= 2.0
+            assert e.members == pytest.approx([score] * 4, rel=1e-9)
+            assert e.score == pytest.approx(max(score, 0.5), rel=1e-9)
+    # the same budget evaluates more candidates than 64 runs / 4 runs each
+    assert sum(e.runs for e in out.history.of_stage("robust")) <= 64 and len(robust) > 16
+    # a screened-out candidate is never taken over as a confirmation with one run
+    conf = out.history.of_stage("confirm")
+    assert conf and all(not e.extra.get("screened") for e in conf)
+    assert all(e.runs == 4 or "taken_over_from" in e.extra for e in conf)
+    # resume: an interrupted screened search continues to the same evaluations
+    path = tmp_path / "evaluations.jsonl"
+    first = StandIn(fail_after=60)
+    with pytest.raises(KeyboardInterrupt):
+        fold_search(problem, first, first, History(path), progress=False)
+    again = StandIn()
+    resumed = fold_search(problem, again, again, History.load(path), progress=False)
+    key = sorted((e.stage, e.index, e.score, e.runs) for e in out.history.evaluations)
+    assert key == sorted((e.stage, e.index, e.score, e.runs) for e in resumed.history.evaluations)
+
+
+@pytest.mark.parametrize("robust_budget", [32, 40, 57])
+def test_a_screened_robust_stage_keeps_its_budget(robust_budget):
+    problem = problem_from_string(_screened(robust_budget))
+    out = fold_search(problem, StandIn(), StandIn(), progress=False)
+    assert 0 < sum(e.runs for e in out.history.of_stage("robust")) <= robust_budget
+
+
 def test_a_budget_below_one_generation_is_refused():
     problem = problem_from_string(
         SEARCH.replace("trials = 0", "trials = 0\nrobust = 3\nrobust_budget = 20")

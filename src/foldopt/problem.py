@@ -57,6 +57,10 @@ def _at_least_two(v):
     return None if v >= 2 else "must be at least 2"
 
 
+def _at_least_one(v):
+    return None if v >= 1 else "must be at least 1"
+
+
 def _unit_interval(v):
     return None if 0 <= v <= 1 else "must be within [0, 1]"
 
@@ -261,6 +265,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "robust_budget": Key("int", 96, "fold search: physics runs of the robust stage", _positive),
         "robust_sigma": Key(
             "float", 0.08, "fold search: CMA-ES initial step of the robust stage", _positive
+        ),
+        "robust_screen": Key(
+            "float",
+            None,
+            "fold search: robust stage: a candidate runs on the perturbed cloths only if its "
+            "nominal score is at most this (>= 1; its score is then its nominal one); default "
+            "every candidate runs on all",
+            _at_least_one,
+            attr="robust_screen",
         ),
         "start": Key(
             "table",
@@ -477,6 +490,7 @@ class SearchSettings:
     robust_sigma: float
     start: tuple[tuple[str, float], ...] | None = None  # (name, value) pairs, as in the file
     timestep_s: float | None = None  # None: the [physics] timestep
+    robust_screen: float | None = None  # None: every robust candidate on every cloth
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))

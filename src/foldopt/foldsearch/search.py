@@ -20,11 +20,17 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    the mean over the K + 1 runs of ``max(score, ROBUST_FLOOR)`` (a run caught with a margin
    counts as caught: the optimiser is not paid for trading one run's miss for another's
    margin), and candidates rank by their share of graspable runs first, then that score.
+   With ``[search] robust_screen = S`` a generation runs every candidate on the nominal cloth
+   first, and only those whose nominal score is at most S (best first, as many as the budget
+   leaves room for) on the K perturbed ones: a candidate far from a fold costs one run, not
+   K + 1. A screened-out candidate is scored by its nominal run, its unrun cloths counted as
+   not graspable; so the stage is a nominal search until candidates near a fold appear.
 3. **confirm**: the ``[search] confirm`` best distinct candidates (of the robust stage if it
    ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
    K perturbations too); the best of them is the result. When the confirm executor *is* the
    search executor (the search ran on the problem's cloth), the physics is deterministic and
-   a confirmation would repeat the search's runs: they are taken over without running.
+   a confirmation would repeat the search's runs: they are taken over without running (a
+   screened-out candidate, run on the nominal cloth only, is run on all).
 4. **trials**: the result under ``[search] trials`` fresh draws of the perturbation set (not
    the robust stage's), on the confirm executor: the success rate with its 95 % interval.
 
@@ -239,13 +245,32 @@ def rank_key(ev: Evaluation) -> tuple:
 class _Runner:
     """Runs candidates on an executor, records each evaluation as its runs finish."""
 
-    def __init__(self, problem, executor, history, goal, perturbations, bar=None, stage="") -> None:
+    def __init__(
+        self, problem, executor, history, goal, perturbations, bar=None, stage="", screen=None
+    ) -> None:
         self.problem, self.executor, self.history = problem, executor, history
         self.stage = stage
         self.goal, self.perturbations, self.bar = goal, perturbations, bar
+        self.screen = screen  # robust mode: perturbed runs only at a nominal score <= this
         self.kept: dict[int, Execution] = {}  # index -> its nominal execution, if keep
         self.keep = False
         self.runs = 0  # runs made by this runner
+
+    @property
+    def screened(self) -> bool:
+        """Whether candidates run on the perturbed cloths only after a good nominal run."""
+        return bool(self.perturbations) and self.screen is not None
+
+    def _ran(self) -> None:
+        self.runs += 1
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def _append(self, evaluation: Evaluation, stage: str) -> None:
+        self.history.append(evaluation)
+        if self.bar is not None:
+            best = min((e.score for e in self.history.of_stage(stage)), default=math.nan)
+            self.bar.set_postfix(best=f"{best:.3g}")
 
     def variants(self, traj) -> tuple[list, list]:
         """The nominal run and, in robust mode, the perturbed ones (problems, trajectories).
@@ -258,8 +283,17 @@ class _Runner:
         trajs = [traj] + [p.trajectory(traj, limits) for p in self.perturbations]
         return problems, trajs
 
-    def run(self, items: list[tuple[int, int, np.ndarray, dict, object]], stage: str) -> None:
-        """Evaluate ``(index, generation, unit, params, trajectory)`` items; append each."""
+    def run(
+        self,
+        items: list[tuple[int, int, np.ndarray, dict, object]],
+        stage: str,
+        budget_left: int | None = None,
+    ) -> None:
+        """Evaluate ``(index, generation, unit, params, trajectory)`` items; append each.
+        Screened (:attr:`screened`), within ``budget_left`` runs."""
+        if self.screened:
+            self._run_screened(items, stage, budget_left)
+            return
         problems, trajs, owner = [], [], []
         for n, item in enumerate(items):
             try:
@@ -276,20 +310,88 @@ class _Runner:
         def on_done(k: int, entry) -> None:
             n = owner[k]
             done[n][k] = entry
-            self.runs += 1
-            if self.bar is not None:
-                self.bar.update(1)
+            self._ran()
             if len(done[n]) == count[n]:
                 entries = [done[n][j] for j in sorted(done[n])]
                 if self.keep and isinstance(entries[0], Execution):
                     self.kept[items[n][0]] = entries[0]
-                self.history.append(self._evaluation(items[n], entries, stage))
-                if self.bar is not None:
-                    best = min((e.score for e in self.history.of_stage(stage)), default=math.nan)
-                    self.bar.set_postfix(best=f"{best:.3g}")
+                self._append(self._evaluation(items[n], entries, stage), stage)
 
         if trajs:
             self.executor.execute_many(problems, trajs, on_done=on_done)
+
+    def _run_screened(self, items, stage: str, budget_left: int | None) -> None:
+        """Robust mode, screened: every candidate's nominal run first (one batch); then, in a
+        second batch, the perturbed runs of those whose nominal score is at most ``screen``,
+        best first, as many as ``budget_left`` allows. A screened-out candidate is scored by
+        its nominal run, its unrun cloths counted as not graspable."""
+        variants: dict[int, tuple[list, list]] = {}
+        for n, item in enumerate(items):
+            try:
+                variants[n] = self.variants(item[4])
+            except FoldoptError as exc:  # recorded as failed, the search goes on
+                self.history.append(_failed(item, stage, 0, str(exc), 0.0))
+        order = list(variants)
+        nominal: dict[int, object] = {}
+
+        def first(k: int, entry) -> None:
+            nominal[order[k]] = entry
+            self._ran()
+
+        if order:
+            self.executor.execute_many(
+                [variants[n][0][0] for n in order], [variants[n][1][0] for n in order], first
+            )
+        captures: dict[int, Capture] = {}
+        for n in order:
+            entry = nominal[n]
+            try:
+                if isinstance(entry, FoldoptError):
+                    raise entry
+                captures[n] = capture_of_execution(entry, self.goal)
+            except FoldoptError as exc:
+                wall = getattr(entry, "wall_time_s", 0.0) if isinstance(entry, Execution) else 0.0
+                self._append(_failed(items[n], stage, 1, str(exc), wall), stage)
+        K = len(self.perturbations)
+        passing = sorted(
+            (n for n in captures if captures[n].score <= self.screen),
+            key=lambda n: (captures[n].score, n),
+        )
+        if budget_left is not None:
+            passing = passing[: max(0, (budget_left - len(order)) // K)]
+        for n in sorted(set(captures) - set(passing)):
+            c = captures[n]
+            self._append(
+                _evaluation_of(
+                    items[n],
+                    stage,
+                    status="ok",
+                    score=float(c.score),
+                    runs=1,
+                    capture=c.as_dict(),
+                    members=(float(c.score),),
+                    wall_time_s=float(nominal[n].wall_time_s),
+                    extra={"graspable_share": float(c.graspable) / (K + 1), "screened": True},
+                ),
+                stage,
+            )
+        problems, trajs, owner = [], [], []
+        for n in passing:
+            problems += variants[n][0][1:]
+            trajs += variants[n][1][1:]
+            owner += [n] * K
+        done: dict[int, dict[int, object]] = {n: {} for n in passing}
+
+        def rest(k: int, entry) -> None:
+            n = owner[k]
+            done[n][k] = entry
+            self._ran()
+            if len(done[n]) == K:
+                entries = [nominal[n]] + [done[n][j] for j in sorted(done[n])]
+                self._append(self._evaluation(items[n], entries, stage), stage)
+
+        if trajs:
+            self.executor.execute_many(problems, trajs, on_done=rest)
 
     def _evaluation(self, item, entries, stage) -> Evaluation:
         wall = float(
@@ -453,7 +555,10 @@ def fold_search(
         if on_stage:
             on_stage("robust")
         with progress_bar(s.robust_budget, "robust stage", progress) as bar:
-            runner = _Runner(problem, search_executor, history, goal, perturbations, bar, "robust")
+            screen = s.robust_screen
+            runner = _Runner(
+                problem, search_executor, history, goal, perturbations, bar, "robust", screen
+            )
             runners.append(runner)
             if bar is not None:
                 bar.update(min(s.robust_budget, sum(e.runs for e in history.of_stage("robust"))))
@@ -524,11 +629,13 @@ def _search(
                 )
                 continue
             items.append((index + n, gen, u, family.describe(params), traj))
-        if used + recorded + per_candidate * len(items) > budget:
+        # a screened generation needs its nominal runs; its perturbed ones fit what is left
+        needed = len(items) if runner.screened else per_candidate * len(items)
+        if used + recorded + needed > budget:
             return f"budget of {budget} runs reached ({used} used)"
         for ev in infeasible:  # only for a generation CMA-ES is told of
             history.append(ev)
-        runner.run(items, runner.stage)
+        runner.run(items, runner.stage, budget - used - recorded)
         scores = []
         for n in range(len(X)):
             ev = history.find(runner.stage, index + n)
@@ -565,7 +672,8 @@ def _confirm_and_try(
     for rank, ev in enumerate(chosen):
         if _recorded(history, "confirm", ev.unit) is not None:
             continue
-        if same:  # the same deterministic physics: the search's runs are the confirmation
+        if same and not ev.extra.get("screened"):
+            # the same deterministic physics: the search's runs are the confirmation
             history.append(
                 replace(
                     ev,
