@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -524,7 +525,10 @@ def test_a_screened_robust_stage_runs_the_perturbed_cloths_only_near_a_fold(tmp_
         else:  # near: the nominal and the three perturbed cloths, as unscreened
             assert e.runs == 4 and e.capture["score"] <= 2.0
             assert e.members == pytest.approx([score] * 4, rel=1e-9)
-            assert e.score == pytest.approx(max(score, 0.5), rel=1e-9)
+            assert e.score == pytest.approx(max(score, 0.5), rel=1e-9)  # below the screen
+            assert e.extra["robust_mean"] == e.score
+    # every candidate run on all cloths ranks above every screened-out one
+    assert max(e.score for e in full) <= 2.0 < min(e.score for e in screened)
     # the same budget evaluates more candidates than 64 runs / 4 runs each
     assert sum(e.runs for e in out.history.of_stage("robust")) <= 64 and len(robust) > 16
     # a screened-out candidate is never taken over as a confirmation with one run
@@ -540,6 +544,28 @@ def test_a_screened_robust_stage_runs_the_perturbed_cloths_only_near_a_fold(tmp_
     resumed = fold_search(problem, again, again, History.load(path), progress=False)
     key = sorted((e.stage, e.index, e.score, e.runs) for e in out.history.evaluations)
     assert key == sorted((e.stage, e.index, e.score, e.runs) for e in resumed.history.evaluations)
+
+
+class Fragile(StandIn):
+    """The stand-in whose fold is fragile: a perturbed cloth's mass moves its miss a lot."""
+
+    def execute(self, problem, traj) -> Execution:
+        out = StandIn.execute(self, problem, traj)
+        factor = 1.0 + 30.0 * abs(problem.physics.mass_kg / 0.03 - 1.0)
+        cloth = out.cloth.copy()
+        cloth[:, -1, :, 2] *= factor  # the free edge's height above the grasp line
+        return replace(out, cloth=cloth)
+
+
+def test_a_screened_robust_candidate_ranks_above_every_screened_out_one():
+    problem = problem_from_string(_screened())
+    out = fold_search(problem, Fragile(), Fragile(), progress=False)
+    robust = [e for e in out.history.of_stage("robust") if e.status == "ok"]
+    full = [e for e in robust if not e.extra.get("screened")]
+    capped = [e for e in full if e.extra["robust_mean"] > 2.0]
+    assert capped and all(e.score == 2.0 for e in capped)  # its perturbed cloths missed
+    assert all(e.score == e.extra["robust_mean"] for e in full if e not in capped)
+    assert all(e.score > 2.0 for e in robust if e.extra.get("screened"))
 
 
 @pytest.mark.parametrize("robust_budget", [32, 40, 57])

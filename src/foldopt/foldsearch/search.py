@@ -23,8 +23,11 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    With ``[search] robust_screen = S`` a generation runs every candidate on the nominal cloth
    first, and only those whose nominal score is at most S (best first, as many as the budget
    leaves room for) on the K perturbed ones: a candidate far from a fold costs one run, not
-   K + 1. A screened-out candidate is scored by its nominal run, its unrun cloths counted as
-   not graspable; so the stage is a nominal search until candidates near a fold appear.
+   K + 1. A screened-out candidate is scored by its nominal run (above S), its unrun cloths
+   counted as not graspable; a candidate run on every cloth by its robust score capped at S
+   (the mean itself in ``extra["robust_mean"]``), so that one near a fold ranks above every
+   one far from it. The stage is then a nominal search until candidates near a fold appear,
+   and a robust one among them.
 3. **confirm**: the ``[search] confirm`` best distinct candidates (of the robust stage if it
    ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
    K perturbations too); the best of them is the result. When the confirm executor *is* the
@@ -324,7 +327,9 @@ class _Runner:
         """Robust mode, screened: every candidate's nominal run first (one batch); then, in a
         second batch, the perturbed runs of those whose nominal score is at most ``screen``,
         best first, as many as ``budget_left`` allows. A screened-out candidate is scored by
-        its nominal run, its unrun cloths counted as not graspable."""
+        its nominal run (above ``screen``), its unrun cloths counted as not graspable; one run
+        on every cloth by its robust score capped at ``screen`` (the mean in ``robust_mean``),
+        so that a candidate near a fold ranks above every one far from it."""
         variants: dict[int, tuple[list, list]] = {}
         for n, item in enumerate(items):
             try:
@@ -388,7 +393,11 @@ class _Runner:
             self._ran()
             if len(done[n]) == K:
                 entries = [nominal[n]] + [done[n][j] for j in sorted(done[n])]
-                self._append(self._evaluation(items[n], entries, stage), stage)
+                ev = self._evaluation(items[n], entries, stage)
+                if ev.status == "ok":  # capped: it ranks above every screened-out candidate
+                    extra = {**ev.extra, "robust_mean": ev.score}
+                    ev = replace(ev, score=min(ev.score, float(self.screen)), extra=extra)
+                self._append(ev, stage)
 
         if trajs:
             self.executor.execute_many(problems, trajs, on_done=rest)
