@@ -495,13 +495,11 @@ def test_air_only_removes_energy_during_a_motion():
     assert power.max() <= 1e-15 and power.min() < -1e-3
 
 
-@pytest.mark.skipif(
-    not __import__("mujoco").__version__.startswith("4.0.1"), reason="recorded on MuJoCo 4.0.1"
-)
 def test_grid_mesh_without_air_gives_the_previous_figures():
     # Recorded with the engine before the air, the isotropic mesh and the settle cache existed
-    # (commit 5f86b19): the same model and steps give the same numbers (MuJoCo is
-    # deterministic; 1e-12 m leaves room for another CPU's rounding).
+    # (commit 5f86b19), on MuJoCo 4.0.1; 4.1.0 gives them to 3e-15 m. The same model and steps
+    # give the same numbers (MuJoCo is deterministic; 1e-12 m leaves room for another CPU's
+    # rounding): a MuJoCo that does not is another judge (pyproject admits 4.0.1 - 4.1).
     t = np.linspace(0, 0.1, 101)
     sh = 10 * (t / 0.1) ** 3 - 15 * (t / 0.1) ** 4 + 6 * (t / 0.1) ** 5
     pos = np.empty((t.size, 2, 3))
