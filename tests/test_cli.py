@@ -269,3 +269,10 @@ def test_refine_of_a_missing_folder_is_one_line(tmp_path):
     res = run("refine", str(tmp_path / "nowhere"), "-q")
     assert res.returncode == 1
     assert res.stderr.strip() == f"foldopt: error: {tmp_path / 'nowhere'}: no such plan folder"
+
+
+@pytest.mark.parametrize("count", ["1", "-2", "two"])
+def test_refine_check_needs_0_or_at_least_2_re_runs(tmp_path, count):
+    res = run("refine", str(tmp_path / "plan"), "--check", count)
+    assert res.returncode == 2
+    assert f"must be 0 or an integer >= 2, got '{count}'" in res.stderr.strip().splitlines()[-1]
