@@ -519,7 +519,9 @@ def test_a_screened_robust_stage_runs_the_perturbed_cloths_only_near_a_fold(tmp_
     for e in robust:
         s_end, w_end = e.params["slider_end_m"], e.params["wrist_end_rad"]
         score = (0.01 + abs(s_end - StandIn.OPT[0]) + 0.1 * abs(w_end - StandIn.OPT[1])) / 0.03
-        if e in screened:  # far from a fold: one run, scored by it, nothing caught
+        if e in screened and e.extra["screened"] == "budget":  # near, cut for the budget
+            assert e.runs == 1 and score <= 2.0 and e.score == 2.0
+        elif e in screened:  # far from a fold: one run, scored by it, nothing caught
             assert e.runs == 1 and score > 2.0 and e.score == pytest.approx(score, rel=1e-9)
             assert e.extra["graspable_share"] == 0.0
         else:  # near: the nominal and the three perturbed cloths, as unscreened
@@ -528,7 +530,7 @@ def test_a_screened_robust_stage_runs_the_perturbed_cloths_only_near_a_fold(tmp_
             assert e.score == pytest.approx(max(score, 0.5), rel=1e-9)  # below the screen
             assert e.extra["robust_mean"] == e.score
     # every candidate run on all cloths ranks above every screened-out one
-    assert max(e.score for e in full) <= 2.0 < min(e.score for e in screened)
+    assert max(e.score for e in full) <= 2.0 <= min(e.score for e in screened)
     # the same budget evaluates more candidates than 64 runs / 4 runs each
     assert sum(e.runs for e in out.history.of_stage("robust")) <= 64 and len(robust) > 16
     # a screened-out candidate is never taken over as a confirmation with one run
@@ -565,14 +567,28 @@ def test_a_screened_robust_candidate_ranks_above_every_screened_out_one():
     capped = [e for e in full if e.extra["robust_mean"] > 2.0]
     assert capped and all(e.score == 2.0 for e in capped)  # its perturbed cloths missed
     assert all(e.score == e.extra["robust_mean"] for e in full if e not in capped)
-    assert all(e.score > 2.0 for e in robust if e.extra.get("screened"))
+    assert all(e.score >= 2.0 for e in robust if e.extra.get("screened"))
+    # a confirmation taken over from the stage scores its mean, not the capped score
+    stage = {e.index: e for e in robust}
+    for c in out.history.of_stage("confirm"):
+        assert "robust_mean" not in c.extra
+        if "taken_over_from" in c.extra:
+            source = stage[int(c.extra["taken_over_from"].split()[1])]
+            assert c.score == source.extra.get("robust_mean", source.score)
+        else:  # a screened-out candidate, run on every cloth now
+            assert c.runs == 4
+            assert c.score == pytest.approx(np.mean(np.maximum(c.members, 0.5)), rel=1e-12)
 
 
 @pytest.mark.parametrize("robust_budget", [32, 40, 57])
 def test_a_screened_robust_stage_keeps_its_budget(robust_budget):
     problem = problem_from_string(_screened(robust_budget))
     out = fold_search(problem, StandIn(), StandIn(), progress=False)
-    assert 0 < sum(e.runs for e in out.history.of_stage("robust")) <= robust_budget
+    robust = out.history.of_stage("robust")
+    assert 0 < sum(e.runs for e in robust) <= robust_budget
+    # near a fold but cut for the budget: never ranked above one that ran on every cloth
+    cut = [e for e in robust if e.extra.get("screened") == "budget"]
+    assert all(e.runs == 1 and e.score >= 2.0 for e in cut)
 
 
 def test_a_budget_below_one_generation_is_refused():

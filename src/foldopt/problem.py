@@ -270,8 +270,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "float",
             None,
             "fold search: robust stage: a candidate runs on the perturbed cloths only if its "
-            "nominal score is at most this (>= 1; its score is then its nominal one); default "
-            "every candidate runs on all",
+            "nominal score is at most this (>= 1; else it scores its nominal run, and one run on "
+            "all cloths its robust score capped at this); default every candidate runs on all",
             _at_least_one,
             attr="robust_screen",
         ),

@@ -23,8 +23,9 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    With ``[search] robust_screen = S`` a generation runs every candidate on the nominal cloth
    first, and only those whose nominal score is at most S (best first, as many as the budget
    leaves room for) on the K perturbed ones: a candidate far from a fold costs one run, not
-   K + 1. A screened-out candidate is scored by its nominal run (above S), its unrun cloths
-   counted as not graspable; a candidate run on every cloth by its robust score capped at S
+   K + 1. A screened-out candidate is scored by its nominal run (above S; one near a fold but
+   cut for the budget, S at best), its unrun cloths counted as not graspable; a candidate run
+   on every cloth by its robust score capped at S
    (the mean itself in ``extra["robust_mean"]``), so that one near a fold ranks above every
    one far from it. The stage is then a nominal search until candidates near a fold appear,
    and a robust one among them.
@@ -32,8 +33,9 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
    K perturbations too); the best of them is the result. When the confirm executor *is* the
    search executor (the search ran on the problem's cloth), the physics is deterministic and
-   a confirmation would repeat the search's runs: they are taken over without running (a
-   screened-out candidate, run on the nominal cloth only, is run on all).
+   a confirmation would repeat the search's runs: they are taken over without running, with
+   their uncapped robust score (a screened-out candidate, run on the nominal cloth only, is run
+   on all).
 4. **trials**: the result under ``[search] trials`` fresh draws of the perturbation set (not
    the robust stage's), on the confirm executor: the success rate with its 95 % interval.
 
@@ -327,7 +329,8 @@ class _Runner:
         """Robust mode, screened: every candidate's nominal run first (one batch); then, in a
         second batch, the perturbed runs of those whose nominal score is at most ``screen``,
         best first, as many as ``budget_left`` allows. A screened-out candidate is scored by
-        its nominal run (above ``screen``), its unrun cloths counted as not graspable; one run
+        its nominal run (above ``screen``; one cut for the budget by ``screen`` at best), its
+        unrun cloths counted as not graspable; one run
         on every cloth by its robust score capped at ``screen`` (the mean in ``robust_mean``),
         so that a candidate near a fold ranks above every one far from it."""
         variants: dict[int, tuple[list, list]] = {}
@@ -362,21 +365,28 @@ class _Runner:
             (n for n in captures if captures[n].score <= self.screen),
             key=lambda n: (captures[n].score, n),
         )
+        near = set(passing)
         if budget_left is not None:
             passing = passing[: max(0, (budget_left - len(order)) // K)]
         for n in sorted(set(captures) - set(passing)):
             c = captures[n]
+            # cut for the budget though near a fold: no better than the screen (it was never
+            # run on the perturbed cloths, so it must not outrank one that was)
+            cut = n in near
             self._append(
                 _evaluation_of(
                     items[n],
                     stage,
                     status="ok",
-                    score=float(c.score),
+                    score=max(float(c.score), float(self.screen)) if cut else float(c.score),
                     runs=1,
                     capture=c.as_dict(),
                     members=(float(c.score),),
                     wall_time_s=float(nominal[n].wall_time_s),
-                    extra={"graspable_share": float(c.graspable) / (K + 1), "screened": True},
+                    extra={
+                        "graspable_share": float(c.graspable) / (K + 1),
+                        "screened": "budget" if cut else True,
+                    },
                 ),
                 stage,
             )
@@ -682,7 +692,9 @@ def _confirm_and_try(
         if _recorded(history, "confirm", ev.unit) is not None:
             continue
         if same and not ev.extra.get("screened"):
-            # the same deterministic physics: the search's runs are the confirmation
+            # the same deterministic physics: the search's runs are the confirmation, scored as
+            # a confirmation scores them (a screened stage's capped score: its mean again)
+            extra = {k: v for k, v in ev.extra.items() if k != "robust_mean"}
             history.append(
                 replace(
                     ev,
@@ -690,7 +702,8 @@ def _confirm_and_try(
                     stage="confirm",
                     generation=rank,
                     runs=0,
-                    extra={**ev.extra, "taken_over_from": f"{ev.stage} {ev.index}"},
+                    score=float(ev.extra.get("robust_mean", ev.score)),
+                    extra={**extra, "taken_over_from": f"{ev.stage} {ev.index}"},
                 )
             )
         else:
