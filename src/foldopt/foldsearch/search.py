@@ -661,10 +661,10 @@ def _search(
             scores.append(ev.score)
             used += ev.runs
         with warnings.catch_warnings():
-            if gen == 0:
-                # the first candidate is the exact start, not CMA-ES's boundary-handled copy
-                # of it: CMA-ES calls the injected point orphaned, harmlessly
-                warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
+            # the first candidate is the exact start, not CMA-ES's boundary-handled copy of
+            # it: CMA-ES calls the injected point orphaned (at once, or some generations
+            # later), harmlessly
+            warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
             es.tell(list(X), scores)
         index += len(X)
         gen += 1
