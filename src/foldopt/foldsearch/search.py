@@ -350,41 +350,32 @@ class _Runner:
             self.executor.execute_many(
                 [variants[n][0][0] for n in order], [variants[n][1][0] for n in order], first
             )
-        captures: dict[int, Capture] = {}
+        alone: dict[int, Evaluation] = {}  # each candidate's nominal run, evaluated alone
         for n in order:
-            entry = nominal[n]
-            try:
-                if isinstance(entry, FoldoptError):
-                    raise entry
-                captures[n] = capture_of_execution(entry, self.goal)
-            except FoldoptError as exc:
-                wall = getattr(entry, "wall_time_s", 0.0) if isinstance(entry, Execution) else 0.0
-                self._append(_failed(items[n], stage, 1, str(exc), wall), stage)
-        K = len(self.perturbations)
+            ev = self._evaluation(items[n], [nominal[n]], stage)
+            if ev.status == "ok":
+                alone[n] = ev
+            else:  # a failed run, or a capture that cannot be read: recorded, nothing more
+                self._append(ev, stage)
+        K, screen = len(self.perturbations), float(self.screen)
         passing = sorted(
-            (n for n in captures if captures[n].score <= self.screen),
-            key=lambda n: (captures[n].score, n),
+            (n for n in alone if alone[n].score <= screen), key=lambda n: (alone[n].score, n)
         )
         near = set(passing)
         if budget_left is not None:
             passing = passing[: max(0, (budget_left - len(order)) // K)]
-        for n in sorted(set(captures) - set(passing)):
-            c = captures[n]
+        for n in sorted(set(alone) - set(passing)):
+            ev = alone[n]
             # cut for the budget though near a fold: no better than the screen (it was never
             # run on the perturbed cloths, so it must not outrank one that was)
             cut = n in near
             self._append(
-                _evaluation_of(
-                    items[n],
-                    stage,
-                    status="ok",
-                    score=max(float(c.score), float(self.screen)) if cut else float(c.score),
-                    runs=1,
-                    capture=c.as_dict(),
-                    members=(float(c.score),),
-                    wall_time_s=float(nominal[n].wall_time_s),
+                replace(
+                    ev,
+                    score=max(ev.score, screen) if cut else ev.score,
+                    members=(ev.score,),
                     extra={
-                        "graspable_share": float(c.graspable) / (K + 1),
+                        "graspable_share": float(ev.graspable) / (K + 1),
                         "screened": "budget" if cut else True,
                     },
                 ),
@@ -406,7 +397,7 @@ class _Runner:
                 ev = self._evaluation(items[n], entries, stage)
                 if ev.status == "ok":  # capped: it ranks above every screened-out candidate
                     extra = {**ev.extra, "robust_mean": ev.score}
-                    ev = replace(ev, score=min(ev.score, float(self.screen)), extra=extra)
+                    ev = replace(ev, score=min(ev.score, screen), extra=extra)
                 self._append(ev, stage)
 
         if trajs:
