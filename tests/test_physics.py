@@ -377,9 +377,10 @@ def _cylinder(points, kappa, angle):
 
 
 def _bending_energy(cloth, kappa, angle, nodes=8):
-    """MuJoCo's bending energy (J) of the cloth bent into a cylinder, from its passive forces.
+    """MuJoCo's bending energy (J) of the cloth bent into a cylinder, from its elastic forces.
 
-    The work of the passive forces along the family of cylinders of curvature s kappa,
+    The work of the elastic forces (MuJoCo's passive forces and the explicit bending force)
+    along the family of cylinders of curvature s kappa,
     s = 0..1 (Gauss-Legendre in s): E = -int F(q(s)) . dq/ds ds, with dq/ds by central
     differences. Independent of the hinge formula: only MuJoCo's forces enter.
     """
@@ -396,17 +397,27 @@ def _bending_energy(cloth, kappa, angle, nodes=8):
         d.qpos[cloth.vert_adr] = q
         d.qvel[:] = 0
         mujoco.mj_forward(m, d)
-        energy -= w * d.qfrc_passive[cloth.vert_adr.ravel()] @ (dq / 2e-6).ravel()
+        energy -= w * cloth.elastic_forces().ravel() @ (dq / 2e-6).ravel()
     return energy
 
 
+# MuJoCo warns that the membrane-only flex of this near-zero membrane stiffness has no passive
+# forces: with explicit bending, they are the engine's.
+@pytest.mark.filterwarnings("ignore:flex 'cloth' is not rigid")
+@pytest.mark.parametrize("bending_force", ["explicit", "implicit"])
 @pytest.mark.parametrize(("mesh", "isotropic"), [("isotropic", True), ("grid", False)])
-def test_bending_energy_of_cylinders(mesh, isotropic):
+def test_bending_energy_of_cylinders(mesh, isotropic, bending_force):
     # A flat cloth bent into a cylinder of curvature kappa stores the plate energy
     # D kappa^2 A / 2 whatever the direction of the cylinder (an isotropic plate). A near-zero
     # membrane stiffness (with the same D) keeps the chords' second-order stretch out of it.
     n, width, kappa = 11, 0.4, 1 / 0.3
-    s = PhysicsSettings(membrane_stiffness=1e-3, damping=0.0, gravity=0.0, mesh=mesh)
+    s = PhysicsSettings(
+        membrane_stiffness=1e-3,
+        damping=0.0,
+        gravity=0.0,
+        mesh=mesh,
+        bending_force=bending_force,
+    )
     cloth = _Cloth(n, n, width / (n - 1), np.zeros(3), s, held=False)
     plate = s.bending_stiffness * kappa**2 * width**2 / 2
     ratios = [
@@ -478,9 +489,10 @@ def test_quadratic_drag_decelerates_a_moving_cloth_and_wind_carries_it():
 def test_air_only_removes_energy_during_a_motion():
     # In still air the drag opposes every element's motion: the power it delivers to the cloth,
     # measured from the forces MuJoCo actually received, is never positive, and it is nonzero
-    # (the check is not void); the held corners get none.
+    # (the check is not void); the held corners get none. Bending inside MuJoCo's step, so that
+    # the applied force is the air's alone.
     t, pos = min_jerk_hands(5, 0.05, 0.2, 0.1, 0.1)
-    cloth = _Cloth(5, 5, 0.05, START, PhysicsSettings())
+    cloth = _Cloth(5, 5, 0.05, START, PhysicsSettings(bending_force="implicit"))
     hands = np.stack(
         [np.interp(np.arange(401) * 0.0005, t, pos[:, h, c]) for h in range(2) for c in range(3)],
         -1,
@@ -496,16 +508,17 @@ def test_air_only_removes_energy_during_a_motion():
 
 
 def test_grid_mesh_without_air_gives_the_previous_figures():
-    # Recorded with the engine before the air, the isotropic mesh and the settle cache existed
-    # (commit 5f86b19), on MuJoCo 4.0.1; 4.1.0 gives them to 3e-15 m. The same model and steps
-    # give the same numbers (MuJoCo is deterministic; 1e-12 m leaves room for another CPU's
-    # rounding): a MuJoCo that does not is another judge (pyproject admits 4.0.1 - 4.1).
+    # Recorded with the engine before the air, the isotropic mesh, the settle cache and the
+    # explicit bending force existed (commit 5f86b19), on MuJoCo 4.0.1; 4.1.0 gives them to
+    # 3e-15 m. The same model and steps give the same numbers (MuJoCo is deterministic; 1e-12 m
+    # leaves room for another CPU's rounding): a MuJoCo that does not is another judge
+    # (pyproject admits 4.0.1 - 4.1).
     t = np.linspace(0, 0.1, 101)
     sh = 10 * (t / 0.1) ** 3 - 15 * (t / 0.1) ** 4 + 6 * (t / 0.1) ** 5
     pos = np.empty((t.size, 2, 3))
     pos[:, 0], pos[:, 1] = START, START + [0, 0.15, 0]
     pos += (sh[:, None] * [-0.05, 0, 0.05])[:, None, :]
-    s = PhysicsSettings(settle_s=0.1, mesh="grid", air=False)
+    s = PhysicsSettings(settle_s=0.1, mesh="grid", air=False, bending_force="implicit")
     run = simulate_cloth(5, 4, 0.05, t, pos, s, horizon_s=0.05, cache=False)
     recorded = [
         [0.10042543630612391, -0.10912690248777324, 0.8868601453869555],
@@ -572,7 +585,13 @@ def test_settle_key_covers_every_input():
         settle_key(5, 5, 0.05, hand, base, "mujoco", "4.0.2"),
     }
     alt = dict(
-        mesh="grid", grid=(3, 3), wind=(1.0, 0, 0), air=False, self_collision=True, engine="springs"
+        mesh="grid",
+        grid=(3, 3),
+        wind=(1.0, 0, 0),
+        air=False,
+        self_collision=True,
+        engine="springs",
+        bending_force="implicit",
     )
     for f in fields(PhysicsSettings):
         value = getattr(base, f.name)
@@ -671,3 +690,53 @@ def test_bad_input_raises(change, message):
 def test_bad_settings_raise(change):
     with pytest.raises(PhysicsError, match="PhysicsSettings"):
         PhysicsSettings(**change)
+
+
+@pytest.mark.parametrize("mesh", ["isotropic", "grid"])
+def test_explicit_bending_force_is_mujocos_own(mesh):
+    # MuJoCo's bending force is linear in the positions and velocities: the explicit engine's
+    # bending operator gives MuJoCo's own bending force (with its damping), the implicit
+    # engine's elastic force less the membrane's, at any state, to rounding.
+    import mujoco
+
+    s = PhysicsSettings(mesh=mesh, bending_stiffness=1e-4)
+    explicit = _Cloth(6, 6, 0.05, START, s)
+    implicit = _Cloth(6, 6, 0.05, START, replace(s, bending_force="implicit"))
+    assert explicit.bending is not None and implicit.bending is None
+    np.testing.assert_array_equal(explicit.vert_adr, implicit.vert_adr)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        q = rng.normal(scale=0.02, size=explicit.model.nv)
+        v = rng.normal(scale=2.0, size=explicit.model.nv)
+        passive = []
+        for cloth in (explicit, implicit):
+            cloth.data.qpos[:], cloth.data.qvel[:] = q, v
+            mujoco.mj_forward(cloth.model, cloth.data)
+            passive.append(cloth.data.qfrc_passive[cloth.vert_adr])
+        mujocos = passive[1] - passive[0]  # MuJoCo's bending: all less the membrane
+        assert np.abs(mujocos).max() > 0.01  # N: not void
+        np.testing.assert_allclose(
+            explicit.bending_force(), mujocos, rtol=0, atol=1e-9 * np.abs(mujocos).max()
+        )
+        np.testing.assert_array_equal(
+            explicit.elastic_forces(), passive[0] + explicit.bending_force()
+        )
+
+
+def test_explicit_bending_differs_from_implicit_less_than_the_step_does():
+    # Applied at the start of each step, the bending force lags by O(h) of itself, a small
+    # part of all the forces the step integrates: the explicit and implicit engines differ by
+    # far less than the implicit engine at h and at h / 2 (measured: 0.6 mm against 19 mm on
+    # this cloth, a factor 31; the test asks for 5).
+    t, pos = min_jerk_hands(6, 0.05, 0.2, 0.1, 0.1)
+    runs = {}
+    for force, h in (("explicit", 5e-4), ("implicit", 5e-4), ("implicit", 2.5e-4)):
+        s = PhysicsSettings(bending_force=force, timestep_s=h, settle_s=0.1)
+        runs[force, h] = simulate_cloth(6, 6, 0.05, t, pos, s, horizon_s=0.1, cache=False).cloth
+
+    def gap(a, b):
+        return np.linalg.norm(runs[a] - runs[b], axis=-1).max()
+
+    step = gap(("implicit", 5e-4), ("implicit", 2.5e-4))
+    assert step > 1e-3  # the comparison is not void
+    assert gap(("explicit", 5e-4), ("implicit", 5e-4)) < step / 5

@@ -18,7 +18,7 @@ import numpy as np
 
 from .cloth import ClothModel
 from .errors import PhysicsError, ProblemError
-from .physics.settings import ENGINE_NAMES, PhysicsSettings
+from .physics.settings import BENDING_FORCES, ENGINE_NAMES, PhysicsSettings
 from .robot import BUILTIN_MODELS, DEFAULT_LIMITS, Limits, Robot, load_robot
 
 if sys.version_info >= (3, 11):
@@ -342,6 +342,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
             _PHYSICS.engine,
             "cloth engine: mujoco (MuJoCo flex) or springs (numpy mass-spring lattice)",
             choices=ENGINE_NAMES,
+        ),
+        "bending_force": Key(
+            "str",
+            _PHYSICS.bending_force,
+            "MuJoCo engine: explicit (MuJoCo's linear bending force applied at the start of "
+            "each step; faster) or implicit (inside MuJoCo's implicit step)",
+            choices=BENDING_FORCES,
         ),
     },
 }

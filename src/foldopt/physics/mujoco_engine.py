@@ -32,6 +32,21 @@ uniaxially stretched strip is ``Y * strain`` for nu = 0), bending rigidity
 ``E = Y / h``. Material damping is MuJoCo's Rayleigh stiffness-proportional coefficient (s), the
 same on every flex.
 
+Bending (``PhysicsSettings.bending_force``): MuJoCo's bending energy of a 2-D flex is quadratic
+in the vertex positions (its discrete-hinge model with constant coefficients on a flat rest
+mesh), so its bending force is exactly linear: ``f = -(B (x) I3)(q + c v)`` with a constant,
+symmetric vertex matrix ``B``, ``c`` the Rayleigh damping coefficient, ``q`` the displacements
+from rest and ``v`` the velocities. With ``"explicit"`` (the default) the flexes carry only the
+membrane (``elastic2d="stretch"``) and the engine applies that force itself through
+``qfrc_applied`` before every step, from the state at its start. ``B`` is read once per cloth
+from a bending-only copy of the model (one probe per vertex; verified on a random state and
+velocity against MuJoCo's force, to rounding). MuJoCo's implicit step assembles the bending
+stiffness of every hinge at every step, which was 80 % of a step's cost on the 10 x 10 cloth;
+the cloth's bending is so soft (its fastest bending mode about 60 rad/s on a 4.4 cm grid) that
+an explicit force is stable at any step the membrane allows (``omega h = 0.03`` at 0.5 ms), and
+differs from the implicit one by ``O(h)`` of the bending force. ``"implicit"`` keeps MuJoCo's
+own bending inside its implicit step (the engine before 2026-12-17).
+
 Air (issue #10): MuJoCo's own fluid models act on bodies (their equivalent inertia box) or on
 geoms with ``fluidshape="ellipsoid"``; flex vertices are point-mass bodies without geoms, so they
 see no drag from it that depends on the cloth's surface. The engine therefore applies
@@ -48,11 +63,13 @@ settled state of a symmetric start is therefore symmetrised (see :meth:`_Cloth.s
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
 
 import numpy as np
+from scipy import sparse
 
 from ..errors import PhysicsError
 from .air import aero_forces
@@ -92,11 +109,28 @@ def _option_xml(s: PhysicsSettings) -> tuple[str, str]:
     return option, contact
 
 
-def _grid_xml(rows: int, cols: int, link_m: float, rest: np.ndarray, s: PhysicsSettings) -> str:
-    """MJCF text of ``mesh = "grid"``: one 2-D grid flexcomp in the y-z plane."""
+#: Parts of the cloth's elasticity a model can carry (:func:`_grid_xml`, :func:`_mesh_xml`).
+_PARTS = ("all", "membrane", "bending")
+
+
+def _elastic(part: str, bending: bool) -> str:
+    """``elastic2d`` of the flex that carries the membrane, for one of :data:`_PARTS`."""
+    if part == "bending":
+        return "bend"
+    return "both" if bending and part == "all" else "stretch"
+
+
+def _grid_xml(
+    rows: int, cols: int, link_m: float, rest: np.ndarray, s: PhysicsSettings, part: str = "all"
+) -> str:
+    """MJCF text of ``mesh = "grid"``: one 2-D grid flexcomp in the y-z plane.
+
+    ``part``: ``"all"`` the whole elasticity, ``"membrane"`` without bending, ``"bending"``
+    bending only.
+    """
     centre = 0.5 * (rest[0, 0] + rest[-1, -1])
     option, contact = _option_xml(s)
-    elastic = "both" if s.bending_stiffness > 0 else "stretch"
+    elastic = _elastic(part, s.bending_stiffness > 0)
     # xyaxes: the grid's local x (cols points) is world +y, its local y (rows points) world +z.
     return f"""
 <mujoco model="foldopt_cloth">
@@ -115,12 +149,14 @@ def _grid_xml(rows: int, cols: int, link_m: float, rest: np.ndarray, s: PhysicsS
 """
 
 
-def _mesh_xml(mesh: ClothMesh, origin: np.ndarray, s: PhysicsSettings) -> str:
+def _mesh_xml(mesh: ClothMesh, origin: np.ndarray, s: PhysicsSettings, part: str = "all") -> str:
     """MJCF text of an explicit mesh: one body with x, y, z slides per vertex, raw flexes.
 
     The first flex (the mesh's ``triangles``) carries the membrane ``Y`` and the share ``b`` of
     the bending rigidity: thickness ``h sqrt(b)`` and Young's modulus ``Y / (h sqrt(b))``. Each
     bending-only flex of share ``s`` gets thickness ``h`` and Young's modulus ``s E``.
+    ``part``: ``"all"`` the whole elasticity, ``"membrane"`` the first flex's membrane only (no
+    bending flexes), ``"bending"`` the bending only.
     """
     option, contact = _option_xml(s)
     radius = _num(s.collision_radius_m)
@@ -153,10 +189,12 @@ def _mesh_xml(mesh: ClothMesh, origin: np.ndarray, s: PhysicsSettings) -> str:
                 len(mesh.points),
                 s.membrane_stiffness / (h * math.sqrt(b)),
                 h * math.sqrt(b),
-                "both",
+                _elastic(part, True),
                 contact,
             )
         ]
+        if part == "membrane":
+            return _mjcf(option, bodies, flexes)
         nogrid = '<contact contype="0" conaffinity="0" selfcollide="none"/>'
         for n, (tri, share) in enumerate(mesh.bending):
             flexes.append(
@@ -166,6 +204,11 @@ def _mesh_xml(mesh: ClothMesh, origin: np.ndarray, s: PhysicsSettings) -> str:
         flexes = [
             flex("cloth", mesh.triangles, len(mesh.points), s.young_pa, h, "stretch", contact)
         ]
+    return _mjcf(option, bodies, flexes)
+
+
+def _mjcf(option: str, bodies: list[str], flexes: list[str]) -> str:
+    """The MJCF document of the vertex bodies and flexes."""
     return (
         f'<mujoco model="foldopt_cloth">{option}<worldbody>{"".join(bodies)}</worldbody>'
         f"<deformable>{''.join(flexes)}</deformable></mujoco>"
@@ -197,12 +240,15 @@ class _Cloth:
         self.rest = _rest_grid(rows, cols, link_m, origin)
         self.link_m = float(link_m)
         self.mesh = cloth_mesh(rows, cols, link_m, settings.mesh, settings.mass_kg)
-        if settings.mesh == "grid":
-            xml = _grid_xml(rows, cols, link_m, self.rest, settings)
-        else:
-            xml = _mesh_xml(self.mesh, origin, settings)
+        explicit = settings.bending_force == "explicit" and settings.bending_stiffness > 0
+
+        def xml(part: str) -> str:
+            if settings.mesh == "grid":
+                return _grid_xml(rows, cols, link_m, self.rest, settings, part)
+            return _mesh_xml(self.mesh, origin, settings, part)
+
         try:
-            spec = mujoco.MjSpec.from_string(xml)
+            spec = mujoco.MjSpec.from_string(xml("membrane" if explicit else "all"))
             held_bodies = 0
             for body in spec.worldbody.bodies:  # the vertex bodies
                 if held and any(
@@ -227,6 +273,7 @@ class _Cloth:
         self.joint_mass = self.vert_mass[self.free].repeat(3)
         self.corner_adr = np.stack([self.qadr[0, 0], self.qadr[0, -1]])  # (2, 3)
         self.corner_base = np.stack([self.base[0, 0], self.base[0, -1]])
+        self.bending = _bending_operator(xml("bending"), self) if explicit else None
 
     def _map_vertices(self, origin: np.ndarray, link_m: float) -> None:
         """Find each mesh vertex's flex vertex from its compiled position, and its slide qpos."""
@@ -316,16 +363,35 @@ class _Cloth:
         """True if MuJoCo flagged a bad step (it then silently resets the state)."""
         return self.data.warning[self.mujoco.mjtWarning.mjWARN_BADQACC].number > 0
 
-    def apply_air(self) -> None:
-        """Set ``qfrc_applied`` to the air forces (N) on the free vertices at the current state.
+    def bending_force(self) -> np.ndarray:
+        """(V, 3) explicit bending force (N) at the current state; zeros if MuJoCo applies it."""
+        d = self.data
+        if self.bending is None:
+            return np.zeros((len(self.mesh.points), 3))
+        return -(
+            self.bending @ (d.qpos[self.vert_adr] + self.settings.damping * d.qvel[self.vert_adr])
+        )
 
-        Explicit (the state at the start of the step); see :mod:`foldopt.physics.air` for why
-        that is stable at the engine's steps.
+    def elastic_forces(self) -> np.ndarray:
+        """(V, 3) elastic forces (N): MuJoCo's passive forces (valid after ``mj_forward``) and
+        the explicit bending force."""
+        return self.data.qfrc_passive[self.vert_adr] + self.bending_force()
+
+    def apply_forces(self) -> None:
+        """Set ``qfrc_applied`` to the explicit forces (N) on the free vertices at this state.
+
+        The air forces (:mod:`foldopt.physics.air` says why an explicit force is stable at the
+        engine's steps) and, with ``bending_force = "explicit"``, MuJoCo's bending force
+        ``-(B (x) I3)(q + c v)`` (module docstring). The held corners get none.
         """
-        if not self.settings.air:
+        if not self.settings.air and self.bending is None:
             return
         x, v = self.vertices()
-        force = aero_forces(x, v, self.triangles, self.settings)
+        force = np.zeros_like(x)
+        if self.settings.air:
+            force += aero_forces(x, v, self.triangles, self.settings)
+        if self.bending is not None:
+            force += self.bending_force()
         force[~self.free] = 0.0
         self.data.qfrc_applied[self.vert_adr] = force
 
@@ -345,10 +411,63 @@ class _Cloth:
             if corner is not None:
                 d.qpos[adr] = q[s]
                 d.qvel[adr] = v[s]
-            self.apply_air()
+            self.apply_forces()
             mj.mj_step(m, d)
             if corner is not None:
                 d.qpos[adr] = q[s + 1]
+
+
+@functools.lru_cache(maxsize=8)
+def _bending_matrix(xml: str, vert_adr: tuple[tuple[int, int, int], ...]) -> sparse.csr_matrix:
+    """The vertex matrix ``B`` of the bending force of the bending-only model ``xml``.
+
+    ``vert_adr``: each mesh vertex's x, y, z qpos addresses. One probe per vertex (a unit x
+    displacement, ``B[:, k] = -f_x``), then a check of the whole force law on a random state
+    and velocity: ``f = -(B (x) I3)(q + c v)`` to rounding.
+
+    Raises:
+        PhysicsError: If MuJoCo's bending force is not that law (another MuJoCo's bending).
+    """
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(xml)
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER  # forces only: no implicit metric
+    data = mujoco.MjData(model)
+    adr = np.asarray(vert_adr, dtype=int)
+
+    def force(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        data.qpos[:], data.qvel[:] = q, v
+        mujoco.mj_forward(model, data)
+        return data.qfrc_passive[adr].copy()  # (V, 3)
+
+    nv = model.nv
+    zero = np.zeros(nv)
+    columns = []
+    for k in range(len(adr)):
+        q = zero.copy()
+        q[adr[k, 0]] = 1.0
+        columns.append(-force(q, zero)[:, 0])
+    matrix = np.column_stack(columns)
+    matrix[np.abs(matrix) <= 1e-14 * np.abs(matrix).max()] = 0.0
+    bending = sparse.csr_matrix(matrix)
+    rng = np.random.default_rng(0)
+    q, v = rng.normal(scale=0.05, size=nv), rng.normal(scale=1.0, size=nv)
+    damping = float(model.flex_damping[0])
+    want = force(q, v)
+    got = -(bending @ (q[adr] + damping * v[adr]))
+    scale = np.abs(want).max()
+    if not np.all(np.isfinite(want)) or np.abs(got - want).max() > 1e-9 * scale:
+        raise PhysicsError(
+            "MuJoCo's flex bending force is not linear in the positions and velocities "
+            f"(error {np.abs(got - want).max():.3g} N of {scale:.3g} N): use "
+            'bending_force = "implicit"'
+        )
+    return bending
+
+
+def _bending_operator(xml: str, cloth: _Cloth) -> sparse.csr_matrix:
+    """``B`` of ``cloth`` from its bending-only model ``xml`` (same bodies, same qpos layout)."""
+    return _bending_matrix(xml, tuple(map(tuple, cloth.vert_adr.tolist())))
 
 
 def _steps(t0: float, t1: float, h_max: float) -> np.ndarray:

@@ -11,6 +11,8 @@ from ..errors import PhysicsError
 
 #: Names of the cloth engines (``foldopt.physics.ENGINES`` maps each to its function).
 ENGINE_NAMES = ("mujoco", "springs")
+#: How the MuJoCo engine applies the bending force (``PhysicsSettings.bending_force``).
+BENDING_FORCES = ("explicit", "implicit")
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,11 @@ class PhysicsSettings:
         engine: The cloth engine, one of :data:`ENGINE_NAMES`: ``"mujoco"`` (MuJoCo flex,
             :mod:`~foldopt.physics.mujoco_engine`) or ``"springs"`` (numpy mass-spring
             lattice, :mod:`~foldopt.physics.springs`).
+        bending_force: How the MuJoCo engine applies bending, one of :data:`BENDING_FORCES`:
+            ``"explicit"`` (MuJoCo's own bending force, which is linear in the positions, as
+            an applied force at the start of each step; 3-5 times cheaper a step) or
+            ``"implicit"`` (inside MuJoCo's implicit step, the engine before 2026-12-17).
+            See :mod:`~foldopt.physics.mujoco_engine`.
     """
 
     mass_kg: float = 0.03
@@ -75,6 +82,7 @@ class PhysicsSettings:
     mesh: str = "isotropic"
     grid: tuple[int, int] | None = None
     engine: str = "mujoco"
+    bending_force: str = "explicit"
 
     def __post_init__(self) -> None:
         def check(name: str, ok, rule: str) -> None:
@@ -122,6 +130,11 @@ class PhysicsSettings:
                     f"PhysicsSettings.grid must be None or 2 integers >= 2, got {self.grid!r}"
                 )
             object.__setattr__(self, "grid", tuple(int(n) for n in grid))
+        if not isinstance(self.bending_force, str) or self.bending_force not in BENDING_FORCES:
+            raise PhysicsError(
+                f"PhysicsSettings.bending_force must be one of {', '.join(BENDING_FORCES)}, "
+                f"got {self.bending_force!r}"
+            )
         if not isinstance(self.engine, str) or self.engine not in ENGINE_NAMES:
             raise PhysicsError(
                 f"PhysicsSettings.engine must be one of {', '.join(ENGINE_NAMES)}, "
