@@ -18,7 +18,10 @@ state at the start of the step) is stable at every step the engines use.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+from scipy import sparse
 
 from .settings import PhysicsSettings
 
@@ -39,25 +42,35 @@ def aero_forces(
     Returns:
         Zeros when ``settings.air`` is False.
     """
-    force = np.zeros_like(x, dtype=float)
     if not settings.air:
-        return force
+        return np.zeros_like(x, dtype=float)
     a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
-    cross = np.cross(x[b] - x[a], x[c] - x[a])
-    twice_area = np.linalg.norm(cross, axis=1)
+    ab, ac = x[b] - x[a], x[c] - x[a]
+    cross = np.empty_like(ab)
+    cross[:, 0] = ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1]
+    cross[:, 1] = ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2]
+    cross[:, 2] = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
+    twice_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
     area = 0.5 * twice_area
     normal = cross / np.maximum(twice_area, 1e-300)[:, None]
     rel = (v[a] + v[b] + v[c]) / 3.0 - np.asarray(settings.wind, float)
     vn = np.einsum("ij,ij->i", rel, normal)
     vt = rel - vn[:, None] * normal
-    speed_t = np.linalg.norm(vt, axis=1)
+    speed_t = np.sqrt(np.einsum("ij,ij->i", vt, vt))
     half_rho = 0.5 * settings.air_density
     f = -half_rho * (
         (settings.drag_normal * area * np.abs(vn) * vn)[:, None] * normal
         + (settings.drag_tangential * area * speed_t)[:, None] * vt
     )
-    share = np.repeat(f / 3.0, 3, axis=0)  # (3F, 3), rows in the order of triangles.ravel()
-    idx = triangles.ravel()
-    for c in range(3):
-        force[:, c] = np.bincount(idx, weights=share[:, c], minlength=len(x))
-    return force
+    return _shares(np.ascontiguousarray(triangles, dtype=np.int64).tobytes(), len(x)) @ f
+
+
+@functools.lru_cache(maxsize=16)
+def _shares(triangles: bytes, vertices: int) -> sparse.csr_matrix:
+    """(V, F) matrix that gives each vertex a third of the force on each of its triangles
+    (``triangles``: the (F, 3) int64 vertex indices, as bytes)."""
+    tri = np.frombuffer(triangles, dtype=np.int64).reshape(-1, 3)
+    rows, cols = tri.ravel(), np.repeat(np.arange(len(tri)), 3)
+    return sparse.csr_matrix(
+        (np.full(rows.size, 1.0 / 3.0), (rows, cols)), shape=(vertices, len(tri))
+    )
