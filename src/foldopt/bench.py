@@ -167,6 +167,7 @@ def _fit_lambda(results: dict) -> None:
 @bench("physics")
 def _physics(results: dict) -> None:
     import warnings
+    from dataclasses import replace
 
     from . import planners
     from .errors import FoldoptWarning
@@ -182,6 +183,11 @@ def _physics(results: dict) -> None:
         v = verify(problem, plan.trajectory)  # settles from scratch
         warm = verify(problem, plan.trajectory)  # the settled state reused
         coarse = _coarse_physics(problem, v, (10, 10))
+        implicit = _coarse_physics(problem, v, (10, 10), bending_force="implicit")
+        implicit_full = verify(
+            replace(problem, physics=replace(problem.physics, bending_force="implicit")),
+            plan.trajectory,
+        )
     results["physics_s"] = v.physics.wall_time_s
     results["physics_warm_s"] = warm.physics.wall_time_s
     results["physics_warm_over_cold"] = warm.physics.wall_time_s / v.physics.wall_time_s
@@ -190,6 +196,13 @@ def _physics(results: dict) -> None:
     stop = v.model.stop_index
     gap = np.linalg.norm(coarse.cloth[stop] - v.physics.cloth[stop], axis=-1)
     results["physics_coarse_stop_rms_m"] = float(np.sqrt(np.mean(gap**2)))
+    results["physics_coarse_implicit_s"] = implicit.wall_time_s
+    results["physics_implicit_over_explicit_coarse"] = implicit.wall_time_s / coarse.wall_time_s
+    results["physics_implicit_over_explicit"] = (
+        implicit_full.physics.wall_time_s / v.physics.wall_time_s
+    )
+    gap = np.linalg.norm(implicit.cloth[stop] - coarse.cloth[stop], axis=-1)
+    results["physics_implicit_stop_rms_m"] = float(np.sqrt(np.mean(gap**2)))
     results["physics_forward_s"] = forward
     results["physics_over_forward"] = v.physics.wall_time_s / forward
     results["physics_profile_rms_m"] = v.physics_profile.rms_m
@@ -404,8 +417,9 @@ class _FreshSettleCache:
         self._dir.cleanup()
 
 
-def _coarse_physics(problem, v, grid):
-    """The physics run of verification ``v`` again on a coarser grid (settled from scratch)."""
+def _coarse_physics(problem, v, grid, **settings):
+    """The physics run of verification ``v`` again on a coarser grid (settled from scratch),
+    with ``settings`` changed."""
     from dataclasses import replace
 
     from .physics import simulate_cloth
@@ -417,7 +431,7 @@ def _coarse_physics(problem, v, grid):
         cloth.link_m,
         v.model.t,
         v.model.hands,
-        settings=replace(problem.physics, grid=grid),
+        settings=replace(problem.physics, grid=grid, **settings),
         horizon_s=problem.fold.horizon_s,
         sample_dt_s=float(np.median(np.diff(v.model.t))),
         cache=False,
@@ -471,6 +485,13 @@ DESCRIPTIONS = {
     "physics_coarse_s": "the same run on a 10 x 10 physics grid (same cloth), from scratch",
     "physics_coarse_over_full": "ratio coarse / full grid, same run",
     "physics_coarse_stop_rms_m": "coarse vs full physics at the stop, all joints (m)",
+    "physics_coarse_implicit_s": "the coarse run with MuJoCo's bending inside its implicit step "
+    '(bending_force = "implicit"), from scratch',
+    "physics_implicit_over_explicit_coarse": "ratio implicit / explicit bending, 10 x 10, same run",
+    "physics_implicit_over_explicit": "the same on the full 20 x 20 grid (settled state reused "
+    "for neither: the settle differs)",
+    "physics_implicit_stop_rms_m": "implicit vs explicit bending at the stop, 10 x 10, all "
+    "joints (m)",
     "physics_forward_s": "the model over the same motion, same run",
     "physics_over_forward": "ratio physics / model, same run",
     "physics_profile_rms_m": "physics hand column at the stop vs the target (m)",
@@ -506,7 +527,7 @@ DESCRIPTIONS = {
     "fit_physics_runs": "physics runs that fit used",
     "fit_physics_error": "fitted / true membrane stiffness - 1",
     "fold_evaluations_per_min_serial": "fold-search evaluations (fold.toml's 10 x 10 search "
-    "cloth, motion + 0.5 s fold) per minute, one after another",
+    "cloth, motion + its [fold] horizon) per minute, one after another",
     "fold_evaluations_per_min_2_workers": "the same on a warm local cluster of 2 workers",
     "fold_parallel_speedup": "ratio, same run (interleaved rounds)",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
