@@ -758,9 +758,7 @@ class _TrialRunner(_Runner):
 
         def on_done(n: int, entry) -> None:
             index, gen, unit, params, _ = kept[n]
-            self.runs += 1
-            if self.bar is not None:
-                self.bar.update(1)
+            self._ran()
             self.history.append(
                 self._evaluation((index, gen, unit, params, None), [entry], "trial")
             )

@@ -109,12 +109,9 @@ def _option_xml(s: PhysicsSettings) -> tuple[str, str]:
     return option, contact
 
 
-#: Parts of the cloth's elasticity a model can carry (:func:`_grid_xml`, :func:`_mesh_xml`).
-_PARTS = ("all", "membrane", "bending")
-
-
 def _elastic(part: str, bending: bool) -> str:
-    """``elastic2d`` of the flex that carries the membrane, for one of :data:`_PARTS`."""
+    """``elastic2d`` of the flex that carries the membrane, for a model of the ``part``
+    ``"all"``, ``"membrane"`` or ``"bending"`` of the cloth's elasticity."""
     if part == "bending":
         return "bend"
     return "both" if bending and part == "all" else "stretch"
@@ -273,7 +270,9 @@ class _Cloth:
         self.joint_mass = self.vert_mass[self.free].repeat(3)
         self.corner_adr = np.stack([self.qadr[0, 0], self.qadr[0, -1]])  # (2, 3)
         self.corner_base = np.stack([self.base[0, 0], self.base[0, -1]])
-        self.bending = _bending_operator(xml("bending"), self) if explicit else None
+        # B from the bending-only model: the same bodies, so the same qpos layout
+        adr = tuple(map(tuple, self.vert_adr.tolist()))
+        self.bending = _bending_matrix(xml("bending"), adr) if explicit else None
 
     def _map_vertices(self, origin: np.ndarray, link_m: float) -> None:
         """Find each mesh vertex's flex vertex from its compiled position, and its slide qpos."""
@@ -368,9 +367,12 @@ class _Cloth:
         d = self.data
         if self.bending is None:
             return np.zeros((len(self.mesh.points), 3))
-        return -(
-            self.bending @ (d.qpos[self.vert_adr] + self.settings.damping * d.qvel[self.vert_adr])
-        )
+        return self._bending_at(d.qpos[self.vert_adr], d.qvel[self.vert_adr])
+
+    def _bending_at(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``-(B (x) I3)(q + c v)`` (N) for displacements ``q`` (m) and velocities ``v`` (m/s),
+        (V, 3) each."""
+        return -(self.bending @ (q + self.settings.damping * v))
 
     def elastic_forces(self) -> np.ndarray:
         """(V, 3) elastic forces (N): MuJoCo's passive forces (valid after ``mj_forward``) and
@@ -386,12 +388,13 @@ class _Cloth:
         """
         if not self.settings.air and self.bending is None:
             return
-        x, v = self.vertices()
-        force = np.zeros_like(x)
+        d = self.data
+        q, v = d.qpos[self.vert_adr], d.qvel[self.vert_adr]  # read once for both forces
+        force = np.zeros_like(q)
         if self.settings.air:
-            force += aero_forces(x, v, self.triangles, self.settings)
+            force += aero_forces(self.vert_base + q, v, self.triangles, self.settings)
         if self.bending is not None:
-            force += self.bending_force()
+            force += self._bending_at(q, v)
         force[~self.free] = 0.0
         self.data.qfrc_applied[self.vert_adr] = force
 
@@ -463,11 +466,6 @@ def _bending_matrix(xml: str, vert_adr: tuple[tuple[int, int, int], ...]) -> spa
             'bending_force = "implicit"'
         )
     return bending
-
-
-def _bending_operator(xml: str, cloth: _Cloth) -> sparse.csr_matrix:
-    """``B`` of ``cloth`` from its bending-only model ``xml`` (same bodies, same qpos layout)."""
-    return _bending_matrix(xml, tuple(map(tuple, cloth.vert_adr.tolist())))
 
 
 def _steps(t0: float, t1: float, h_max: float) -> np.ndarray:
