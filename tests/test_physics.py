@@ -683,6 +683,8 @@ def test_bad_input_raises(change, message):
         dict(settle_s=float("nan")),
         dict(settle_drag=-1.0),
         dict(mesh="triangles"),
+        dict(bending_force="sideways"),
+        dict(bending_force=None),
         dict(grid=(1, 5)),
         dict(grid=(5.0, 5)),
     ],

@@ -39,6 +39,7 @@ def test_defaults_follow_the_paper():
         ("[robot]\nspeed = 2\n", r"\[robot\] speed: unknown key"),
         ('[solver]\nmethod = "magic"\n', r"\[solver\] method: must be one of"),
         ('[fold]\nhorizon = "long"\n', r"\[fold\] horizon: must be a finite number"),
+        ('[physics]\nbending_force = "sideways"\n', r"\[physics\] bending_force: must be one of"),
     ],
 )
 def test_bad_values_name_the_key(extra, match):
