@@ -10,8 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from foldopt.cloth import ClothModel
-
-from .conftest import min_jerk
+from foldopt.trajectory import min_jerk
 
 # ---------------------------------------------------------------- a slow, obvious reference
 
@@ -65,7 +64,7 @@ def swing(model: ClothModel, T=0.4, samples=401, dx=-0.25, dz=0.3, L=None):
     """Both hands alike on a min-jerk swing; returns (t, hands)."""
     L = (model.cols - 1) * model.link_m if L is None else L
     t = np.linspace(0, T, samples)
-    s = min_jerk(t, T)
+    s = min_jerk(t / T)
     hands = np.zeros((samples, 2, 3))
     hands[:, :, 0] = 0.2 + dx * s[:, None]
     hands[:, :, 2] = -0.1 + dz * s[:, None]

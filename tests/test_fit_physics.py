@@ -17,10 +17,12 @@ import pytest
 
 from foldopt.cli import main
 from foldopt.errors import DataError, FoldoptWarning, SolverError
+from foldopt.execution import Runner
 from foldopt.fit_physics import BOUNDS, HAND_NOISE_WARN_M, fit_physics, prepare_trial
 from foldopt.identify import markers_from_cloth, write_markers
 from foldopt.physics import simulate_cloth
 from foldopt.problem import problem_from_string
+from foldopt.trajectory import min_jerk
 
 ROWS, LINK, T = 4, 0.06, 0.1
 NOISE_M = 1e-3
@@ -38,7 +40,7 @@ def _swing(still: bool = False):
     """A 0.1 s min-jerk swing, 0.15 m back and 0.15 m up, 1 kHz (or the hands at rest)."""
     t = np.arange(101) / 1000.0
     s = t / T
-    blend = 0.0 * s if still else 10 * s**3 - 15 * s**4 + 6 * s**5
+    blend = 0.0 * s if still else min_jerk(s)
     pos = np.zeros((t.size, 2, 3))
     pos[:, 1, 1] = (ROWS - 1) * LINK
     pos[:, :, 0] = (-0.15 * blend)[:, None]
@@ -69,7 +71,7 @@ def test_recovers_membrane_stiffness_with_an_interval_holding_the_truth():
         problem,
         [_trial(problem, {"membrane_stiffness": truth})],
         fit=("membrane_stiffness",),
-        workers=0,
+        runner=Runner.serial(),
         smooth_s=0.0,
     )
     value, (lo, hi) = fit.values["membrane_stiffness"], fit.intervals["membrane_stiffness"]
@@ -99,7 +101,7 @@ def test_drag_in_a_vacuum_is_reported_not_identified():
         problem,
         [_trial(problem, {"membrane_stiffness": 1200.0})],
         fit=("drag_normal", "membrane_stiffness"),
-        workers=0,
+        runner=Runner.serial(),
         smooth_s=0.0,
     )
     # without air the drag coefficient is not used: the markers do not depend on it at all
@@ -117,14 +119,14 @@ def test_drag_in_a_vacuum_is_reported_not_identified():
 
 
 def test_the_dask_path_equals_the_serial_one():
-    from foldopt.batch import local_cluster
+    from foldopt.execution import local_cluster
 
     problem = _problem()
     trial = _trial(problem, {"drag_normal": 2.0})
     kw = dict(fit=("drag_normal",), budget=12, smooth_s=0.0)
-    serial = fit_physics(problem, [trial], workers=0, **kw)
+    serial = fit_physics(problem, [trial], runner=Runner.serial(), **kw)
     with local_cluster(2) as client:
-        dask = fit_physics(problem, [trial], client=client, **kw)
+        dask = fit_physics(problem, [trial], runner=Runner(client=client), **kw)
     # the physics is deterministic: every run, hence every step of the search, is the same
     assert dask.values == serial.values
     assert dask.intervals == serial.intervals
@@ -138,18 +140,18 @@ def test_hands_that_do_not_move_are_an_error():
     with pytest.raises(DataError, match="still.csv: the hands do not move"):
         prepare_trial(data, LINK)
     with pytest.raises(DataError, match="do not move"):
-        fit_physics(problem, [data], workers=0)
+        fit_physics(problem, [data], runner=Runner.serial())
 
 
 def test_bad_settings_are_errors():
     problem = _problem()
     trial = _trial(problem, {})
     with pytest.raises(SolverError, match="--fit must name"):
-        fit_physics(problem, [trial], fit=("stiffness",), workers=0)
+        fit_physics(problem, [trial], fit=("stiffness",), runner=Runner.serial())
     with pytest.raises(SolverError, match="budget must be an integer >= 9"):
-        fit_physics(problem, [trial], fit=("damping",), budget=4, workers=0)
+        fit_physics(problem, [trial], fit=("damping",), budget=4, runner=Runner.serial())
     with pytest.raises(DataError, match="no trial"):
-        fit_physics(problem, [], workers=0)
+        fit_physics(problem, [], runner=Runner.serial())
 
 
 @pytest.fixture

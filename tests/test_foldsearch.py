@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from foldopt import DataError, PhysicsError, ProblemError, problem_from_string
-from foldopt.executor import Execution, Executor, PhysicsExecutor, execute_each
+from foldopt.execution import Execution, Executor, PhysicsExecutor, Runner
+from foldopt.execution.executor import execute_each
 from foldopt.foldsearch import (
     PARAMETERS,
     CaptureGoal,
@@ -393,14 +394,16 @@ settle = 0.05
 
 
 def test_the_dask_path_equals_the_serial_one():
-    from foldopt.batch import local_cluster
+    from foldopt.execution import local_cluster
 
     problem = problem_from_string(TINY)
-    serial = PhysicsExecutor({"grid": (3, 3)}, workers=0)
-    a = fold_search(problem, serial, PhysicsExecutor(workers=0), progress=False)
+    serial = PhysicsExecutor({"grid": (3, 3)}, runner=Runner.serial())
+    a = fold_search(problem, serial, PhysicsExecutor(runner=Runner.serial()), progress=False)
     with local_cluster(2) as client:
-        coarse = PhysicsExecutor({"grid": (3, 3)}, client=client)
-        b = fold_search(problem, coarse, PhysicsExecutor(client=client), progress=False)
+        coarse = PhysicsExecutor({"grid": (3, 3)}, runner=Runner(client=client))
+        b = fold_search(
+            problem, coarse, PhysicsExecutor(runner=Runner(client=client)), progress=False
+        )
     key = sorted((e.stage, e.index, e.score, e.unit) for e in a.history.evaluations)
     assert key == sorted((e.stage, e.index, e.score, e.unit) for e in b.history.evaluations)
     assert a.history.runs == b.history.runs > 0

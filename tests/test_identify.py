@@ -17,7 +17,6 @@ import pytest
 
 from foldopt import DataError
 from foldopt.api import fit_lambda_to_folder
-from foldopt.bench import synthetic_trial
 from foldopt.identify import (
     LambdaFit,
     MarkerData,
@@ -25,6 +24,7 @@ from foldopt.identify import (
     markers_from_cloth,
     read_markers,
     smooth_trajectory,
+    synthetic_trial,
     well_conditioned,
     write_markers,
 )

@@ -17,6 +17,7 @@ from foldopt.errors import PhysicsError  # noqa: E402
 from foldopt.physics import PhysicsRun, PhysicsSettings, simulate_cloth  # noqa: E402
 from foldopt.physics.mesh import cloth_mesh  # noqa: E402
 from foldopt.physics.mujoco_engine import _Cloth  # noqa: E402
+from foldopt.trajectory import min_jerk
 
 G = 9.81
 N = 8  # grid of the motion tests: 8 x 8 joints, 0.2 m square
@@ -38,7 +39,7 @@ def min_jerk_hands(cols, link, duration, up, back, dt=0.001):
     """Hand samples of a min-jerk move of both hands by [-back, 0, up] from START."""
     t = np.linspace(0.0, duration, round(duration / dt) + 1)
     s = t / duration
-    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    shape = min_jerk(s)
     pos = np.empty((t.size, 2, 3))
     pos[:, 0] = START
     pos[:, 1] = START + [0.0, (cols - 1) * link, 0.0]

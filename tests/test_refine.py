@@ -10,7 +10,7 @@ import pytest
 
 from foldopt import api
 from foldopt.errors import DataError, FoldoptWarning, PhysicsError, SolverError
-from foldopt.executor import ModelExecutor
+from foldopt.execution import ModelExecutor, PhysicsExecutor, Runner
 from foldopt.identify import write_markers
 from foldopt.planners import solve
 from foldopt.refine import correct_links, refine
@@ -292,7 +292,6 @@ def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
     executor's own physics settings (the engine is deterministic), with no spread; perturbed
     ones are each measured like an execution."""
     from foldopt import load_problem
-    from foldopt.executor import PhysicsExecutor
     from foldopt.refine import check_plan, measure
 
     from .test_cli import SMALL
@@ -306,7 +305,7 @@ def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
     target = problem.target
     figures = []
     for overrides in ({}, {"drag_normal": 3.0}):
-        physics = PhysicsExecutor(overrides, workers=0)
+        physics = PhysicsExecutor(overrides, runner=Runner.serial())
         once = measure(problem, physics.execute(problem, plan.trajectory), target).hand1
         same = check_plan(problem, plan, physics, runs=2, perturb_m=0.0)
         assert same.error is None and same.runs == 2
@@ -326,11 +325,12 @@ def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
 
 
 def test_a_failed_check_is_recorded_not_raised(small):
-    from foldopt.executor import PhysicsExecutor
     from foldopt.refine import check_plan
 
     problem, plan, _ = small
-    physics = PhysicsExecutor(engine=f"{__name__}:_diverging", workers=0, horizon_s=0.0)
+    physics = PhysicsExecutor(
+        engine=f"{__name__}:_diverging", runner=Runner.serial(), horizon_s=0.0
+    )
     c = check_plan(problem, plan, physics, runs=2)
     assert c.runs == 2 and c.rms_m.size == 0 and "diverged at t = 0.1000 s" in c.error
     assert c.median_rms_m is None and c.as_dict()["error"] == c.error

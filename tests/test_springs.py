@@ -14,16 +14,18 @@ import numpy as np
 import pytest
 
 from foldopt.errors import PhysicsError
+from foldopt.execution import PhysicsJob, Runner
 from foldopt.physics import (
     ENGINE_NAMES,
     ENGINES,
     PhysicsSettings,
-    simulate_physics,
+    resolve_engine,
     simulate_springs,
 )
 from foldopt.physics.air import aero_forces
 from foldopt.physics.lattice import SpringLattice, cm_to_grid, grid_to_cm
 from foldopt.physics.springs import ENGINE_VERSION, SUBSTEP_SAFETY, SpringCloth
+from foldopt.trajectory import min_jerk
 
 G = 9.81
 NU = 1.0 / 3.0  # the lattice's Poisson ratio (module docstring of foldopt.physics.lattice)
@@ -41,7 +43,7 @@ def min_jerk_hands(cols, link, duration, move, squeeze=0.0, dt=0.001):
     hand that much towards the middle (a mirror-symmetric motion)."""
     t = np.linspace(0.0, duration, round(duration / dt) + 1)
     s = t / duration
-    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+    shape = min_jerk(s)
     pos = np.empty((t.size, 2, 3))
     pos[:, 0] = START
     pos[:, 1] = START + [0.0, (cols - 1) * link, 0.0]
@@ -390,16 +392,18 @@ def test_a_heavy_settle_drag_only_slows_the_cloth():
 
 def test_engines_registry_and_dispatch():
     assert tuple(ENGINES) == ENGINE_NAMES == ("mujoco", "springs")
-    assert ENGINES["springs"] is simulate_springs
+    assert resolve_engine("springs") is simulate_springs
     with pytest.raises(PhysicsError, match=r"PhysicsSettings.engine must be one of .*'bullet'"):
         PhysicsSettings(engine="bullet")
+    with pytest.raises(PhysicsError, match="unknown physics engine 'bullet'"):
+        resolve_engine("bullet")
     t, pos = min_jerk_hands(3, 0.05, 0.01, [0.0, 0.0, 0.01])
-    run = simulate_physics(
-        3, 3, 0.05, t, pos, PhysicsSettings(engine="springs", settle_s=0.0), horizon_s=0.0
-    )
-    assert run.engine == "springs"
+    # a job runs the engine its settings name
+    job = PhysicsJob(3, 3, 0.05, t, pos, PhysicsSettings(engine="springs", settle_s=0.0))
+    (outcome,) = Runner.serial().run([job], progress=False)
+    assert outcome.unwrap().engine == "springs"
     with pytest.raises(PhysicsError, match="PhysicsSettings"):
-        simulate_physics(3, 3, 0.05, t, pos, "springs")
+        PhysicsJob(3, 3, 0.05, t, pos, "springs")
 
 
 def test_divergence_raises_one_line():

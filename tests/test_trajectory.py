@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from foldopt import Trajectory, TrajectoryError, read_trajectory, simulate, write_trajectory
-from foldopt.trajectory import check_limits
+from foldopt.trajectory import check_limits, min_jerk
 
-from .conftest import make_problem, min_jerk
+from .conftest import make_problem
 
 
 def _traj(K=101, T=0.4):
     t = np.linspace(0, T, K)
-    s = min_jerk(t, T)
+    s = min_jerk(t / T)
     q = np.column_stack([0.1 - 0.2 * s, 0.5 - s, 0.1 - 0.2 * s, 0.5 - s])
     return Trajectory(t, q)
 

@@ -15,6 +15,7 @@ from .errors import (
     PhysicsError,
     ProblemError,
     ReachError,
+    RunFailedError,
     SolverError,
     TrajectoryError,
 )
@@ -55,6 +56,7 @@ __all__ = [
     "ProblemError",
     "ReachError",
     "Robot",
+    "RunFailedError",
     "Simulation",
     "SolverError",
     "Trajectory",

@@ -113,15 +113,14 @@ def verify_folder(
     export_markers: Path | None = None,
     progress: bool = False,
     ensemble: int = 0,
-    workers: int | None = None,
-    scheduler: str | None = None,
+    runner=None,
 ):
     """``foldopt verify``: a plan folder's trajectory in physics; ``verify.json``, ``verify.png``.
 
     The problem is ``problem_path``, or the one ``plan.json`` names. With ``export_markers`` the
     physics run is also written in ``fit-lambda``'s marker format (every joint). With
-    ``ensemble`` = N > 0, N perturbed copies run too (:func:`foldopt.ensemble.run_ensemble`, on
-    ``workers`` local processes or the Dask ``scheduler``) and ``verify.json`` gets their
+    ``ensemble`` = N > 0, N perturbed copies run too (:func:`foldopt.execution.run_ensemble`,
+    on the :class:`~foldopt.execution.Runner` ``runner``) and ``verify.json`` gets their
     ``ensemble`` section.
     """
     from .identify import write_markers
@@ -137,12 +136,10 @@ def verify_folder(
     traj = read_trajectory(traj_path)
     result = verify(problem, traj, progress=progress)
     summary = {"problem": str(problem_path), "trajectory": str(traj_path), **result.summary()}
-    if ensemble:  # issue #15.3: the fold figures as median and range over perturbed copies
-        from .ensemble import run_ensemble
+    if ensemble:  # the fold figures as median and range over perturbed copies
+        from .execution import run_ensemble
 
-        ens = run_ensemble(
-            problem, traj, ensemble, workers=workers, scheduler=scheduler, progress=progress
-        )
+        ens = run_ensemble(problem, traj, ensemble, runner=runner, progress=progress)
         summary["ensemble"] = ens.summary()
     with staged_output(plan_dir, replace=False) as stage:
         write_json(stage / "verify.json", summary)
@@ -189,11 +186,10 @@ def fit_physics_to_folder(
     out: Path,
     fit=None,
     budget: int | None = None,
-    workers: int | None = None,
-    scheduler: str | None = None,
+    runner=None,
     progress: bool = False,
 ):
-    """``foldopt fit-physics``: calibrate ``[physics]`` on marker CSVs (issue #13).
+    """``foldopt fit-physics``: calibrate ``[physics]`` on marker CSVs.
 
     Writes ``physics.json`` (:meth:`~foldopt.fit_physics.PhysicsFit.as_dict` with the data and
     problem paths) and ``physics_fit.png`` into ``out``, only if everything succeeds (staged).
@@ -215,8 +211,7 @@ def fit_physics_to_folder(
         trials,
         fit=DEFAULT_FIT if fit is None else fit,
         budget=DEFAULT_BUDGET if budget is None else budget,
-        workers=workers,
-        scheduler=scheduler,
+        runner=runner,
         progress=progress,
     )
     summary = {"data": [str(p) for p in paths], "problem": str(problem_path), **result.as_dict()}
@@ -318,11 +313,11 @@ def refine_to_folder(
     if check and markers is None:
         check_runs(check)
     if executor is None and markers is None:
-        from .executor import PhysicsExecutor
+        from .execution import PhysicsExecutor
 
         executor = PhysicsExecutor()
     checked = bool(check) and markers is None and _is_physics(executor)
-    with _surrogate_for(problem, law, surrogate, progress) as (client, surrogate):
+    with _surrogate_for(problem, law, surrogate, progress) as (opened, surrogate):
         if markers is None:
             result = refine(
                 problem,
@@ -341,7 +336,7 @@ def refine_to_folder(
             )
             if checked:
                 found = check_plan(
-                    problem, best.plan, executor, check, client=client, progress=progress
+                    problem, best.plan, executor, check, runner=opened, progress=progress
                 )
                 result = replace(result, check=found)
                 _warn_if_optimistic(plan_dir, result, tol_m)
@@ -365,28 +360,27 @@ def refine_to_folder(
 
 @contextlib.contextmanager
 def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
-    """``(client, surrogate)`` for the length of a refine: the ``surrogate`` law's default
+    """``(runner, surrogate)`` for the length of a refine: the ``surrogate`` law's default
     surrogate (:func:`~foldopt.refine.surrogate.surrogate_cloth`, a bar over its batch of runs
-    with ``progress``) on a local cluster (one worker per CPU) and its client; else
-    ``(None, surrogate)``."""
+    with ``progress``) on a local cluster (one worker per CPU) and that opened
+    :class:`~foldopt.execution.Runner`; else ``(None, surrogate)``."""
     if law != "surrogate" or surrogate is not None:
         yield None, surrogate
         return
-    from .batch import local_cluster
-    from .executor import PhysicsExecutor
+    from .execution import PhysicsExecutor, Runner
     from .refine.surrogate import surrogate_cloth
 
-    with local_cluster() as client:
+    with Runner().open() as opened:
         yield (
-            client,
+            opened,
             PhysicsExecutor(
-                surrogate_cloth(problem), horizon_s=0.0, client=client, progress=progress
+                surrogate_cloth(problem), horizon_s=0.0, runner=opened, progress=progress
             ),
         )
 
 
 def _is_physics(executor) -> bool:
-    from .executor import PhysicsExecutor
+    from .execution import PhysicsExecutor
 
     return isinstance(executor, PhysicsExecutor)
 
@@ -412,7 +406,7 @@ def _refine_from_trial(
     the history in ``refine.json``, and the next plan to execute (or the best, at the
     tolerance). Returns the refinement, the plan to write and the pending update (or None)."""
     from .errors import DataError
-    from .executor import RecordedExecutor
+    from .execution import RecordedExecutor
     from .refine import RefineRecord, as_refined, restore_loop, start_loop
 
     history_path = plan_dir / "refine.json"
@@ -466,13 +460,12 @@ def fold_to_folder(
     problem_path,
     out: Path,
     budget: int | None = None,
-    workers: int | None = None,
-    scheduler: str | None = None,
+    runner=None,
     resume: bool = False,
     progress: bool = True,
     start=None,
 ):
-    """``foldopt fold``: search for a graspable fold with the physics in the loop (issue #12).
+    """``foldopt fold``: search for a graspable fold with the physics in the loop.
 
     Every evaluation is appended to ``out/evaluations.jsonl`` as it finishes (``resume``
     continues from it; without ``resume`` an earlier one is set aside as
@@ -480,9 +473,10 @@ def fold_to_folder(
     ``trajectory.csv``, ``plan.json`` (method ``fold``), ``fold.json``
     (:mod:`foldopt.foldsearch.report`), ``fold.png``, ``search.png``, ``robustness.png`` and the
     evaluation records; a search that fails leaves the folder as it was, with the records of
-    its evaluations (to resume from). The runs go to a local cluster of
-    ``workers`` processes (0: in this process; default one per CPU) or to the Dask
-    ``scheduler``; the search runs on ``[search] grid`` (and ``timestep``), confirmation and trials
+    its evaluations (to resume from). The runs go where the
+    :class:`~foldopt.execution.Runner` ``runner`` says (default a local cluster of one process
+    per CPU, started once for the whole search); the search runs on ``[search] grid`` (and
+    ``timestep``), confirmation and trials
     on the problem's ``[physics]`` cloth. ``start``: an earlier fold's folder (or its
     ``fold.json``), whose best motion is the search's start point and first candidate (instead of
     ``[search] start``).
@@ -498,9 +492,8 @@ def fold_to_folder(
     import shutil
     import time
 
-    from .batch import cluster_for
     from .errors import FoldoptError, PhysicsError, SolverError
-    from .executor import PhysicsExecutor
+    from .execution import PhysicsExecutor, Runner
     from .foldsearch import History, family_of, fold_search, goal_of, search_cloth, start_point
     from .foldsearch.capture import capture_of_execution
     from .foldsearch.report import fold_summary, model_capture, plan_record
@@ -518,12 +511,11 @@ def fold_to_folder(
         stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(path.stat().st_mtime))
         os.replace(path, out / f"evaluations-{stamp}.jsonl.old")
     history = History.load(path)
-    with cluster_for(workers, scheduler) as client:
-        run_on = {"client": client} if client is not None else {"workers": 0}
-        full = PhysicsExecutor(**run_on)
+    with (Runner() if runner is None else runner).open() as opened:
+        full = PhysicsExecutor(runner=opened)
         searcher = search_cloth(problem)
         coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
-            full if not searcher else PhysicsExecutor(searcher, **run_on)
+            full if not searcher else PhysicsExecutor(searcher, runner=opened)
         )
         outcome = fold_search(
             problem, coarse, full, history, budget=budget, x0=x0, progress=progress

@@ -64,7 +64,14 @@ def _cmd_fit_lambda(args) -> None:
     )
 
 
-def _cmd_fit_physics(args) -> None:  # issue #13
+def _runner(args):
+    """Where the command's physics runs go: ``--workers`` / ``--scheduler``."""
+    from .execution import Runner
+
+    return Runner(workers=args.workers, scheduler=args.scheduler)
+
+
+def _cmd_fit_physics(args) -> None:
     from . import api
 
     fit = api.fit_physics_to_folder(
@@ -73,8 +80,7 @@ def _cmd_fit_physics(args) -> None:  # issue #13
         Path(args.out),
         fit=tuple(args.fit.split(",")) if args.fit else None,
         budget=args.budget,
-        workers=args.workers,
-        scheduler=args.scheduler,
+        runner=_runner(args),
         progress=not args.quiet,
     )
     for k in fit.keys:
@@ -97,8 +103,7 @@ def _cmd_verify(args) -> None:
         args.export_markers,
         progress=not args.quiet,
         ensemble=args.ensemble,
-        workers=args.workers,
-        scheduler=args.scheduler,
+        runner=_runner(args),
     )
     prof = (
         ""
@@ -114,8 +119,8 @@ def _cmd_verify(args) -> None:
         f"{v.physics.wall_time_s:.1f} s; wrote {args.plan}/verify.json, verify.png"
         + (f", {args.export_markers}" if args.export_markers else "")
     )
-    if args.ensemble:  # the ensemble section just written (foldopt.ensemble)
-        from .ensemble import summary_line
+    if args.ensemble:  # the ensemble section just written
+        from .execution.ensemble import summary_line
 
         print(summary_line(json.loads((Path(args.plan) / "verify.json").read_text())["ensemble"]))
 
@@ -159,8 +164,7 @@ def _cmd_fold(args) -> None:  # issue #12
         args.problem,
         Path(args.out),
         budget=args.budget,
-        workers=args.workers,
-        scheduler=args.scheduler,
+        runner=_runner(args),
         resume=args.resume,
         progress=not args.quiet,
         start=args.start,

@@ -35,5 +35,18 @@ class PhysicsError(FoldoptError):
     """The physics simulation could not be built or diverged."""
 
 
+class RunFailedError(PhysicsError):
+    """One physics run of a batch failed (diverged, bad input, a lost worker).
+
+    Attributes:
+        run: The run's name (its job's label).
+        reason: ``"<ErrorType>: <message>"`` of what ended it.
+    """
+
+    def __init__(self, run: str, reason: str) -> None:
+        super().__init__(f"{run}: {reason}")
+        self.run, self.reason = run, reason
+
+
 class FoldoptWarning(UserWarning):
     """Something works but not as asked (a profile cut or extended, a target reached in part)."""

@@ -26,8 +26,8 @@ Method (:func:`fit_physics`):
 3. Search: ``scipy.optimize.least_squares`` (trust-region reflective) on the natural logarithm
    of each fitted parameter within :data:`BOUNDS`, from the problem's ``[physics]`` values
    (clipped into the bounds). Its Jacobian is by forward differences of :data:`FD_STEP` in the
-   log parameters, all columns of all trials as one batch of physics runs
-   (:func:`foldopt.batch.run_batch`: in this process, or in parallel on Dask). The search stops
+   log parameters, all columns of all trials as one batch of physics runs (on a
+   :class:`foldopt.execution.Runner`: in this process, or in parallel on Dask). The search stops
    at SciPy's tolerances or when the run budget is spent (then at the best point evaluated).
    A run that diverges counts as a residual of :data:`DIVERGED_M` per coordinate.
    Continuation (:data:`STAGES`): the search first fits the trials' first halves (hands and
@@ -79,6 +79,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import DataError, FoldoptError, FoldoptWarning, SolverError
+from .execution.jobs import DEFAULT_PERTURB_M
 from .identify import (
     MIN_MARKERS,
     SMOOTH_S,
@@ -129,7 +130,7 @@ SD_STEP = 0.05  #: central-difference step in log parameters for the uncertainty
 #: Runs per trial at the optimum from settled states perturbed by ``CHAOS_PERTURB_M`` (the
 #: chaos term of the uncertainty, module doc step 4)
 CHAOS_MEMBERS = 4
-CHAOS_PERTURB_M = 1e-6  #: RMS perturbation (m) of the settled state for the chaos term
+CHAOS_PERTURB_M = DEFAULT_PERTURB_M  #: RMS perturbation (m) of the settled state, chaos term
 IDENTIFIED_FACTOR = 1.5  #: identified: 95 % interval within this factor of the estimate
 DIVERGED_M = 1.0  #: residual (m) per coordinate of a run that diverged
 #: continuation: fit the trials' first halves, then the whole (fractions of each duration)
@@ -379,7 +380,7 @@ class _Evaluator:
     def jobs(self, z: np.ndarray, seed: int | None = None) -> list:
         """One physics job per trial at ``z``; with a ``seed``, from a settled state perturbed
         by :data:`CHAOS_PERTURB_M`."""
-        from .batch import PhysicsJob
+        from .execution import PhysicsJob
 
         cloth = self.problem.cloth
         perturbed = seed is not None
@@ -521,25 +522,12 @@ def _uncertainty(ev: _Evaluator, z, r, J):
     return stat, chaos, np.sqrt(stat**2 + chaos**2), effect
 
 
-def _local_runner(workers, scheduler, client, stack: contextlib.ExitStack):
-    """A function running a list of jobs: serially, on a new local cluster, or on Dask."""
-    from .batch import cluster_for, run_batch
-
-    if client is None:
-        client = stack.enter_context(cluster_for(workers, scheduler))
-    if client is None:
-        return lambda jobs: run_batch(jobs, workers=0, progress=False)
-    return lambda jobs: run_batch(jobs, client=client, progress=False)
-
-
 def fit_physics(
     problem,
     trials,
     fit=DEFAULT_FIT,
     budget: int = DEFAULT_BUDGET,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    client=None,
+    runner=None,
     progress: bool = False,
     smooth_s: float = SMOOTH_S,
 ) -> PhysicsFit:
@@ -551,10 +539,8 @@ def fit_physics(
         trials: :class:`~foldopt.identify.MarkerData` (or prepared :class:`Trial`) list.
         fit: Problem-file keys to fit (:data:`KEYS`).
         budget: Most physics runs of the whole fit (start, search and uncertainty).
-        workers: 0 runs the physics here; N a local Dask cluster of N processes for the whole
-            fit; None one per CPU.
-        scheduler: A Dask scheduler's address instead.
-        client: An existing :class:`distributed.Client` instead.
+        runner: Where the physics runs go (:class:`~foldopt.execution.Runner`, opened once
+            for the whole fit); default a local cluster of one process per CPU.
         progress: A progress bar over the runs (tqdm).
         smooth_s: Half-width (s) of the hand smoother; 0 drives the physics by the raw hands.
 
@@ -592,22 +578,23 @@ def fit_physics(
     }
     z0 = np.log([start[k] for k in keys])
     with contextlib.ExitStack() as stack:
-        runner = _local_runner(workers, scheduler, client, stack)
+        from .execution import Runner
+
+        opened = stack.enter_context((Runner() if runner is None else runner).open())
         bar = stack.enter_context(progress_bar(budget, "fit-physics (budget)", progress))
-        if bar is not None:
-            base = runner
 
-            def runner(jobs):
-                out = base(jobs)
+        def run_jobs(jobs):
+            out = opened.run(jobs, progress=False)
+            if bar is not None:
                 bar.update(len(jobs))
-                return out
+            return out
 
-        ev = _Evaluator(problem, trials, keys, budget, runner)
+        ev = _Evaluator(problem, trials, keys, budget, run_jobs)
         r0 = ev.batch([z0])[0]
         z, spent = z0, False
         for fraction in STAGES[:-1]:  # continuation: the trials' beginnings first
             part = [tr.until(fraction) for tr in trials]
-            early = _Evaluator(problem, part, keys, budget - ev.used, runner)
+            early = _Evaluator(problem, part, keys, budget - ev.used, run_jobs)
             z, _, spent = _search(early, z, lo, hi, reserve=n * (2 + 3 * p + CHAOS_MEMBERS))
             ev.used += early.used
             if spent:

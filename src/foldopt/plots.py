@@ -348,7 +348,7 @@ def physics_fit(fit, trials, path: Path, count: int = 4, most_trials: int = 3):
 def fold_views(ex, capture, path: Path, title: str = "physics", count: int = 6) -> None:
     """``fold.png``: the cloth in side (x-z) and front (y-z) view over the motion and the fold.
 
-    ``ex`` is an :class:`~foldopt.executor.Execution`; ``capture`` its
+    ``ex`` is an :class:`~foldopt.execution.Execution`; ``capture`` its
     :class:`~foldopt.foldsearch.capture.Capture`. Snapshots from the start to past the grasp
     time, always with the stop and the grasp; the free edge red, the hands black.
     """

@@ -94,6 +94,13 @@ class LimitReport:
         )
 
 
+def min_jerk(s):
+    """The minimum-jerk blend ``10 s^3 - 15 s^4 + 6 s^5`` from 0 to 1 over ``s`` in [0, 1]
+    (clipped outside): zero speed and acceleration at both ends."""
+    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
 def sample_rates(t: np.ndarray, q: np.ndarray, at_rest: bool = True):
     """Speeds and accelerations of samples ``q`` (K, ...) at times ``t`` (K,) by finite
     differences, as the robot's controller sees them: (K - 1 or K + 1, ...) and (one fewer,

@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import PhysicsError
 from .fold import FoldResult, grasp_timing
-from .physics import PhysicsRun, simulate_physics
+from .physics import PhysicsRun
 from .plan import ProfileError, compare_profile
 from .problem import Problem
 from .simulate import Simulation, simulate
@@ -91,6 +91,7 @@ def verify(
     trajectory: Trajectory,
     target: np.ndarray | None = None,
     progress: bool = False,
+    executor=None,
 ) -> Verification:
     """Run ``trajectory`` in the model and in physics and compare them.
 
@@ -100,33 +101,25 @@ def verify(
         trajectory: The joint trajectory (a plan's ``trajectory.csv``).
         target: The target profile (N, 2) (m); default the problem's.
         progress: Show a progress bar over simulated time.
+        executor: The physics (a :class:`~foldopt.execution.PhysicsExecutor`); default the
+            problem's ``[physics]``, run in this process.
 
     Raises:
         PhysicsError: The hand spacing differs from the cloth's width (the physics cloth is
             held by two corners of its grasped edge), or the simulation diverges.
     """
-    from .executor import physics_sample_step
+    from .execution import PhysicsExecutor, Runner, physics_sample_step
 
-    cloth = problem.cloth
-    dt = physics_sample_step(problem, trajectory)
+    physics_sample_step(problem, trajectory)  # refused before the model runs
+    if executor is None:
+        executor = PhysicsExecutor(runner=Runner.serial(), progress=progress)
     target = problem.target if target is None else target
-    horizon = problem.fold.horizon_s
     radius = problem.fold.capture_radius_m
     t0 = time.perf_counter()
     model = simulate(problem, trajectory)  # the motion and the fold phase
     model_time = time.perf_counter() - t0
     K = model.stop_index + 1
-    run = simulate_physics(
-        cloth.rows,
-        cloth.cols,
-        cloth.link_m,
-        model.t,
-        model.hands,
-        settings=problem.physics,
-        horizon_s=horizon,
-        sample_dt_s=dt,
-        progress=progress,
-    )
+    run = executor.execute(problem, trajectory).run
     # physics samples: k dt, plus the exact end; the motion's samples are the first K
     if not np.allclose(run.t[:K], model.t, atol=1e-9):
         raise PhysicsError("physics: sample times do not match the trajectory's")

@@ -215,7 +215,7 @@ def _stay(t: np.ndarray, ratio: np.ndarray, dwell_s: float) -> tuple[float, int 
 
 
 def capture_of_execution(execution, goal: CaptureGoal) -> Capture:
-    """The capture of an :class:`~foldopt.executor.Execution`, from its stop on."""
+    """The capture of an :class:`~foldopt.execution.Execution`, from its stop on."""
     k = execution.stop_index
     return capture(
         execution.t[k:], execution.cloth[k:], execution.hands[k:], goal, source=execution.source

@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, FoldoptError, ProblemError
-from ..executor import Execution
+from ..execution.executor import Execution
 from ..util import progress_bar
 from .capture import Capture, CaptureGoal, capture_of_execution
 from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of

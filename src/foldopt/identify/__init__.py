@@ -3,8 +3,8 @@
 Modules: ``markers`` (the marker file format), ``prepare`` (smoothing, motion window and
 onset, choice of samples), ``fit`` (the fit, with SciPy), ``uncertainty`` (its covariance).
 The figure of a fit is :func:`foldopt.plots.lambda_fit`, the ``foldopt fit-lambda`` folder job
-:func:`foldopt.api.fit_lambda_to_folder`; model-made trials and the speed figure are in
-:mod:`foldopt.bench`.
+:func:`foldopt.api.fit_lambda_to_folder`; ``synthetic`` makes trials with the model (a known
+truth to try a fit on).
 
 Time base: the model needs ``t = 0`` at the start of the motion (its history before ``t = 0``
 is the cloth hanging at rest, ``docs/model.md``), so the model sees ``t - t_first``, the first used
@@ -77,6 +77,7 @@ from .prepare import (
     smooth_trajectory,
     well_conditioned,
 )
+from .synthetic import synthetic_trial
 from .uncertainty import BLOCKS, HAND_DRAWS, Z95
 
 __all__ = [
@@ -103,6 +104,7 @@ __all__ = [
     "motion_window",
     "read_markers",
     "smooth_trajectory",
+    "synthetic_trial",
     "well_conditioned",
     "write_markers",
 ]

@@ -8,9 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import PhysicsError
+from .engines import ENGINE_NAMES
 
-#: Names of the cloth engines (``foldopt.physics.ENGINES`` maps each to its function).
-ENGINE_NAMES = ("mujoco", "springs")
 #: How the MuJoCo engine applies the bending force (``PhysicsSettings.bending_force``).
 BENDING_FORCES = ("explicit", "implicit")
 

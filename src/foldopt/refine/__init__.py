@@ -41,8 +41,8 @@ measured on a cheaper physics cloth and corrected by each execution;
 draw; :func:`check_plan` re-runs the refined plan from perturbed settled states and gives what
 to expect of it (:mod:`foldopt.refine.check`; ``foldopt refine`` does it by default).
 
-**Executors.** Any :class:`~foldopt.executor.Executor`: the physics, a recorded trial, or the
-model with other parameters standing in for reality (:mod:`foldopt.executor`).
+**Executors.** Any :class:`~foldopt.execution.Executor`: the physics, a recorded trial, or the
+model with other parameters standing in for reality (:mod:`foldopt.execution`).
 """
 
 from .check import CHECK_RUNS, Check, check_plan, check_runs

@@ -2,7 +2,7 @@
 
 The loop returns the best of its executions, and an execution's stop profile can be chaotic:
 re-run from a settled state moved by 1e-6 m (a thousandth of a millimetre,
-:data:`foldopt.ensemble.DEFAULT_PERTURB_M`), the same trajectory gives a profile that differs
+:data:`foldopt.execution.DEFAULT_PERTURB_M`), the same trajectory gives a profile that differs
 by 1-3 mm RMS on ``paper_fold`` and by 6-45 mm on ``hook`` (README, "Refinement"). The best
 of ten such draws is then an optimistic figure. :func:`check_plan` runs the refined plan
 ``runs`` times more (member k perturbed with seed ``1 + k``, the loop's executions being
@@ -17,9 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..ensemble import DEFAULT_PERTURB_M, spread
 from ..errors import FoldoptError, SolverError
-from ..executor import PhysicsExecutor
+from ..execution import DEFAULT_PERTURB_M, PhysicsExecutor, Runner, spread
 from ..physics.settings import check_perturbation
 from ..plan import Plan
 from ..problem import Problem
@@ -96,13 +95,13 @@ def check_plan(
     executor: PhysicsExecutor,
     runs: int = CHECK_RUNS,
     perturb_m: float = DEFAULT_PERTURB_M,
-    client=None,
+    runner: Runner | None = None,
     progress: bool = False,
 ) -> Check:
     """Run ``plan`` ``runs`` times on ``executor``'s physics from perturbed settled states.
 
     The stop profile only (no fold phase; the stop is the same sample whatever the horizon).
-    The runs go where ``executor`` sends its runs, or to ``client`` if the executor names no
+    The runs go where ``executor`` sends its runs, or to ``runner`` if the executor names no
     place (by default a local cluster, one worker per CPU). A failed re-run is recorded in the
     :class:`Check`, not raised: the refined plan stands, its check says what went wrong.
 
@@ -112,19 +111,17 @@ def check_plan(
     """
     check_runs(runs)
     perturb_m = check_perturbation(perturb_m)
-    where = dict(executor.where)
-    if client is not None and all(v is None for v in where.values()):
-        where["client"] = client
+    if runner is None or not executor.runner.is_default:
+        runner = executor.runner
     seed = 1
-    repeat = PhysicsExecutor(
-        executor.overrides,
-        engine=executor.engine,
+    repeat = executor.but(
+        runner=runner,
         ensemble=runs,
         perturb_m=perturb_m,
         seed=seed,
         horizon_s=0.0,
+        keep_from_stop=False,
         progress=progress,
-        **where,
     )
     seeds = tuple(range(seed, seed + runs))
     try:

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..executor import Execution
+from ..execution.executor import Execution
 from ..fold import FoldResult, grasp_timing
 from ..plan import Plan, ProfileError, compare_profile
 from ..problem import Problem

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import SolverError
-from ..executor import Execution, Executor
+from ..execution.executor import Execution, Executor
 from ..plan import Plan, ProfileError, compare_profile
 from ..problem import Problem
 from ..trajectory import Trajectory

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import SolverError
-from ..executor import Execution, Executor
+from ..execution.executor import Execution, Executor
 from ..plan import QP_STATUS, Plan, finish_plan
 from ..problem import Problem
 from ..trajectory import Trajectory, sample_rates
@@ -68,7 +68,7 @@ SURROGATE_STEP_S = 1e-3
 def surrogate_cloth(problem: Problem) -> dict:
     """The default surrogate's ``[physics]`` overrides: a 1 ms step, on the coarsest grid of
     square cells (the physics needs them) with at most about half the rows, else the
-    problem's own grid (:class:`~foldopt.executor.PhysicsExecutor` settings)."""
+    problem's own grid (:class:`~foldopt.execution.PhysicsExecutor` settings)."""
     rows, cols = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
     g = math.gcd(rows - 1, cols - 1)  # grids of square cells: k (rows-1)/g + 1 rows, k = 1..g
     k = max(

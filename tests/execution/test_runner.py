@@ -1,4 +1,4 @@
-"""Many physics runs on Dask: order, equality with the serial runs, failures, arguments."""
+"""Where physics runs go (Runner): order, equality with the serial runs, failures, arguments."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from foldopt import PhysicsError
-from foldopt import batch as batch_mod
-from foldopt.batch import PhysicsJob, local_cluster, resolve_engine, run_batch, run_job
-from foldopt.physics import PhysicsRun, PhysicsSettings
+from foldopt.execution import PhysicsJob, Runner, local_cluster, run_job
+from foldopt.execution import jobs as jobs_mod
+from foldopt.execution import runner as runner_mod
+from foldopt.physics import PhysicsRun, PhysicsSettings, resolve_engine
+from foldopt.trajectory import min_jerk
 
 ROWS, COLS, LINK = 6, 6, 0.03
 # a short settle and a short motion: each run is a few hundred 0.5 ms steps of a 6 x 6 cloth
@@ -23,7 +25,7 @@ def swing(amp: float, T: float = 0.1, jump_m: float = 0.0) -> tuple[np.ndarray, 
     hands by that much in x half-way (a path no cloth can follow)."""
     t = np.arange(round(T * 1000) + 1) / 1000.0
     s = t / T
-    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    blend = min_jerk(s)
     pos = np.zeros((t.size, 2, 3))
     pos[:, 1, 1] = (COLS - 1) * LINK
     pos[:, :, 0] = (-amp * blend)[:, None]
@@ -63,14 +65,14 @@ def check_mixed(outcomes, jobs) -> None:
 
 def test_local_cluster_equals_serial_bit_for_bit(monkeypatch):
     jobs = mixed_jobs()
-    serial = run_batch(jobs, workers=0, progress=False)
+    serial = Runner.serial().run(jobs, progress=False)
     check_mixed(serial, jobs)
     assert {o.worker for o in serial} == {"local"}
     before = set(multiprocessing.active_children())
     with local_cluster(2) as client:  # one cluster start for the whole test (seconds)
-        parallel = run_batch(jobs, client=client, progress=False)
-        again = run_batch([jobs[3], jobs[0]], client=client, progress=False)  # reused
-        # run_batch(workers=2) starts a local cluster of 2 of its own: route it to this one
+        parallel = Runner(client=client).run(jobs, progress=False)
+        again = Runner(client=client).run([jobs[3], jobs[0]], progress=False)  # reused
+        # Runner(workers=2) starts a local cluster of 2 of its own: route it to this one
         sizes = []
 
         @contextlib.contextmanager
@@ -78,8 +80,8 @@ def test_local_cluster_equals_serial_bit_for_bit(monkeypatch):
             sizes.append(n)
             yield client
 
-        monkeypatch.setattr(batch_mod, "local_cluster", same_cluster)
-        owned = run_batch([jobs[2], jobs[1]], workers=2, progress=False)
+        monkeypatch.setattr(runner_mod, "local_cluster", same_cluster)
+        owned = Runner(workers=2).run([jobs[2], jobs[1]], progress=False)
         assert sizes == [2] and client.status == "running"
         assert len(client.scheduler_info()["workers"]) == 2
     # the cluster is gone: no worker process left behind
@@ -97,14 +99,13 @@ def test_local_cluster_equals_serial_bit_for_bit(monkeypatch):
 
 
 def test_perturbation_of_the_settled_state():
-    base, pert, again, other = run_batch(
+    base, pert, again, other = Runner.serial().run(
         [
             job(),
             job(perturb_m=1e-6, seed=1),
             job(perturb_m=1e-6, seed=1),
             job(perturb_m=1e-6, seed=2),
         ],
-        workers=0,
         progress=False,
     )
     d = pert.run.cloth[0] - base.run.cloth[0]
@@ -120,9 +121,7 @@ def test_perturbation_of_the_settled_state():
 
 
 def test_reduced_results_are_the_full_run_s_samples():
-    full, reduced = run_batch(
-        [job(), job(keep_from_s=0.1, keep_every=7)], workers=0, progress=False
-    )
+    full, reduced = Runner.serial().run([job(), job(keep_from_s=0.1, keep_every=7)], progress=False)
     t = full.run.t
     idx = np.append(np.arange(100, t.size, 7), t.size - 1)  # from the stop, every 7th, the end
     assert np.array_equal(reduced.run.t, t[idx])
@@ -156,14 +155,13 @@ def bad_engine(*args, **kwargs):
 
 def test_any_engine_function_by_path():
     here = f"{__name__}:constant_engine"
-    ok, no_perturb, wrong, missing = run_batch(
+    ok, no_perturb, wrong, missing = Runner.serial().run(
         [
             job(engine=here),
             job(engine=here, perturb_m=1e-6, seed=0),
             job(engine=f"{__name__}:bad_engine"),
             job(engine="foldopt.no_such_module:simulate_cloth"),
         ],
-        workers=0,
         progress=False,
     )
     assert ok.ok and ok.run.engine == "constant" and ok.run.t[-1] == pytest.approx(0.15)
@@ -196,26 +194,28 @@ def test_bad_jobs_are_clean_errors(kwargs, message):
 
 def test_bad_batch_arguments_are_clean_errors(monkeypatch):
     with pytest.raises(PhysicsError, match="sequence of PhysicsJob"):
-        run_batch(job())
+        Runner.serial().run(job())
     with pytest.raises(PhysicsError, match="jobs\\[1\\] is a dict"):
-        run_batch([job(), {}])
+        Runner.serial().run([job(), {}])
     with pytest.raises(PhysicsError, match="workers must be an integer >= 0"):
-        run_batch([job()], workers=-1)
+        Runner(workers=-1)
     with pytest.raises(PhysicsError, match="not both"):
-        run_batch([job()], scheduler="tcp://127.0.0.1:1", client=object())
+        Runner(scheduler="tcp://127.0.0.1:1", client=object())
     with pytest.raises(PhysicsError, match="cluster has its own workers"):
-        run_batch([job()], workers=2, scheduler="tcp://127.0.0.1:1")
-    assert run_batch([], progress=False) == []
-    monkeypatch.setattr(batch_mod, "CONNECT_TIMEOUT_S", 1)
+        Runner(workers=2, scheduler="tcp://127.0.0.1:1")
+    with pytest.raises(PhysicsError, match="address string"):
+        Runner(scheduler="")
+    assert Runner().run([], progress=False) == []
+    monkeypatch.setattr(runner_mod, "CONNECT_TIMEOUT_S", 1)
     with pytest.raises(PhysicsError, match="cannot connect to the Dask scheduler"):
-        run_batch([job()], scheduler="tcp://127.0.0.1:9")  # the discard port: nothing listens
+        Runner(scheduler="tcp://127.0.0.1:9").run([job()])  # the discard port: nothing listens
 
 
 def test_an_unexpected_error_is_that_run_s_error(monkeypatch):
-    def broken(job):
+    def broken(job, progress):
         raise ZeroDivisionError("a bug")
 
-    monkeypatch.setattr(batch_mod, "_engine_call", broken)
+    monkeypatch.setattr(jobs_mod, "_engine_call", broken)
     out = run_job(job(), index=4)
     assert out.index == 4 and not out.ok and not out.expected
     assert out.describe() == "ZeroDivisionError: a bug"

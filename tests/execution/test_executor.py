@@ -7,12 +7,13 @@ import pytest
 
 from foldopt import DataError, PhysicsError, ProblemError, Trajectory, problem_from_string
 from foldopt import simulate as model_simulate
-from foldopt.executor import (
+from foldopt.execution import (
     Execution,
     Executor,
     ModelExecutor,
     PhysicsExecutor,
     RecordedExecutor,
+    Runner,
 )
 from foldopt.identify import write_markers
 from foldopt.physics import simulate_cloth
@@ -40,7 +41,7 @@ def test_every_executor_is_an_executor(tmp_path):
 
 def test_physics_executor_is_the_engine_run(problem):
     traj = swing()
-    ex = PhysicsExecutor(workers=0)
+    ex = PhysicsExecutor(runner=Runner.serial())
     run = ex.execute(problem, traj)
     hands = grasp_trajectory(problem, traj)
     dt = float(np.median(np.diff(traj.t)))  # verify's sample step, 1 ms to rounding
@@ -67,10 +68,10 @@ def test_physics_executor_is_the_engine_run(problem):
 
 def test_physics_executor_overrides_and_errors(problem):
     traj = swing()
-    stiff = PhysicsExecutor(settings={"bending_stiffness": 1e-3}, workers=0)
+    stiff = PhysicsExecutor(settings={"bending_stiffness": 1e-3}, runner=Runner.serial())
     assert stiff.settings_for(problem).bending_stiffness == 1e-3
     uneven = Trajectory(np.append(traj.t[:-1], 0.1005), traj.q)
-    soft, bad = PhysicsExecutor(workers=0).execute_many(problem, [traj, uneven])
+    soft, bad = PhysicsExecutor(runner=Runner.serial()).execute_many(problem, [traj, uneven])
     (stiffer,) = stiff.execute_many(problem, [traj])
     assert isinstance(bad, PhysicsError) and "uniformly sampled" in str(bad)
     # a cloth 100 times stiffer in bending swings otherwise: the runs part
@@ -84,7 +85,7 @@ def test_physics_executor_overrides_and_errors(problem):
 
 
 def test_physics_executor_ensemble(problem):
-    ex = PhysicsExecutor(ensemble=2, perturb_m=1e-6, seed=5, workers=0)
+    ex = PhysicsExecutor(ensemble=2, perturb_m=1e-6, seed=5, runner=Runner.serial())
     run = ex.execute(problem, swing())
     assert len(run.members) == 2 and run.members[0].cloth is run.cloth
     assert not np.array_equal(run.members[0].cloth, run.members[1].cloth)

@@ -1,4 +1,4 @@
-"""Ensembles of physics runs: the fold figures as a median and a range (issue #15.3).
+"""Ensembles of physics runs: the fold figures as a median and a range.
 
 The fold phase is chaotic: a free edge flung over the hands, swinging face-on through the air,
 amplifies a tiny difference of its start into a different path. On a paper-like fold motion,
@@ -6,14 +6,13 @@ perturbing the settled cloth by 1e-9 m moves the free edge's closest approach to
 between 2.2 and 3.7 cm over seven runs. One run's fold figures are one sample, not a result.
 
 :func:`run_ensemble` runs ``n`` copies of the same trajectory in physics, on Dask
-(:func:`foldopt.batch.run_batch`), each with its settled state perturbed by a different tiny
-displacement: after the settle, member k (k = 0 .. n-1) moves every free joint by an
-independent Gaussian vector of RMS length ``perturb_m`` drawn with seed ``seed + k``
-(the engine's ``perturb_m``/``seed``); velocities are left alone. Default ``perturb_m`` = 1e-6
-m: a thousandth of a millimetre, far below any cloth's manufacturing or hanging tolerance, so
-every member is an equally valid "same" experiment, yet far above round-off (1e-16 m), so the
-members' spread is the motion's sensitivity, not the arithmetic's. ``perturb_m = 0`` gives n
-identical members (the engine is deterministic).
+(a :class:`~foldopt.execution.executor.PhysicsExecutor` with ``ensemble=n``, its runs on a
+:class:`~foldopt.execution.runner.Runner`), each with its settled state perturbed by a different
+tiny displacement: after the settle, member k (k = 0 .. n-1) moves every free joint by an
+independent Gaussian vector of RMS length ``perturb_m`` drawn with seed ``seed + k`` (the
+engine's ``perturb_m``/``seed``); velocities are left alone. Default ``perturb_m``:
+:data:`~foldopt.execution.jobs.DEFAULT_PERTURB_M`. ``perturb_m = 0`` gives n identical members
+(the engine is deterministic).
 
 Per member: the grasp timing after the stop (:func:`foldopt.fold.grasp_timing` on the samples
 from the stop) and the physics profile at the stop against the target
@@ -30,18 +29,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .batch import RunOutcome, run_batch
-from .errors import PhysicsError
-from .executor import physics_job
-from .fold import FoldResult, grasp_timing
-from .plan import ProfileError, compare_profile
-from .problem import Problem
-from .trajectory import Trajectory
+from ..errors import FoldoptError, PhysicsError, RunFailedError
+from ..fold import FoldResult, grasp_timing
+from ..plan import ProfileError, compare_profile
+from ..problem import Problem
+from ..trajectory import Trajectory
+from .executor import Execution, PhysicsExecutor
+from .jobs import DEFAULT_PERTURB_M
+from .runner import Runner
 
-__all__ = ["DEFAULT_PERTURB_M", "Ensemble", "Member", "run_ensemble", "spread"]
-
-#: Default RMS perturbation (m) of the settled state of each member.
-DEFAULT_PERTURB_M = 1e-6
+__all__ = ["Ensemble", "Member", "run_ensemble", "spread"]
 
 
 def spread(values: Sequence[float]) -> dict:
@@ -70,8 +67,8 @@ class Member:
         fold: Its grasp timing after the stop, None if the run failed.
         profile: Its physics profile at the stop against the target, None if the run failed
             or the problem has no target.
-        error: ``"<ErrorType>: <message>"`` of a failed run, else None.
-        outcome: The batch outcome (with the run from the stop on).
+        error: The message of a failed run, else None.
+        execution: Its execution from the stop on (``stop_index`` 0), None if it failed.
     """
 
     index: int
@@ -79,7 +76,7 @@ class Member:
     fold: FoldResult | None = field(repr=False)
     profile: ProfileError | None = field(repr=False)
     error: str | None
-    outcome: RunOutcome = field(repr=False)
+    execution: Execution | None = field(repr=False)
 
     @property
     def ok(self) -> bool:
@@ -161,15 +158,15 @@ class Ensemble:
         return out
 
 
-def _member(k: int, seed: int, outcome: RunOutcome, stop_time: float, radius: float, target):
-    if not outcome.ok:
-        return Member(k, seed, None, None, outcome.describe(), outcome)
-    run = outcome.run  # the job kept the samples from the stop on: run.t[0] is T
-    if abs(run.t[0] - stop_time) > 1e-9:
-        raise PhysicsError(f"ensemble member {k}: run starts at {run.t[0]} s, not the stop")
-    fold = grasp_timing(run.t, run.cloth, run.hands, radius)
-    profile = None if target is None else compare_profile(run.cloth[0], target)
-    return Member(k, seed, fold, profile, None, outcome)
+def _member(k: int, seed: int, entry, stop_time: float, radius: float, target) -> Member:
+    if isinstance(entry, FoldoptError):
+        reason = entry.reason if isinstance(entry, RunFailedError) else str(entry)
+        return Member(k, seed, None, None, reason, None)
+    if abs(entry.t[0] - stop_time) > 1e-9:  # the executor kept the samples from the stop on
+        raise PhysicsError(f"ensemble member {k}: run starts at {entry.t[0]} s, not the stop")
+    fold = grasp_timing(entry.t, entry.cloth, entry.hands, radius)
+    profile = None if target is None else compare_profile(entry.cloth[0], target)
+    return Member(k, seed, fold, profile, None, entry)
 
 
 def run_ensemble(
@@ -178,9 +175,7 @@ def run_ensemble(
     n: int,
     perturb_m: float = DEFAULT_PERTURB_M,
     seed: int = 0,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    client=None,
+    runner: Runner | None = None,
     progress: bool = False,
     engine: str | None = None,
     target: np.ndarray | None = None,
@@ -194,15 +189,16 @@ def run_ensemble(
         n: Members (>= 1).
         perturb_m: RMS perturbation (m) of each member's settled state (>= 0).
         seed: Member k's perturbation seed is ``seed + k``.
-        workers, scheduler, client: Where the runs go (:func:`foldopt.batch.run_batch`).
+        runner: Where the runs go (:class:`~foldopt.execution.runner.Runner`).
         progress: A progress bar over the members.
-        engine: The physics engine (:data:`foldopt.batch.ENGINES`); default the problem's.
+        engine: The physics engine (:data:`foldopt.physics.engines.ENGINES`); default the
+            problem's.
         target: The target profile (N, 2) (m); default the problem's.
 
     Raises:
         PhysicsError: Bad arguments, a trajectory physics cannot run (see
-            :func:`foldopt.executor.physics_job`); a diverging member is not an error, it is
-            counted in the summary.
+            :func:`foldopt.execution.executor.physics_job`); a diverging member is not an
+            error, it is counted in the summary.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise PhysicsError(f"ensemble: the member count must be an integer >= 1, got {n!r}")
@@ -214,27 +210,23 @@ def run_ensemble(
         )
     start = time.perf_counter()
     stop_time = float(np.asarray(trajectory.t, float)[-1])
-    jobs = [
-        physics_job(
-            problem,
-            trajectory,
-            engine=engine,
-            perturb_m=float(perturb_m),
-            seed=int(seed) + k,
-            keep_from_s=stop_time,  # only the stop and the fold phase travel back
-            label=f"ensemble member {k}",
-        )
-        for k in range(int(n))
-    ]
-    outcomes = run_batch(
-        jobs, workers=workers, scheduler=scheduler, client=client, progress=progress
+    executor = PhysicsExecutor(
+        engine=engine,
+        runner=runner,
+        ensemble=int(n),
+        perturb_m=float(perturb_m),
+        seed=int(seed),
+        keep_from_stop=True,  # only the stop and the fold phase travel back
+        progress=progress,
     )
+    members = executor.execute_members(problem, trajectory)
     radius = problem.fold.capture_radius_m
     target = problem.target if target is None else target
-    members = tuple(
-        _member(k, int(seed) + k, o, stop_time, radius, target) for k, o in enumerate(outcomes)
+    done = tuple(
+        _member(k, int(seed) + k, entry, stop_time, radius, target)
+        for k, entry in enumerate(members)
     )
-    return Ensemble(members, float(perturb_m), int(seed), stop_time, time.perf_counter() - start)
+    return Ensemble(done, float(perturb_m), int(seed), stop_time, time.perf_counter() - start)
 
 
 def summary_line(summary: dict) -> str:

@@ -1,8 +1,9 @@
 """``make bench``: foldopt's speed figures, printed and written to ``out/bench.json``.
 
 Each figure is the median over repeated runs (seconds); ratios are measured side by side in
-the same run, because the machine is shared and noisy. ``python -m foldopt.bench --only NAME``
-runs a subset.
+the same run, because the machine is shared and noisy. ``python benchmarks/bench.py --only NAME``
+runs a subset. This script is not part of the installed package: it runs against the installed
+foldopt.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FoldoptError
+from foldopt.errors import FoldoptError
+from foldopt.trajectory import min_jerk
 
 BENCHES: dict[str, Callable[[dict], None]] = {}
 
@@ -43,19 +45,19 @@ def median_time(fn, repeat: int = 15, warmup: int = 1) -> float:
 
 
 def _paper_swing(problem):
-    from .trajectory import Trajectory
+    from foldopt.trajectory import Trajectory
 
     t = np.arange(401) / 1000.0
     s = t / 0.4
-    mj = 10 * s**3 - 15 * s**4 + 6 * s**5
+    mj = min_jerk(s)
     q = np.column_stack([0.15 - 0.3 * mj, 0.6 - 1.4 * mj, 0.15 - 0.3 * mj, 0.6 - 1.4 * mj])
     return Trajectory(t, q)
 
 
 @bench("forward")
 def _forward(results: dict) -> None:
-    from .problem import problem_from_string
-    from .simulate import simulate
+    from foldopt.problem import problem_from_string
+    from foldopt.simulate import simulate
 
     problem = problem_from_string(
         "[cloth]\nrows = 20\ncols = 20\nlink = 0.02\n[motion]\nduration = 0.4\n"
@@ -67,7 +69,7 @@ def _forward(results: dict) -> None:
     )
     results["forward_casadi_over_numpy"] = results["forward_casadi_s"] / results["forward_s"]
     sim = simulate(problem, traj, fold=False)
-    from .fold import fold_after
+    from foldopt.fold import fold_after
 
     results["fold_s"] = median_time(
         lambda: fold_after(problem.cloth, sim.t, sim.hands, sim.cloth[-1], 0.5, 0.03), repeat=5
@@ -84,10 +86,10 @@ def _paper_fold_text(shift_m: float = 0.0) -> str:
 def _solve(results: dict) -> None:
     import warnings
 
-    from . import planners
-    from .errors import FoldoptWarning
-    from .planners import optimize
-    from .problem import problem_from_string
+    from foldopt import planners
+    from foldopt.errors import FoldoptWarning
+    from foldopt.planners import optimize
+    from foldopt.problem import problem_from_string
 
     warnings.simplefilter("ignore", FoldoptWarning)
     t0 = time.perf_counter()
@@ -110,39 +112,6 @@ def _solve(results: dict) -> None:
     results["solve_warm_over_cold"] = results["solve_warm_s"] / results["solve_cold_s"]
 
 
-def synthetic_trial(
-    model,
-    noise_m: float = 0.0,
-    duration_s: float = 0.4,
-    rate_hz: float = 1000.0,
-    hold_s: float = 0.0,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """A trial made by the cloth model: hands up 0.3 m and back 0.2 m, min-jerk, then held.
-
-    Args:
-        model: The :class:`~foldopt.cloth.ClothModel` (its lambda and kappa are the truth).
-        noise_m: sd of the Gaussian noise on every coordinate, corners included (m).
-        duration_s: Duration of the motion (s).
-        rate_hz: Sample rate (Hz).
-        hold_s: Time the hands are held still after the motion (s).
-        seed: Seed of the noise.
-
-    Returns:
-        Times (s), shape (K,), and the cloth (m), shape (K, rows, cols, 3).
-    """
-    t = np.arange(round((duration_s + hold_s) * rate_hz) + 1) / rate_hz
-    u = np.clip(t / duration_s, 0.0, 1.0)
-    mj = 10 * u**3 - 15 * u**4 + 6 * u**5
-    hands = np.zeros((len(t), 2, 3))
-    hands[:, 1, 1] = (model.cols - 1) * model.link_m
-    hands[..., 0] -= 0.2 * mj[:, None]
-    hands[..., 2] += 0.3 * mj[:, None]
-    cloth = model.evaluate(t, t, hands)
-    rng = np.random.default_rng(seed)
-    return t, cloth + noise_m * rng.standard_normal(cloth.shape)
-
-
 def bench_fit_lambda(repeat: int = 5) -> float:
     """Median wall time (s) of :func:`~foldopt.identify.fit_lambda` on a 20 x 20 trial.
 
@@ -150,8 +119,8 @@ def bench_fit_lambda(repeat: int = 5) -> float:
     motion (the default window leaves it out), every joint a marker, 0.5 mm noise on all of
     them (hands too). The data are built in memory; reading a file is not timed.
     """
-    from .cloth import ClothModel
-    from .identify import fit_lambda, markers_from_cloth
+    from foldopt.cloth import ClothModel
+    from foldopt.identify import fit_lambda, markers_from_cloth, synthetic_trial
 
     model = ClothModel(rows=20, cols=20, link_m=0.02, lam_s_per_m=1.0)
     t, cloth = synthetic_trial(model, noise_m=5e-4, hold_s=0.1)
@@ -169,11 +138,11 @@ def _physics(results: dict) -> None:
     import warnings
     from dataclasses import replace
 
-    from . import planners
-    from .errors import FoldoptWarning
-    from .problem import problem_from_string
-    from .simulate import simulate
-    from .verify import verify
+    from foldopt import planners
+    from foldopt.errors import FoldoptWarning
+    from foldopt.problem import problem_from_string
+    from foldopt.simulate import simulate
+    from foldopt.verify import verify
 
     warnings.simplefilter("ignore", FoldoptWarning)
     problem = problem_from_string(_paper_fold_text())
@@ -213,19 +182,20 @@ def _physics(results: dict) -> None:
 def _refine(results: dict) -> None:
     import warnings
 
-    from . import planners
-    from .batch import local_cluster
-    from .errors import FoldoptWarning
-    from .executor import PhysicsExecutor
-    from .problem import problem_from_string
-    from .refine import refine
-    from .refine.surrogate import surrogate_cloth
+    from foldopt import planners
+    from foldopt.errors import FoldoptWarning
+    from foldopt.execution import PhysicsExecutor, Runner, local_cluster
+    from foldopt.problem import problem_from_string
+    from foldopt.refine import refine
+    from foldopt.refine.surrogate import surrogate_cloth
 
     warnings.simplefilter("ignore", FoldoptWarning)
     problem = problem_from_string(_paper_fold_text())
     plan = planners.solve(problem, fold=False)
     with local_cluster(2) as client:
-        surrogate = PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0, client=client)
+        surrogate = PhysicsExecutor(
+            surrogate_cloth(problem), horizon_s=0.0, runner=Runner(client=client)
+        )
         t0 = time.perf_counter()
         r = refine(
             problem,
@@ -245,11 +215,11 @@ def _refine(results: dict) -> None:
 def _batch_jobs(count: int, rows: int = 10, link_m: float = 0.04) -> list:
     """``count`` physics runs of a paper-like swing (0.4 s, then a 0.3 s fold), each with its
     settled state perturbed by 1e-6 m (seed k): a 10 x 10 cloth of 0.36 m, default settings."""
-    from .batch import PhysicsJob
+    from foldopt.execution import PhysicsJob
 
     t = np.arange(401) / 1000.0
     s = t / 0.4
-    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    blend = min_jerk(s)
     pos = np.zeros((t.size, 2, 3))
     pos[:, 1, 1] = (rows - 1) * link_m
     pos[:, :, 0] = (-0.25 * blend)[:, None]
@@ -264,7 +234,7 @@ def _batch_jobs(count: int, rows: int = 10, link_m: float = 0.04) -> list:
 def _physics_batch(results: dict) -> None:
     """16 runs one after another against the same 16 on 2 local workers, interleaved in 4
     rounds of 4 so that a change of the machine's load hits both sides alike."""
-    from .batch import local_cluster, run_batch
+    from foldopt.execution import Runner, local_cluster
 
     jobs = _batch_jobs(16)
     serial_s = parallel_s = 0.0
@@ -272,14 +242,14 @@ def _physics_batch(results: dict) -> None:
     t0 = time.perf_counter()
     with local_cluster(2) as client:
         results["physics_batch_cluster_start_s"] = time.perf_counter() - t0
-        run_batch(jobs[:2], client=client, progress=False)  # workers import the engine
+        Runner(client=client).run(jobs[:2], progress=False)  # workers import the engine
         for r in range(4):
             chunk = jobs[4 * r : 4 * r + 4]
             t0 = time.perf_counter()
-            serial += run_batch(chunk, workers=0, progress=False)
+            serial += Runner.serial().run(chunk, progress=False)
             serial_s += time.perf_counter() - t0
             t0 = time.perf_counter()
-            parallel += run_batch(chunk, client=client, progress=False)
+            parallel += Runner(client=client).run(chunk, progress=False)
             parallel_s += time.perf_counter() - t0
         t0 = time.perf_counter()
     results["physics_batch_cluster_stop_s"] = time.perf_counter() - t0
@@ -316,9 +286,9 @@ def fit_physics_case(rows: int = 6, link_m: float = 0.04, duration_s: float = 0.
     with membrane 1200 N/m, 1 mm noise on the non-corner markers (seed 0)."""
     from dataclasses import replace
 
-    from .identify import markers_from_cloth
-    from .physics import simulate_cloth
-    from .problem import problem_from_string
+    from foldopt.identify import markers_from_cloth
+    from foldopt.physics import simulate_cloth
+    from foldopt.problem import problem_from_string
 
     problem = problem_from_string(
         f"[cloth]\nrows = {rows}\ncols = {rows}\nlink = {link_m}\n[motion]\nduration = 0.4\n"
@@ -326,7 +296,7 @@ def fit_physics_case(rows: int = 6, link_m: float = 0.04, duration_s: float = 0.
     )
     t = np.arange(round(duration_s * 1000) + 1) / 1000.0
     s = t / duration_s
-    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+    blend = min_jerk(s)
     pos = np.zeros((t.size, 2, 3))
     pos[:, 1, 1] = (rows - 1) * link_m
     pos[:, :, 0] = (-0.15 * blend)[:, None]
@@ -341,13 +311,15 @@ def fit_physics_case(rows: int = 6, link_m: float = 0.04, duration_s: float = 0.
 @bench("fit_physics")
 def _fit_physics(results: dict) -> None:
     """One parameter (membrane) on one trial, on a warm local cluster of 2 workers."""
-    from .batch import local_cluster
-    from .fit_physics import fit_physics
+    from foldopt.execution import Runner, local_cluster
+    from foldopt.fit_physics import fit_physics
 
     problem, trial = fit_physics_case()
     with local_cluster(2) as client:
         t0 = time.perf_counter()
-        fit = fit_physics(problem, [trial], fit=("membrane_stiffness",), client=client)
+        fit = fit_physics(
+            problem, [trial], fit=("membrane_stiffness",), runner=Runner(client=client)
+        )
         results["fit_physics_s"] = time.perf_counter() - t0
     results["fit_physics_runs"] = float(fit.runs_used)
     results["fit_physics_error"] = fit.values["membrane_stiffness"] / 1200.0 - 1
@@ -357,10 +329,9 @@ def _fit_physics(results: dict) -> None:
 def _fold(results: dict) -> None:
     """Fold-search evaluations (problems/fold.toml's search cloth) per minute: 8 candidates
     one after another against the same 8 on 2 local workers, in 2 interleaved rounds of 4."""
-    from .batch import local_cluster
-    from .executor import PhysicsExecutor
-    from .foldsearch import family_of, search_cloth
-    from .problem import load_problem
+    from foldopt.execution import PhysicsExecutor, Runner, local_cluster
+    from foldopt.foldsearch import family_of, search_cloth
+    from foldopt.problem import load_problem
 
     problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "fold.toml")
     fam = family_of(problem)
@@ -373,14 +344,16 @@ def _fold(results: dict) -> None:
             continue
     grid = search_cloth(problem)  # the search's own cloth ([search] grid and timestep)
     serial_s = parallel_s = 0.0
-    PhysicsExecutor(grid, workers=0).execute(problem, trajs[0])  # settle cached, imports warm
+    PhysicsExecutor(grid, runner=Runner.serial()).execute(
+        problem, trajs[0]
+    )  # settle cached, imports warm
     with local_cluster(2) as client:
-        coarse = PhysicsExecutor(grid, client=client)
+        coarse = PhysicsExecutor(grid, runner=Runner(client=client))
         coarse.execute_many(problem, trajs[:2])  # workers import the engine
         for r in range(2):
             chunk = trajs[4 * r : 4 * r + 4]
             t0 = time.perf_counter()
-            PhysicsExecutor(grid, workers=0).execute_many(problem, chunk)
+            PhysicsExecutor(grid, runner=Runner.serial()).execute_many(problem, chunk)
             serial_s += time.perf_counter() - t0
             t0 = time.perf_counter()
             coarse.execute_many(problem, chunk)
@@ -397,7 +370,7 @@ class _FreshSettleCache:
         import os
         import tempfile
 
-        from .physics import settle
+        from foldopt.physics import settle
 
         self._dir = tempfile.TemporaryDirectory()
         self._old = os.environ.get("FOLDOPT_CACHE")
@@ -407,7 +380,7 @@ class _FreshSettleCache:
     def __exit__(self, *exc):
         import os
 
-        from .physics import settle
+        from foldopt.physics import settle
 
         if self._old is None:
             os.environ.pop("FOLDOPT_CACHE", None)
@@ -422,7 +395,7 @@ def _coarse_physics(problem, v, grid, **settings):
     with ``settings`` changed."""
     from dataclasses import replace
 
-    from .physics import simulate_cloth
+    from foldopt.physics import simulate_cloth
 
     cloth = problem.cloth
     return simulate_cloth(
@@ -443,10 +416,10 @@ def _engines(results: dict) -> None:
     """The paper_fold plan on both cloth engines, side by side in the same run."""
     import warnings
 
-    from . import planners
-    from .errors import FoldoptWarning
-    from .problem import problem_from_string
-    from .verify import verify
+    from foldopt import planners
+    from foldopt.errors import FoldoptWarning
+    from foldopt.problem import problem_from_string
+    from foldopt.verify import verify
 
     warnings.simplefilter("ignore", FoldoptWarning)
     runs = {}
@@ -539,9 +512,9 @@ def main(argv=None) -> int:
     """Run the benchmarks, print the figures, write ``out/bench.json``."""
     import json
 
-    from .util import write_json
+    from foldopt.util import write_json
 
-    parser = argparse.ArgumentParser(prog="python -m foldopt.bench")
+    parser = argparse.ArgumentParser(prog="python benchmarks/bench.py")
     parser.add_argument("--only", nargs="*", choices=sorted(BENCHES), help="benchmarks to run")
     parser.add_argument("-o", "--out", default="out/bench.json")
     args = parser.parse_args(argv)

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from foldopt import PhysicsError, Trajectory, problem_from_string, write_trajectory
-from foldopt.batch import PhysicsJob, RunOutcome
 from foldopt.cli import main
-from foldopt.ensemble import Ensemble, Member, run_ensemble, spread, summary_line
+from foldopt.execution import Ensemble, Member, Runner, run_ensemble, spread
+from foldopt.execution.ensemble import summary_line
 from foldopt.fold import FoldResult
+from foldopt.trajectory import min_jerk
 
 # a 6 x 6 cloth, a 0.1 s motion, a 0.05 s fold horizon, a 0.05 s settle: ~0.3 s per run
 SMALL = """
@@ -39,7 +40,7 @@ def swing(T: float = 0.1) -> Trajectory:
     robot's limits)."""
     t = np.arange(round(T * 1000) + 1) / 1000.0
     s = t / T
-    b = 10 * s**3 - 15 * s**4 + 6 * s**5
+    b = min_jerk(s)
     q = np.column_stack([0.04 - 0.08 * b, 0.3 - 0.6 * b, 0.04 - 0.08 * b, 0.3 - 0.6 * b])
     return Trajectory(t, q)
 
@@ -50,11 +51,11 @@ def problem():
 
 
 def stop_states(ens: Ensemble) -> np.ndarray:
-    return np.stack([m.outcome.run.cloth for m in ens.members])  # (n, F, rows, cols, 3)
+    return np.stack([m.execution.cloth for m in ens.members])  # (n, F, rows, cols, 3)
 
 
 def test_zero_perturbation_gives_identical_members(problem):
-    ens = run_ensemble(problem, swing(), 3, perturb_m=0.0, workers=0)
+    ens = run_ensemble(problem, swing(), 3, perturb_m=0.0, runner=Runner.serial())
     runs = stop_states(ens)
     assert all(np.array_equal(runs[0], r) for r in runs[1:])  # deterministic engine
     s = ens.summary()
@@ -62,13 +63,13 @@ def test_zero_perturbation_gives_identical_members(problem):
     for fig in (s["fold"]["min_distance_m"], s["fold"]["grasp_time_s"], s["stop_profile"]["rms_m"]):
         assert fig["min"] == fig["median"] == fig["max"] and fig["count"] == 3
     # only the stop and the fold phase came back: the first sample is the stop
-    assert ens.members[0].outcome.run.t[0] == pytest.approx(0.1, abs=1e-12)
+    assert ens.members[0].execution.t[0] == pytest.approx(0.1, abs=1e-12)
     assert ens.members[0].fold.stop_time_s == pytest.approx(0.1, abs=1e-12)
 
 
 def test_perturbed_members_differ_but_stay_near(problem):
-    small = run_ensemble(problem, swing(), 2, perturb_m=1e-8, workers=0)
-    large = run_ensemble(problem, swing(), 2, perturb_m=1e-7, workers=0)
+    small = run_ensemble(problem, swing(), 2, perturb_m=1e-8, runner=Runner.serial())
+    large = run_ensemble(problem, swing(), 2, perturb_m=1e-7, runner=Runner.serial())
     gaps = []
     for ens in (small, large):
         runs = stop_states(ens)
@@ -102,15 +103,10 @@ def fold_result(distance_min: float, grasp_t: float, capture_t: float | None) ->
 
 
 def test_summary_on_constructed_numbers():
-    t = np.array([0.0, 0.1])
-    job = PhysicsJob(2, 2, 0.1, t, np.zeros((2, 2, 3)))
-
     def member(k, fold):
-        outcome = RunOutcome(k, job, None, None, None, True, 0.0, "local")
         if fold is None:
-            outcome = RunOutcome(k, job, None, "PhysicsError", "diverged", True, 0.0, "local")
-            return Member(k, 7 + k, None, None, "PhysicsError: diverged", outcome)
-        return Member(k, 7 + k, fold, None, None, outcome)
+            return Member(k, 7 + k, None, None, "PhysicsError: diverged", None)
+        return Member(k, 7 + k, fold, None, None, None)
 
     folds = [
         fold_result(0.03, 0.30, None),
@@ -146,10 +142,10 @@ def test_bad_ensemble_arguments(problem):
         ({"n": 2, "perturb_m": -1e-6}, "perturb_m"),
     ):
         with pytest.raises(PhysicsError, match=msg):
-            run_ensemble(problem, swing(), workers=0, **kw)
+            run_ensemble(problem, swing(), runner=Runner.serial(), **kw)
     uneven = Trajectory(np.append(swing().t[:-1], 0.1005), swing().q)
     with pytest.raises(PhysicsError, match="uniformly sampled"):
-        run_ensemble(problem, uneven, 2, workers=0)
+        run_ensemble(problem, uneven, 2, runner=Runner.serial())
 
 
 def test_cli_verify_ensemble_writes_the_section(problem, tmp_path, capsys):
