@@ -58,7 +58,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-GRAVITY = 9.81  # m/s^2
+from .physics.settings import GRAVITY  # m/s^2, the physics cloth's too
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ from ..errors import PhysicsError
 ENGINE_NAMES = ("mujoco", "springs")
 #: How the MuJoCo engine applies the bending force (``PhysicsSettings.bending_force``).
 BENDING_FORCES = ("explicit", "implicit")
+#: Gravitational acceleration g (m/s^2), of the physics cloth and of the model (``foldopt.cloth``).
+GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,7 @@ class PhysicsSettings:
     timestep_s: float = 0.0005
     settle_s: float = 0.5
     settle_drag: float = 10.0
-    gravity: float = 9.81
+    gravity: float = GRAVITY
     self_collision: bool = False
     collision_radius_m: float = 0.001
     air: bool = True
