@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import PhysicsError
+from .mesh import MESHES
 
 #: Names of the cloth engines (``foldopt.physics.ENGINES`` maps each to its function).
 ENGINE_NAMES = ("mujoco", "springs")
@@ -118,9 +119,9 @@ class PhysicsSettings:
         ):
             raise PhysicsError(f"PhysicsSettings.wind must be 3 finite numbers (m/s), got {wind!r}")
         object.__setattr__(self, "wind", tuple(float(w) for w in wind))
-        if self.mesh not in ("isotropic", "grid"):
+        if self.mesh not in MESHES:
             raise PhysicsError(
-                f"PhysicsSettings.mesh must be 'isotropic' or 'grid', got {self.mesh!r}"
+                f"PhysicsSettings.mesh must be {' or '.join(map(repr, MESHES))}, got {self.mesh!r}"
             )
         if self.grid is not None:
             grid = tuple(self.grid)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProblemError
+from ..physics.mesh import MESHES
 from ..physics.settings import BENDING_FORCES, ENGINE_NAMES, PhysicsSettings
 from ..robot import DEFAULT_LIMITS
 
@@ -320,7 +321,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             _PHYSICS.mesh,
             "triangulation: isotropic (mirror-symmetric, isotropic bending) or grid (MuJoCo's "
             "grid flexcomp, one diagonal per cell)",
-            choices=("isotropic", "grid"),
+            choices=MESHES,
         ),
         "grid": Key(
             "intpair",
