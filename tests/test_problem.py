@@ -179,3 +179,22 @@ def test_shipped_hook_target_starts_where_the_file_says():
     p = load_problem(Path(__file__).parent.parent / "problems" / "hook.toml")
     assert np.allclose(p.target[0], [0.0, 0.10])
     assert np.allclose(np.linalg.norm(np.diff(p.target, axis=0), axis=1), p.cloth.link_m)
+
+
+def test_physics_keys_refuse_what_physics_settings_refuses():
+    """The [physics] ranges and choices are PhysicsSettings' own: a value it refuses, the
+    problem file refuses too, naming the key."""
+    from foldopt.errors import PhysicsError
+    from foldopt.physics import PhysicsSettings
+
+    for key, spec in SCHEMA["physics"].items():
+        if spec.kind == "float":
+            bad, toml = -1.0, "-1.0"
+        elif spec.choices is not None:
+            bad, toml = "nothing", '"nothing"'
+        else:
+            continue
+        with pytest.raises(PhysicsError, match=f"PhysicsSettings.{spec.attr or key} must be"):
+            PhysicsSettings(**{spec.attr or key: bad})
+        with pytest.raises(ProblemError, match=rf"p\.toml: \[physics\] {key}: must be"):
+            problem_from_string(BASE + f"[physics]\n{key} = {toml}\n", where="p.toml")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,135 @@ ENGINE_NAMES = ("mujoco", "springs")
 BENDING_FORCES = ("explicit", "implicit")
 #: Gravitational acceleration g (m/s^2), of the physics cloth and of the model (``foldopt.cloth``).
 GRAVITY = 9.81
+
+_NUMBER = (int, float, np.integer, np.floating)
+
+
+class _Rule:
+    """What one field of :class:`PhysicsSettings` must be: ``check(name, value)`` returns the
+    value to keep or raises a PhysicsError naming ``PhysicsSettings.<name>``; the problem file's
+    key (:mod:`foldopt.problem.schema`) takes its ``kind``, ``choices`` and ``problem_check``."""
+
+    kind = ""
+    choices = None
+    problem_check = None
+
+
+@dataclass(frozen=True)
+class Number(_Rule):
+    """A finite number that ``ok`` accepts: ``rule`` says which in PhysicsSettings' message
+    (``"> 0"``), ``problem`` in the problem file's (default ``"must be " + rule``)."""
+
+    ok: Callable[[float], bool]
+    rule: str = ""
+    problem: str = ""
+    kind = "float"
+
+    def check(self, name: str, value):
+        number = isinstance(value, _NUMBER) and not isinstance(value, bool)
+        if not number or not math.isfinite(value) or not self.ok(value):
+            rule = f" {self.rule}" if self.rule else ""
+            raise PhysicsError(
+                f"PhysicsSettings.{name} must be a finite number{rule}, got {value!r}"
+            )
+        return value
+
+    def problem_check(self, value) -> str | None:
+        """The problem file's check of a finite number: what is wrong with it, or None."""
+        return None if self.ok(value) else (self.problem or f"must be {self.rule}")
+
+
+@dataclass(frozen=True)
+class Flag(_Rule):
+    """True or False."""
+
+    kind = "bool"
+
+    def check(self, name: str, value):
+        if not isinstance(value, bool):
+            raise PhysicsError(f"PhysicsSettings.{name} must be True or False, got {value!r}")
+        return value
+
+
+@dataclass(frozen=True)
+class Vector(_Rule):
+    """Three finite numbers in ``unit``, kept as a tuple of floats."""
+
+    unit: str
+    kind = "triple"
+
+    def check(self, name: str, value):
+        v = tuple(value)
+        if len(v) != 3 or not all(isinstance(x, _NUMBER) and math.isfinite(x) for x in v):
+            raise PhysicsError(
+                f"PhysicsSettings.{name} must be 3 finite numbers ({self.unit}), got {v!r}"
+            )
+        return tuple(float(x) for x in v)
+
+
+@dataclass(frozen=True)
+class Choice(_Rule):
+    """One of the strings ``choices``; ``said`` names them in the message (default: "one of
+    a, b")."""
+
+    choices: tuple[str, ...]
+    said: str = ""
+    kind = "str"
+
+    def check(self, name: str, value):
+        if not isinstance(value, str) or value not in self.choices:
+            said = self.said or f"one of {', '.join(self.choices)}"
+            raise PhysicsError(f"PhysicsSettings.{name} must be {said}, got {value!r}")
+        return value
+
+
+@dataclass(frozen=True)
+class Grid(_Rule):
+    """None, or (rows, cols): 2 integers >= 2, kept as a tuple of ints."""
+
+    kind = "intpair"
+
+    def check(self, name: str, value):
+        if value is None:
+            return None
+        v = tuple(value)
+        if len(v) != 2 or not all(
+            isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 2 for n in v
+        ):
+            raise PhysicsError(
+                f"PhysicsSettings.{name} must be None or 2 integers >= 2, got {value!r}"
+            )
+        return tuple(int(n) for n in v)
+
+
+POSITIVE = Number(lambda v: v > 0, "> 0", "must be positive")
+NON_NEGATIVE = Number(lambda v: v >= 0, ">= 0")
+
+#: What each field of :class:`PhysicsSettings` must be, in the order ``__post_init__`` checks
+#: them (``self_collision`` is not checked). The one definition: the problem file's
+#: ``[physics]`` keys (:mod:`foldopt.problem.schema`) take their kinds, ranges and choices
+#: from here.
+FIELD_RULES: dict[str, _Rule] = {
+    "mass_kg": POSITIVE,
+    "membrane_stiffness": POSITIVE,
+    "timestep_s": POSITIVE,
+    "collision_radius_m": POSITIVE,
+    "bending_stiffness": NON_NEGATIVE,
+    "damping": NON_NEGATIVE,
+    "settle_s": NON_NEGATIVE,
+    "settle_drag": NON_NEGATIVE,
+    "air_density": NON_NEGATIVE,
+    "drag_normal": NON_NEGATIVE,
+    "drag_tangential": NON_NEGATIVE,
+    "gravity": Number(lambda v: True),
+    "poisson": Number(lambda v: 0 <= v < 0.5, "in [0, 0.5)"),
+    "air": Flag(),
+    "wind": Vector("m/s"),
+    "mesh": Choice(MESHES, " or ".join(map(repr, MESHES))),
+    "grid": Grid(),
+    "bending_force": Choice(BENDING_FORCES),
+    "engine": Choice(ENGINE_NAMES),
+}
 
 
 @dataclass(frozen=True)
@@ -88,61 +218,8 @@ class PhysicsSettings:
     bending_force: str = "explicit"
 
     def __post_init__(self) -> None:
-        def check(name: str, ok, rule: str) -> None:
-            value = getattr(self, name)
-            number = isinstance(value, (int, float, np.integer, np.floating))
-            if isinstance(value, bool) or not number or not math.isfinite(value) or not ok(value):
-                rule = f" {rule}" if rule else ""
-                raise PhysicsError(
-                    f"PhysicsSettings.{name} must be a finite number{rule}, got {value!r}"
-                )
-
-        for name in ("mass_kg", "membrane_stiffness", "timestep_s", "collision_radius_m"):
-            check(name, lambda v: v > 0, "> 0")
-        for name in (
-            "bending_stiffness",
-            "damping",
-            "settle_s",
-            "settle_drag",
-            "air_density",
-            "drag_normal",
-            "drag_tangential",
-        ):
-            check(name, lambda v: v >= 0, ">= 0")
-        check("gravity", lambda v: True, "")
-        check("poisson", lambda v: 0 <= v < 0.5, "in [0, 0.5)")
-        if not isinstance(self.air, bool):
-            raise PhysicsError(f"PhysicsSettings.air must be True or False, got {self.air!r}")
-        wind = tuple(self.wind)
-        if len(wind) != 3 or not all(
-            isinstance(w, (int, float, np.integer, np.floating)) and math.isfinite(w) for w in wind
-        ):
-            raise PhysicsError(f"PhysicsSettings.wind must be 3 finite numbers (m/s), got {wind!r}")
-        object.__setattr__(self, "wind", tuple(float(w) for w in wind))
-        if self.mesh not in MESHES:
-            raise PhysicsError(
-                f"PhysicsSettings.mesh must be {' or '.join(map(repr, MESHES))}, got {self.mesh!r}"
-            )
-        if self.grid is not None:
-            grid = tuple(self.grid)
-            if len(grid) != 2 or not all(
-                isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 2
-                for n in grid
-            ):
-                raise PhysicsError(
-                    f"PhysicsSettings.grid must be None or 2 integers >= 2, got {self.grid!r}"
-                )
-            object.__setattr__(self, "grid", tuple(int(n) for n in grid))
-        if not isinstance(self.bending_force, str) or self.bending_force not in BENDING_FORCES:
-            raise PhysicsError(
-                f"PhysicsSettings.bending_force must be one of {', '.join(BENDING_FORCES)}, "
-                f"got {self.bending_force!r}"
-            )
-        if not isinstance(self.engine, str) or self.engine not in ENGINE_NAMES:
-            raise PhysicsError(
-                f"PhysicsSettings.engine must be one of {', '.join(ENGINE_NAMES)}, "
-                f"got {self.engine!r}"
-            )
+        for name, rule in FIELD_RULES.items():
+            object.__setattr__(self, name, rule.check(name, getattr(self, name)))
 
     @property
     def thickness_m(self) -> float:

@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProblemError
-from ..physics.mesh import MESHES
-from ..physics.settings import BENDING_FORCES, ENGINE_NAMES, PhysicsSettings
+from ..physics.settings import FIELD_RULES, NON_NEGATIVE, POSITIVE, PhysicsSettings
 from ..robot import DEFAULT_LIMITS
 
 REQUIRED = object()
@@ -33,16 +32,9 @@ class Key:
     attr: str | None = None  # the field of the section's settings dataclass, if not the key
 
 
-#: The physics engines' own defaults, which the ``[physics]`` keys take.
-_PHYSICS = PhysicsSettings()
-
-
-def _positive(v):
-    return None if v > 0 else "must be positive"
-
-
-def _non_negative(v):
-    return None if v >= 0 else "must be >= 0"
+#: The range rules ``PhysicsSettings`` checks its fields against, for the other keys too.
+_positive = POSITIVE.problem_check
+_non_negative = NON_NEGATIVE.problem_check
 
 
 def _at_least_two(v):
@@ -78,6 +70,61 @@ def _limit_keys(kind: str, unit: str) -> dict[str, Key]:
             "float", d["acceleration"], f"{kind} acceleration limit ({unit}/s^2)", _positive
         ),
     }
+
+
+#: The ``[physics]`` keys: key -> (the :class:`~foldopt.physics.settings.PhysicsSettings` field
+#: it sets, meaning). Kind, default, range and choices are the field's own: its default and its
+#: rule in :data:`~foldopt.physics.settings.FIELD_RULES`.
+_PHYSICS_KEYS = {
+    "mass": ("mass_kg", "cloth mass (kg)"),
+    "membrane_stiffness": ("membrane_stiffness", "membrane stiffness E t (N/m)"),
+    "bending_stiffness": ("bending_stiffness", "bending stiffness D (N m)"),
+    "damping": ("damping", "stiffness-proportional (Rayleigh) damping coefficient (s)"),
+    "timestep": ("timestep_s", "largest time step (s)"),
+    "settle": ("settle_s", "settling time before the motion (s)"),
+    "air": ("air", "aerodynamic drag on the cloth (false: a vacuum)"),
+    "air_density": ("air_density", "density of the air (kg/m^3)"),
+    "drag_normal": ("drag_normal", "normal drag coefficient C_n of a cloth element moving face-on"),
+    "drag_tangential": ("drag_tangential", "tangential (skin-friction) coefficient C_t"),
+    "wind": ("wind", "constant wind velocity [x, y, z] (m/s)"),
+    "mesh": (
+        "mesh",
+        "triangulation: isotropic (mirror-symmetric, isotropic bending) or grid (MuJoCo's "
+        "grid flexcomp, one diagonal per cell)",
+    ),
+    "grid": (
+        "grid",
+        "[rows, cols] of a coarser simulated cloth of the same size (square cells), "
+        "mapped back onto the model's grid; default the model's grid",
+    ),
+    "engine": (
+        "engine",
+        "cloth engine: mujoco (MuJoCo flex) or springs (numpy mass-spring lattice)",
+    ),
+    "bending_force": (
+        "bending_force",
+        "MuJoCo engine: explicit (MuJoCo's linear bending force applied at the start of "
+        "each step; faster) or implicit (inside MuJoCo's implicit step)",
+    ),
+}
+
+
+def _physics_keys() -> dict[str, Key]:
+    """The ``[physics]`` section of :data:`SCHEMA`: the physics engines' own defaults and rules."""
+    defaults = PhysicsSettings()
+    keys = {}
+    for key, (attr, doc) in _PHYSICS_KEYS.items():
+        rule = FIELD_RULES[attr]
+        default = getattr(defaults, attr)
+        keys[key] = Key(
+            rule.kind,
+            list(default) if isinstance(default, tuple) else default,
+            doc,
+            rule.problem_check,
+            rule.choices,
+            attr=None if attr == key else attr,
+        )
+    return keys
 
 
 #: The problem schema: section -> key -> :class:`Key`. The one source of truth.
@@ -275,74 +322,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "outline",
         ),
     },
-    "physics": {
-        "mass": Key("float", _PHYSICS.mass_kg, "cloth mass (kg)", _positive, attr="mass_kg"),
-        "membrane_stiffness": Key(
-            "float", _PHYSICS.membrane_stiffness, "membrane stiffness E t (N/m)", _positive
-        ),
-        "bending_stiffness": Key(
-            "float", _PHYSICS.bending_stiffness, "bending stiffness D (N m)", _non_negative
-        ),
-        "damping": Key(
-            "float",
-            _PHYSICS.damping,
-            "stiffness-proportional (Rayleigh) damping coefficient (s)",
-            _non_negative,
-        ),
-        "timestep": Key(
-            "float", _PHYSICS.timestep_s, "largest time step (s)", _positive, attr="timestep_s"
-        ),
-        "settle": Key(
-            "float",
-            _PHYSICS.settle_s,
-            "settling time before the motion (s)",
-            _non_negative,
-            attr="settle_s",
-        ),
-        "air": Key("bool", _PHYSICS.air, "aerodynamic drag on the cloth (false: a vacuum)"),
-        "air_density": Key(
-            "float", _PHYSICS.air_density, "density of the air (kg/m^3)", _non_negative
-        ),
-        "drag_normal": Key(
-            "float",
-            _PHYSICS.drag_normal,
-            "normal drag coefficient C_n of a cloth element moving face-on",
-            _non_negative,
-        ),
-        "drag_tangential": Key(
-            "float",
-            _PHYSICS.drag_tangential,
-            "tangential (skin-friction) coefficient C_t",
-            _non_negative,
-        ),
-        "wind": Key("triple", list(_PHYSICS.wind), "constant wind velocity [x, y, z] (m/s)"),
-        "mesh": Key(
-            "str",
-            _PHYSICS.mesh,
-            "triangulation: isotropic (mirror-symmetric, isotropic bending) or grid (MuJoCo's "
-            "grid flexcomp, one diagonal per cell)",
-            choices=MESHES,
-        ),
-        "grid": Key(
-            "intpair",
-            None,
-            "[rows, cols] of a coarser simulated cloth of the same size (square cells), "
-            "mapped back onto the model's grid; default the model's grid",
-        ),
-        "engine": Key(
-            "str",
-            _PHYSICS.engine,
-            "cloth engine: mujoco (MuJoCo flex) or springs (numpy mass-spring lattice)",
-            choices=ENGINE_NAMES,
-        ),
-        "bending_force": Key(
-            "str",
-            _PHYSICS.bending_force,
-            "MuJoCo engine: explicit (MuJoCo's linear bending force applied at the start of "
-            "each step; faster) or implicit (inside MuJoCo's implicit step)",
-            choices=BENDING_FORCES,
-        ),
-    },
+    "physics": _physics_keys(),
 }
 
 
