@@ -66,10 +66,20 @@ def test_verify_writes_the_comparison(small_plan):
     # at t = 0 both hang from the same corners: the settled physics cloth sags a little under
     # its weight (membrane 2000 N/m: strain ~ 0.03 kg * 9.81 / 2000 N/m ~ 1.5e-4 per link)
     assert v.error_over_time_m[0] < 5e-3
-    # and they part as the hands move fast: the model is an approximation, by this much
-    assert np.all(np.isfinite(v.error_over_time_m))
-    assert report["model_vs_physics_rms_m"]["motion_all_joints"] == pytest.approx(
-        v.model_vs_physics_motion_rms_m
+    # and they part as the hands move fast: the model is an approximation. Measured on this
+    # 0.2 s motion: 24 mm RMS at the stop, 28 mm at most, 21 mm over the motion. They part by
+    # far more than the settle's sag (tenfold), and stay within a third of the cloth's 15 cm
+    # length (the model's chain hangs from the same hands and has the same links)
+    err = v.error_over_time_m
+    assert err[K - 1] > 10 * err[0]
+    assert err.max() < (6 - 1) * 0.03 / 3
+    # the figures are the RMS distances of the two clouds of joints, computed here anew
+    per_time = np.sqrt(np.mean(np.sum((v.model.cloth - v.physics.cloth[:K]) ** 2, -1), (1, 2)))
+    assert np.allclose(err, per_time, rtol=0, atol=1e-15)
+    motion = float(np.sqrt(np.mean(per_time**2)))
+    assert report["model_vs_physics_rms_m"]["motion_all_joints"] == pytest.approx(motion, abs=1e-15)
+    assert report["model_vs_physics_rms_m"]["stop_all_joints"] == pytest.approx(
+        per_time[-1], abs=1e-15
     )
     # physics covers the fold horizon after the stop
     assert v.physics.t[-1] == pytest.approx(v.model.stop_time_s + 0.1, abs=1e-9)

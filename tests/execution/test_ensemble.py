@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from foldopt import PhysicsError, Trajectory, problem_from_string, write_trajectory
+from foldopt import PhysicsError, Trajectory, problem_from_string, read_trajectory, write_trajectory
 from foldopt.cli import main
 from foldopt.execution import Ensemble, Member, Runner, run_ensemble, spread
 from foldopt.execution.ensemble import summary_line
@@ -174,7 +174,22 @@ def test_cli_verify_ensemble_writes_the_section(problem, tmp_path, capsys):
     assert (ens["members"], ens["completed"], ens["failed"]) == (3, 3, 0)
     assert ens["perturb_m"] == 1e-6 and ens["seeds"] == [0, 1, 2]
     dist = ens["fold"]["min_distance_m"]
-    assert dist["min"] <= dist["median"] <= dist["max"]
+    # the same three members run here, on the trajectory as the file holds it: the report is
+    # their closest approaches' median and range, and each is the brute-force minimum over the
+    # samples of the free edge's distance to the hands, within a sample's motion (the grasp
+    # timing refines between samples)
+    written = read_trajectory(plan / "trajectory.csv")
+    again = run_ensemble(problem, written, 3, runner=Runner.serial())
+    closest = [m.fold.min_distance_m for m in again.members]
+    assert (dist["min"], dist["median"], dist["max"]) == (
+        min(closest),
+        float(np.median(closest)),
+        max(closest),
+    )
+    for m in again.members:
+        ex = m.execution
+        gap = np.linalg.norm(ex.cloth[:, -1, :, None] - ex.hands[:, None], axis=-1).min()
+        assert m.fold.min_distance_m == pytest.approx(gap, abs=1e-3)
     # 1e-6 m at the settle grows ~190x by the stop on this motion (measured): the members'
     # closest approaches agree with the nominal run's to well under a millimetre
     nominal = report["fold"]["physics"]["min_distance_m"]

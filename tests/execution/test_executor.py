@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foldopt import DataError, PhysicsError, ProblemError, Trajectory, problem_from_string
+from foldopt import (
+    DataError,
+    FoldoptError,
+    PhysicsError,
+    ProblemError,
+    Trajectory,
+    problem_from_string,
+)
 from foldopt import simulate as model_simulate
 from foldopt.execution import (
     Execution,
@@ -34,9 +41,30 @@ def shifted(traj: Trajectory, slider_m: float) -> Trajectory:
     return Trajectory(traj.t, q)
 
 
-def test_every_executor_is_an_executor(tmp_path):
-    for ex in (PhysicsExecutor(), ModelExecutor(), RecordedExecutor(tmp_path / "x.csv")):
-        assert isinstance(ex, Executor)
+@pytest.mark.parametrize("kind", ["physics", "model", "recorded"])
+def test_every_executor_keeps_the_interface(kind, problem, recording):
+    """The contract the loops rely on, for each executor alike: ``execute_many`` answers every
+    trajectory in input order, a failing one as its entry's FoldoptError (the others complete),
+    ``on_done`` hears of each index once; ``execute`` gives the stop at T and raises what
+    ``execute_many`` returns as an entry."""
+    path, _, _ = recording
+    ex: Executor = {
+        "physics": lambda: PhysicsExecutor(runner=Runner.serial()),
+        "model": lambda: ModelExecutor({"lam": 1.2 * problem.cloth.lam_s_per_m}),
+        "recorded": lambda: RecordedExecutor(path),
+    }[kind]()
+    good = swing()
+    bad = Trajectory(good.t, np.full_like(good.q, 10.0))  # beyond every joint's range
+    heard = []
+    out = ex.execute_many(problem, [bad, good, bad], on_done=lambda n, e: heard.append(n))
+    assert sorted(heard) == [0, 1, 2]
+    assert isinstance(out[0], FoldoptError) and isinstance(out[2], FoldoptError)
+    assert isinstance(out[1], Execution)
+    one = ex.execute(problem, good)
+    assert one.t[one.stop_index] == pytest.approx(good.t[-1], abs=1e-9)
+    assert np.array_equal(one.cloth, out[1].cloth, equal_nan=True)
+    with pytest.raises(FoldoptError):
+        ex.execute(problem, bad)
 
 
 def test_physics_executor_is_the_engine_run(problem):
@@ -98,9 +126,14 @@ def test_model_executor_is_the_changed_model(problem):
     same = ModelExecutor().execute(problem, traj)
     nominal = model_simulate(problem, traj)
     assert np.array_equal(same.cloth, nominal.cloth) and same.stop_index == nominal.stop_index
-    changed = ModelExecutor({"lam": 1.3 * problem.cloth.lam_s_per_m, "sag": 0.2})
+    lam = 1.3 * problem.cloth.lam_s_per_m
+    changed = ModelExecutor({"lam": lam, "sag": 0.2})
     other = changed.execute(problem, traj)
-    expected = model_simulate(changed.problem_for(problem), traj)
+    # the same cloth as a problem file that says so itself
+    written = problem_from_string(
+        SMALL.replace("link = 0.03", f"link = 0.03\nlam = {lam!r}\nsag = 0.2")
+    )
+    expected = model_simulate(written, traj)
     assert np.array_equal(other.cloth, expected.cloth)
     assert np.abs(other.cloth - nominal.cloth).max() > 1e-3  # a different cloth, not a copy
     assert np.array_equal(other.hands, nominal.hands)  # the same hands
