@@ -4,24 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from foldopt import problem_from_string
-
-PAPER_TOML = """
-[cloth]
-rows = {rows}
-cols = {cols}
-link = {link}
-{lam_line}
-[motion]
-duration = {T}
-"""
-
-
-def make_problem(rows=20, cols=20, link=0.02, T=0.4, lam=None, extra=""):
-    """A problem built in memory (no file)."""
-    lam_line = "" if lam is None else f"lam = {lam}"
-    text = PAPER_TOML.format(rows=rows, cols=cols, link=link, T=T, lam_line=lam_line) + extra
-    return problem_from_string(text)
+from .helpers import make_problem
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,8 @@ import pytest
 
 from foldopt.cli import main
 
+from .helpers import LINE_TOML
+
 ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"
 
@@ -149,16 +151,9 @@ def test_solve_replaces_the_folder_whole(tmp_path):
     assert (out / "plan.json").exists()
 
 
-SMALL = (
-    "[cloth]\nrows = 5\ncols = 5\nlink = 0.03\n[motion]\nduration = 0.2\n[target]\n"
-    'shape = "line"\nstart = [0.0, 0.0]\nend = [0.12, 0.0]\n[fold]\nhorizon = 0.02\n'
-    "[physics]\nsettle = 0.05\n"
-)
-
-
 def test_verify_finds_the_problem_from_any_folder(tmp_path):
     (tmp_path / "problems").mkdir()
-    (tmp_path / "problems" / "small.toml").write_text(SMALL)
+    (tmp_path / "problems" / "small.toml").write_text(LINE_TOML)
     assert run("solve", "problems/small.toml", "-o", "out/small", cwd=tmp_path).returncode == 0
     recorded = json.loads((tmp_path / "out" / "small" / "plan.json").read_text())["problem"]
     assert recorded == "../../problems/small.toml"
@@ -178,7 +173,7 @@ def test_verify_names_a_missing_plan_folder(tmp_path):
 def test_failed_verify_export_writes_nothing(tmp_path):
     out = tmp_path / "plan"
     small = tmp_path / "small.toml"
-    small.write_text(SMALL)
+    small.write_text(LINE_TOML)
     assert main(["solve", str(small), "-o", str(out)]) == 0
     before = sorted(p.name for p in out.iterdir())
     export = tmp_path / "a_folder"
@@ -226,7 +221,7 @@ def test_binary_input_file_is_a_one_line_error(tmp_path, command):
 def test_refine_on_the_physics_writes_the_best_plan(tmp_path):
     out = tmp_path / "plan"
     small = tmp_path / "small.toml"
-    small.write_text(SMALL)
+    small.write_text(LINE_TOML)
     assert main(["solve", str(small), "-o", str(out)]) == 0
     res = run("refine", str(out), "--iterations", "2", "-q")
     assert res.returncode == 0, res.stderr

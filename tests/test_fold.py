@@ -20,7 +20,7 @@ from foldopt.fold import (
 )
 from foldopt.simulate import Simulation
 
-from .conftest import make_problem
+from .helpers import make_problem
 
 T_STOP = 0.4  # s
 

@@ -11,13 +11,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco")
+from foldopt.errors import PhysicsError
+from foldopt.physics import PhysicsRun, PhysicsSettings, simulate_cloth
+from foldopt.physics.mesh import cloth_mesh
+from foldopt.physics.mujoco_engine import _Cloth
 
-from foldopt.errors import PhysicsError  # noqa: E402
-from foldopt.physics import PhysicsRun, PhysicsSettings, simulate_cloth  # noqa: E402
-from foldopt.physics.mesh import cloth_mesh  # noqa: E402
-from foldopt.physics.mujoco_engine import _Cloth  # noqa: E402
-from foldopt.trajectory import min_jerk
+from .helpers import START, min_jerk_hands
 
 G = 9.81
 N = 8  # grid of the motion tests: 8 x 8 joints, 0.2 m square
@@ -26,25 +25,12 @@ LINK = WIDTH / (N - 1)
 T_MOVE = 0.3  # s, min-jerk move: up 0.15 m and back (-x) 0.1 m
 UP, BACK = 0.15, 0.10
 HORIZON = 0.3  # s after the move
-START = np.array([0.1, -0.1, 1.0])
 
 
 def rest_grid(rows, cols, link, origin):
     """Rest position of joint (i, j): origin + [0, (j-1) link, -(i-1) link] (0-based arrays)."""
     i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     return origin + np.stack([0 * i, j, -i], axis=-1) * link
-
-
-def min_jerk_hands(cols, link, duration, up, back, dt=0.001):
-    """Hand samples of a min-jerk move of both hands by [-back, 0, up] from START."""
-    t = np.linspace(0.0, duration, round(duration / dt) + 1)
-    s = t / duration
-    shape = min_jerk(s)
-    pos = np.empty((t.size, 2, 3))
-    pos[:, 0] = START
-    pos[:, 1] = START + [0.0, (cols - 1) * link, 0.0]
-    pos += (shape[:, None] * [-back, 0.0, up])[:, None, :]
-    return t, pos
 
 
 def link_strain(a, b, link):
@@ -62,7 +48,7 @@ def _private_settle_cache(tmp_path_factory):
 @pytest.fixture(scope="module")
 def motion() -> PhysicsRun:
     """8x8 cloth, min-jerk move, sampled at every 0.5 ms step (exact discrete velocities)."""
-    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, [-BACK, 0.0, UP])
     return simulate_cloth(N, N, LINK, t, pos, horizon_s=HORIZON, sample_dt_s=0.0005)
 
 
@@ -77,7 +63,7 @@ def test_settings_map_to_membrane_and_bending_stiffness():
 def test_zero_bending_stiffness_is_a_pure_membrane():
     s = PhysicsSettings(bending_stiffness=0.0)
     assert math.isclose(s.young_pa * s.thickness_m, s.membrane_stiffness, rel_tol=1e-12)
-    t, pos = min_jerk_hands(4, 0.05, 0.05, 0.02, 0.02)
+    t, pos = min_jerk_hands(4, 0.05, 0.05, [-0.02, 0.0, 0.02])
     run = simulate_cloth(4, 4, 0.05, t, pos, PhysicsSettings(bending_stiffness=0.0, settle_s=0.02))
     assert np.all(np.isfinite(run.cloth))
 
@@ -139,7 +125,7 @@ def test_grasped_corners_follow_the_commanded_path(motion):
     # Corner qpos is overwritten with the commanded position after every step, so only
     # floating-point rounding (~1e-16 m) separates the two.
     np.testing.assert_allclose(motion.cloth[:, 0, [0, -1]], motion.hands, rtol=0, atol=1e-12)
-    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, [-BACK, 0.0, UP])
     for h in range(2):
         for c in range(3):
             expected = np.interp(motion.t, t, pos[:, h, c])
@@ -150,7 +136,7 @@ def test_grasped_corners_follow_the_commanded_path(motion):
 def test_corners_exact_with_sub_steps_and_uneven_samples():
     # 0.7 ms samples are not a multiple of the 0.5 ms step (two 0.35 ms steps each), and the
     # end time 0.2 + 0.0515 s is off the sample grid (a last, shorter interval).
-    t, pos = min_jerk_hands(4, 0.05, 0.2, 0.1, 0.05)
+    t, pos = min_jerk_hands(4, 0.05, 0.2, [-0.05, 0.0, 0.1])
     run = simulate_cloth(
         5, 4, 0.05, t, pos, PhysicsSettings(settle_s=0.05), horizon_s=0.0515, sample_dt_s=0.0007
     )
@@ -241,7 +227,7 @@ def test_energy_does_not_grow_after_the_hands_stop(air):
     # The grid mesh (vertices = grid joints, equal masses) so that the energy can be computed
     # from the output alone; in still air the drag can only remove energy as well.
     s = PhysicsSettings(mesh="grid", air=air)
-    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, [-BACK, 0.0, UP])
     run = simulate_cloth(N, N, LINK, t, pos, s, horizon_s=HORIZON, sample_dt_s=0.0005)
     c, t = run.cloth, run.t
     assert s.poisson == 0
@@ -270,7 +256,7 @@ def test_motion_converges_with_the_timestep(motion):
     # The discrete integrator is first order: halving the step moves the cloth's centre of mass
     # by well under 1 % of the 0.18 m move (about 1 mm measured). Individual joints of the
     # almost bendless, wrinkling cloth converge more slowly (a few mm; not asserted).
-    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, [-BACK, 0.0, UP])
     fine = simulate_cloth(
         N,
         N,
@@ -298,7 +284,7 @@ def test_divergence_raises():
 
 
 def test_self_collision_and_progress_bar(capsys):
-    t, pos = min_jerk_hands(4, 0.05, 0.05, 0.02, 0.02)
+    t, pos = min_jerk_hands(4, 0.05, 0.05, [-0.02, 0.0, 0.02])
     settings = PhysicsSettings(self_collision=True, settle_s=0.02)
     run = simulate_cloth(4, 4, 0.05, t, pos, settings, horizon_s=0.02, progress=True)
     assert np.all(np.isfinite(run.cloth))
@@ -344,7 +330,7 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(mesh, symmetric)
     # y = START_y + WIDTH / 2: the cloth must be too, at every time. The isotropic mesh is
     # symmetric itself (only rounding separates the halves); the grid mesh splits every cell
     # along the same diagonal and goes lopsided by millimetres.
-    t, pos = min_jerk_hands(N, LINK, T_MOVE, UP, BACK)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, [-BACK, 0.0, UP])
     run = simulate_cloth(N, N, LINK, t, pos, PhysicsSettings(mesh=mesh), sample_dt_s=0.01)
     gap = np.linalg.norm(run.cloth - _mirror(run.cloth, START[1] + WIDTH / 2), axis=-1).max()
     if symmetric:
@@ -492,7 +478,7 @@ def test_air_only_removes_energy_during_a_motion():
     # measured from the forces MuJoCo actually received, is never positive, and it is nonzero
     # (the check is not void); the held corners get none. Bending inside MuJoCo's step, so that
     # the applied force is the air's alone.
-    t, pos = min_jerk_hands(5, 0.05, 0.2, 0.1, 0.1)
+    t, pos = min_jerk_hands(5, 0.05, 0.2, [-0.1, 0.0, 0.1])
     cloth = _Cloth(5, 5, 0.05, START, PhysicsSettings(bending_force="implicit"))
     hands = np.stack(
         [np.interp(np.arange(401) * 0.0005, t, pos[:, h, c]) for h in range(2) for c in range(3)],
@@ -537,7 +523,7 @@ def test_grid_mesh_without_air_gives_the_previous_figures():
 
 
 def _short(settings=None, **kw):
-    t, pos = min_jerk_hands(5, 0.05, 0.05, 0.02, 0.02)
+    t, pos = min_jerk_hands(5, 0.05, 0.05, [-0.02, 0.0, 0.02])
     s = settings or PhysicsSettings(settle_s=0.05)
     return simulate_cloth(5, 5, 0.05, t, pos, s, horizon_s=0.01, **kw)
 
@@ -628,7 +614,7 @@ def test_coarse_grid_maps_back_onto_the_model_grid():
     with pytest.raises(PhysicsError, match="non-square"):
         simulate_cloth(rows, cols, link, np.zeros(1), hand, PhysicsSettings(grid=(5, 4)))
     # a motion: corners exact, the hanging cloth close to the full grid's
-    t, pos = min_jerk_hands(cols, link, 0.1, 0.03, 0.03)
+    t, pos = min_jerk_hands(cols, link, 0.1, [-0.03, 0.0, 0.03])
     coarse = simulate_cloth(
         rows, cols, link, t, pos, PhysicsSettings(settle_s=0.1, grid=(5, 5)), sample_dt_s=0.01
     )
@@ -731,7 +717,7 @@ def test_explicit_bending_differs_from_implicit_less_than_the_step_does():
     # part of all the forces the step integrates: the explicit and implicit engines differ by
     # far less than the implicit engine at h and at h / 2 (measured: 0.6 mm against 19 mm on
     # this cloth, a factor 31; the test asks for 5).
-    t, pos = min_jerk_hands(6, 0.05, 0.2, 0.1, 0.1)
+    t, pos = min_jerk_hands(6, 0.05, 0.2, [-0.1, 0.0, 0.1])
     runs = {}
     for force, h in (("explicit", 5e-4), ("implicit", 5e-4), ("implicit", 2.5e-4)):
         s = PhysicsSettings(bending_force=force, timestep_s=h, settle_s=0.1)

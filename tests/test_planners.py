@@ -13,45 +13,7 @@ from foldopt import FoldoptWarning, ReachError, SolverError, problem_from_string
 from foldopt.plan import profile_error
 from foldopt.planners import plan_optimize, plan_paper, solve
 
-
-def arc_problem(
-    rows=12,
-    cols=4,
-    link=0.02,
-    T=0.3,
-    lam=None,
-    start_deg=90.0,
-    sweep=-90.0,
-    top=None,
-    center=(0.0, -0.1),
-    extra="",
-    knots=41,
-):
-    """An arc as long as the cloth (from c_1 at its top, or about ``center``), in memory."""
-    length = (rows - 1) * link
-    radius = length / np.radians(abs(sweep))
-    if top is not None:
-        center = (0.0, top - radius)
-    lam = lam if lam is not None else T / length
-    text = f"""
-[cloth]
-rows = {rows}
-cols = {cols}
-link = {link}
-lam = {lam}
-[motion]
-duration = {T}
-[target]
-shape = "arc"
-center = [{center[0]}, {center[1]}]
-radius = {radius}
-start_deg = {start_deg}
-end_deg = {start_deg + sweep}
-[solver]
-knots = {knots}
-{extra}
-"""
-    return problem_from_string(text, where="generated.toml")
+from .helpers import arc_problem
 
 
 def _quiet(fn, *args, **kw):

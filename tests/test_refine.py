@@ -15,7 +15,7 @@ from foldopt.identify import write_markers
 from foldopt.planners import solve
 from foldopt.refine import correct_links, refine
 
-from .test_planners import arc_problem
+from .helpers import LINE_TOML, arc_problem
 
 
 @pytest.fixture(scope="module")
@@ -294,10 +294,8 @@ def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
     from foldopt import load_problem
     from foldopt.refine import check_plan, measure
 
-    from .test_cli import SMALL
-
     path = tmp_path / "small.toml"
-    path.write_text(SMALL)
+    path.write_text(LINE_TOML)
     problem = load_problem(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FoldoptWarning)

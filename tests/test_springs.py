@@ -25,32 +25,17 @@ from foldopt.physics import (
 from foldopt.physics.air import aero_forces
 from foldopt.physics.lattice import SpringLattice, cm_to_grid, grid_to_cm
 from foldopt.physics.springs import ENGINE_VERSION, SUBSTEP_SAFETY, SpringCloth
-from foldopt.trajectory import min_jerk
+
+from .helpers import START, min_jerk_hands
 
 G = 9.81
 NU = 1.0 / 3.0  # the lattice's Poisson ratio (module docstring of foldopt.physics.lattice)
-START = np.array([0.1, -0.1, 1.0])
 
 
 def flat_grid(rows, cols, link):
     """Rest grid in the engine frame: (i, j) -> [0, (j - (cols-1)/2) link, -i link]."""
     i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     return np.stack([0.0 * i, (j - 0.5 * (cols - 1)) * link, -i * link], axis=-1)
-
-
-def min_jerk_hands(cols, link, duration, move, squeeze=0.0, dt=0.001):
-    """Both hands move by ``move`` (m) with a min-jerk profile; ``squeeze`` (m) brings each
-    hand that much towards the middle (a mirror-symmetric motion)."""
-    t = np.linspace(0.0, duration, round(duration / dt) + 1)
-    s = t / duration
-    shape = min_jerk(s)
-    pos = np.empty((t.size, 2, 3))
-    pos[:, 0] = START
-    pos[:, 1] = START + [0.0, (cols - 1) * link, 0.0]
-    pos += (shape[:, None] * np.asarray(move, float))[:, None, :]
-    pos[:, 0, 1] += squeeze * shape
-    pos[:, 1, 1] -= squeeze * shape
-    return t, pos
 
 
 # ---------------------------------------------------------------- calibration of the lattice

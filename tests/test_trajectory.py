@@ -8,7 +8,7 @@ import pytest
 from foldopt import Trajectory, TrajectoryError, read_trajectory, simulate, write_trajectory
 from foldopt.trajectory import check_limits, min_jerk
 
-from .conftest import make_problem
+from .helpers import make_problem
 
 
 def _traj(K=101, T=0.4):

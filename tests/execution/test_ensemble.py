@@ -12,42 +12,13 @@ from foldopt.cli import main
 from foldopt.execution import Ensemble, Member, Runner, run_ensemble, spread
 from foldopt.execution.ensemble import summary_line
 from foldopt.fold import FoldResult
-from foldopt.trajectory import min_jerk
 
-# a 6 x 6 cloth, a 0.1 s motion, a 0.05 s fold horizon, a 0.05 s settle: ~0.3 s per run
-SMALL = """
-[cloth]
-rows = 6
-cols = 6
-link = 0.03
-[motion]
-duration = 0.1
-[target]
-shape = "arc"
-center = [0.0, -0.05]
-radius = 0.0955
-start_deg = 90.0
-end_deg = 0.0
-[fold]
-horizon = 0.05
-[physics]
-settle = 0.05
-"""
-
-
-def swing(T: float = 0.1) -> Trajectory:
-    """Both sliders back 0.08 m and both wrists over 0.6 rad, min-jerk, at 1 kHz (within the
-    robot's limits)."""
-    t = np.arange(round(T * 1000) + 1) / 1000.0
-    s = t / T
-    b = min_jerk(s)
-    q = np.column_stack([0.04 - 0.08 * b, 0.3 - 0.6 * b, 0.04 - 0.08 * b, 0.3 - 0.6 * b])
-    return Trajectory(t, q)
+from ..helpers import SWING_TOML, swing
 
 
 @pytest.fixture(scope="module")
 def problem():
-    return problem_from_string(SMALL)
+    return problem_from_string(SWING_TOML)
 
 
 def stop_states(ens: Ensemble) -> np.ndarray:
@@ -151,7 +122,7 @@ def test_bad_ensemble_arguments(problem):
 def test_cli_verify_ensemble_writes_the_section(problem, tmp_path, capsys):
     plan = tmp_path / "plan"
     plan.mkdir()
-    (tmp_path / "small.toml").write_text(SMALL)
+    (tmp_path / "small.toml").write_text(SWING_TOML)
     write_trajectory(swing(), plan / "trajectory.csv")
     code = main(
         [

@@ -26,12 +26,12 @@ from foldopt.identify import write_markers
 from foldopt.physics import simulate_cloth
 from foldopt.simulate import grasp_trajectory
 
-from .test_ensemble import SMALL, swing
+from ..helpers import SWING_TOML, swing
 
 
 @pytest.fixture(scope="module")
 def problem():
-    return problem_from_string(SMALL)
+    return problem_from_string(SWING_TOML)
 
 
 def shifted(traj: Trajectory, slider_m: float) -> Trajectory:
@@ -131,7 +131,7 @@ def test_model_executor_is_the_changed_model(problem):
     other = changed.execute(problem, traj)
     # the same cloth as a problem file that says so itself
     written = problem_from_string(
-        SMALL.replace("link = 0.03", f"link = 0.03\nlam = {lam!r}\nsag = 0.2")
+        SWING_TOML.replace("link = 0.03", f"link = 0.03\nlam = {lam!r}\nsag = 0.2")
     )
     expected = model_simulate(written, traj)
     assert np.array_equal(other.cloth, expected.cloth)
