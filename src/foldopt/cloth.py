@@ -199,7 +199,9 @@ class ClothModel:
         return p
 
     # ------------------------------------------------------------------ correction (Eq. 4-6)
-    def _order(self, hand_columns_only: bool) -> list[tuple[int, int, tuple | None, tuple | None]]:
+    def _order(
+        self, hand_columns_only: bool
+    ) -> list[tuple[int, int, tuple[int, int] | None, tuple[int, int] | None]]:
         """Evaluation order: (i, j, longitudinal predecessor, lateral predecessor), 0-based."""
         order = []
         n = self.cols
@@ -236,7 +238,7 @@ class ClothModel:
             if lon is None and lat is None:
                 c = r
             elif lat is None:
-                c = self._link(out[lon], r)
+                c = self._link(out[lon], r)  # type: ignore[index]  # lon is set here
             elif lon is None:
                 c = self._link(out[lat], r)
             else:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -34,7 +35,7 @@ BUILTIN_MODELS: tuple[str, ...] = ("dual_hand_slider",)
 
 #: Default limits, per joint kind. The paper gives the slider speed (about 2 m/s) and the hand's
 #: joint speed (180 deg / 0.1 s); positions and accelerations are foldopt's assumptions.
-DEFAULT_LIMITS: dict[str, dict[str, object]] = {
+DEFAULT_LIMITS: dict[str, dict[str, Any]] = {
     "slider": {"position": (-0.4, 0.4), "velocity": 2.0, "acceleration": 50.0},
     "wrist": {
         "position": (-math.pi / 2, math.pi / 2),
@@ -112,7 +113,7 @@ class Robot:
         source: Built-in model name or URDF path it was loaded from.
     """
 
-    model: object
+    model: Any  # a pinocchio.Model
     limits: Limits
     hand_spacing_m: float
     source: str
@@ -161,7 +162,7 @@ class Robot:
         """
         model = self.model
         q = ca.SX.sym("q", 4)
-        qpin = [None] * model.nq
+        qpin: list[Any] = [None] * model.nq
         for k, idx in enumerate(self._q_index):
             qpin[idx] = q[k]
         rot = [ca.SX.eye(3)] * model.njoints

@@ -41,7 +41,7 @@ from .runner import Runner
 __all__ = ["Ensemble", "Member", "run_ensemble", "spread"]
 
 
-def spread(values: Sequence[float]) -> dict:
+def spread(values: Sequence[float] | np.ndarray) -> dict:
     """``{"median", "min", "max", "count"}`` of the finite-or-not values given (None if empty).
 
     The median of an even count is the mean of the two middle values (``numpy.median``).
@@ -125,11 +125,11 @@ class Ensemble:
     def summary(self) -> dict:
         """The JSON-ready ``ensemble`` section: median/min/max of each figure, and counts."""
         done = self.completed
-        fold = {
-            name: spread(self.values(name))
+        fold: dict = {
+            name: spread(self.values(name).tolist())
             for name in ("min_distance_m", "grasp_time_s", "capture_time_s")
         }
-        fold["captured"] = sum(bool(m.fold.captured) for m in done)
+        fold["captured"] = sum(bool(m.fold is not None and m.fold.captured) for m in done)
         out = {
             "members": len(self.members),
             "completed": len(done),

@@ -354,7 +354,7 @@ class PhysicsExecutor:
         ]
 
     def _member(self, outcome: RunOutcome, trajectory: Trajectory) -> Execution | FoldoptError:
-        if not outcome.ok:
+        if outcome.run is None:
             return RunFailedError(outcome.job.name, outcome.describe())
         stop = 0 if self.keep_from_stop else int(np.asarray(trajectory.t).size) - 1
         return _from_run(outcome.run, stop)
@@ -397,18 +397,17 @@ class PhysicsExecutor:
         result: list[Execution | FoldoptError | None] = [None] * len(trajectories)
 
         def collect(n: int, group: list | FoldoptError) -> None:
-            failed = (
-                [group]
-                if isinstance(group, FoldoptError)
-                else [m for m in group if isinstance(m, FoldoptError)]
-            )
-            if failed:
-                result[n] = failed[0]
+            entry: Execution | FoldoptError
+            if isinstance(group, FoldoptError):
+                entry = group
+            elif failed := [m for m in group if isinstance(m, FoldoptError)]:
+                entry = failed[0]
             else:
                 first = group[0]
-                result[n] = replace(first, members=tuple(group)) if len(group) > 1 else first
+                entry = replace(first, members=tuple(group)) if len(group) > 1 else first
+            result[n] = entry
             if on_done is not None:
-                on_done(n, result[n])
+                on_done(n, entry)
 
         self._run(problems_for(problem, trajectories), trajectories, collect)
         return result  # type: ignore[return-value]

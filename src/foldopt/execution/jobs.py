@@ -217,7 +217,7 @@ def _parameters(fn) -> set[str]:
 
 
 def _engine_call(job: PhysicsJob, progress: bool) -> PhysicsRun:
-    fn = resolve_engine(job.engine)
+    fn = resolve_engine(str(job.engine))  # set from the settings when not given
     kwargs = {
         "settings": job.settings,
         "horizon_s": job.horizon_s,

@@ -123,6 +123,7 @@ class RecordedExecutor:
                 return replace(rec, stop_index=stop)
             if best is None or dev < best[0]:
                 best = (dev, when, path)
+        assert best is not None  # the constructor refuses an empty list of paths
         dev, when, path = best
         if not np.isfinite(dev):
             raise DataError(

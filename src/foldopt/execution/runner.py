@@ -48,7 +48,9 @@ CONNECT_TIMEOUT_S = 20
 
 
 def _is_count(value, low: int) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= low
+    return bool(
+        not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= low
+    )
 
 
 @dataclass(frozen=True)

@@ -158,7 +158,7 @@ def _start(model: ClothModel, every: Setup, grid: np.ndarray, fit_sag: bool):
         # in a corner (kappa pushed below 0) from which a local method does not escape
         coarse = grid[::2]
         table = np.array([[_ssr(model, every, k, x) for x in coarse] for k in SAG_GRID])
-        a, b = np.unravel_index(int(np.argmin(table)), table.shape)
+        a, b = (int(k) for k in np.unravel_index(int(np.argmin(table)), table.shape))
         bracket = (float(coarse[max(b - 1, 0)]), float(coarse[min(b + 1, len(coarse) - 1)]))
         return float(coarse[b]), SAG_GRID[a], bracket, None
     # squared residual of every observation at every grid point
@@ -190,7 +190,7 @@ def _refine(model, every: Setup, lam, sag, bracket, fit_sag: bool, where: str):
         if fit_sag:
             lam, sag = _joint_fit(model, s, lam, sag, bracket, where)
         elif round_ == 0:  # within the bracket
-            lam = _bounded_min(partial(_ssr, model, s, sag), *bracket, where)
+            lam = _bounded_min(partial(_ssr, model, s, sag), bracket[0], bracket[1], where)
         else:  # the selection changed a little: refine near the last estimate
             a, b = max(bracket[0], lam / 1.02), min(bracket[1], lam * 1.02)
             lam = _bounded_min(partial(_ssr, model, s, sag), a, b, where)
@@ -231,7 +231,8 @@ def _sd(model, s: Setup, lam: float, sag: float, fit_sag: bool, where: str):
             f"{where}: the fitted markers do not depend on "
             f"{'lambda' if A[0, 0] <= 0 else 'kappa'}: it cannot be identified"
         )
-    smooth = None if s.smoother is None else (lambda d: s.smoother.apply(d)[0])
+    smoother = s.smoother
+    smooth = None if smoother is None else (lambda d: smoother.apply(d)[0])
     var = unc.marker_variance(J, r, s.e) + unc.hand_variance(
         lambda hands: residuals(model, s, lam, sag, hand_r=hands),
         J,

@@ -188,8 +188,7 @@ def read_markers(path: str | Path, rows: int, cols: int) -> MarkerData:
     where = [header.index(c) for c in COLUMNS]
     v = _fast_columns(text, where, len(header))
     if v is not None:
-        lines = list(range(2, len(v["t"]) + 2))
-        return _checked(v, lines, path, rows, cols)
+        return _checked(v, list(range(2, len(v["t"]) + 2)), path, rows, cols)
     fields: list[list[str]] = []
     lines: list[int] = []
     for row in reader:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -25,9 +26,13 @@ class _Rule:
     value to keep or raises a PhysicsError naming ``PhysicsSettings.<name>``; the problem file's
     key (:mod:`foldopt.problem.schema`) takes its ``kind``, ``choices`` and ``problem_check``."""
 
-    kind = ""
-    choices = None
-    problem_check = None
+    kind: str = ""
+    choices: tuple[str, ...] | None = None
+    problem_check: Callable[[Any], str | None] | None = None
+
+    def check(self, name: str, value: Any) -> Any:
+        """The value to keep; raises a PhysicsError naming ``PhysicsSettings.<name>``."""
+        raise NotImplementedError
 
 
 @dataclass(frozen=True)

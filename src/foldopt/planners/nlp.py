@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -189,7 +190,7 @@ def _least_squares(
     The objective's exact Hessian is indefinite where the link correction bends sharply, and
     IPOPT then crawls.
     """
-    opts = {
+    opts: dict[str, Any] = {
         "ipopt.print_level": 5 if sv.verbose else 0,
         "print_time": bool(sv.verbose),
         "ipopt.sb": "yes",

@@ -30,7 +30,7 @@ from .common import check_start, paper_grasp_path, path_joints, target_of, to_re
 def paper_duration(problem: Problem) -> float:
     """T (s): the fixed duration, or for a free one Eq. 7's ``lambda (N - 1) l`` clipped."""
     m = problem.motion
-    if not m.free:
+    if m.duration_s is not None:
         return float(m.duration_s)
     T = problem.cloth.lam_s_per_m * (problem.cloth.rows - 1) * problem.cloth.link_m
     return float(np.clip(T, m.min_s, m.max_s))

@@ -98,7 +98,7 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
                 f"{where}: [motion] duration = {mo['duration']} s is not a whole number of "
                 f"samples at sample_rate = {mo['sample_rate']} Hz"
             )
-    if motion.sample_rate_hz * (motion.duration_s or motion.max_s) < 2:
+    if motion.sample_rate_hz * motion.longest_s < 2:
         raise ProblemError(f"{where}: [motion] sample_rate gives fewer than 2 samples")
     link = c["link"]
     lam = c["lam"]

@@ -92,3 +92,17 @@ class Motion:
     def free(self) -> bool:
         """Whether the optimiser chooses the duration."""
         return self.duration_s is None
+
+    @property
+    def shortest_s(self) -> float:
+        """The shortest duration allowed (s): the fixed one, or ``min_s``."""
+        value = self.duration_s if self.duration_s is not None else self.min_s
+        assert value is not None  # a free duration has its range (checked on loading)
+        return float(value)
+
+    @property
+    def longest_s(self) -> float:
+        """The longest duration allowed (s): the fixed one, or ``max_s``."""
+        value = self.duration_s if self.duration_s is not None else self.max_s
+        assert value is not None  # a free duration has its range (checked on loading)
+        return float(value)
