@@ -477,7 +477,7 @@ DESCRIPTIONS = {
     "physics_batch_run_serial_s": "median wall time of one run, in this process",
     "physics_batch_run_worker_s": "median wall time of one run, in a worker (2 at once)",
     "physics_batch_identical": "1 if the parallel runs equal the serial ones bit for bit",
-    "physics_batch_speedup": "serial / parallel (warm cluster), same run; issue #10 asks >= 1.6",
+    "physics_batch_speedup": "serial / parallel (warm cluster), same run",
     "physics_batch_speedup_cold": "serial / (parallel + cluster start + stop), same run",
     "physics_batch_serial_cpu_s": "CPU time of the 16 serial runs",
     "physics_batch_speedup_cpu": "serial CPU / the busiest worker's CPU: the speedup with a core "

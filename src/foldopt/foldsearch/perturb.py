@@ -1,7 +1,7 @@
 """The perturbation set a fold must survive, and its success rate.
 
 A fold found on the nominal cloth is worth as much as it survives what differs between that
-cloth and the one a robot folds: the set below (issue #12), each factor drawn uniformly and
+cloth and the one a robot folds: the set below, each factor drawn uniformly and
 independently within its range for each trial:
 
 ==========  =========================================================  =================

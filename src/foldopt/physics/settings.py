@@ -196,7 +196,7 @@ class PhysicsSettings:
         bending_force: How the MuJoCo engine applies bending, one of :data:`BENDING_FORCES`:
             ``"explicit"`` (MuJoCo's own bending force, which is linear in the positions, as
             an applied force at the start of each step; 3-5 times cheaper a step) or
-            ``"implicit"`` (inside MuJoCo's implicit step, the engine before 2026-12-17).
+            ``"implicit"`` (inside MuJoCo's implicit step).
             See :mod:`~foldopt.physics.mujoco_engine`.
     """
 
