@@ -40,21 +40,38 @@ def gram(J: np.ndarray) -> np.ndarray:
     return np.einsum("np,nq->pq", J, J)
 
 
-def central_jacobian(res: Callable[[np.ndarray], np.ndarray], params) -> np.ndarray:
+def central_jacobian(res: Callable, params, steps=None, *, batched: bool = False) -> np.ndarray:
     """Central-difference Jacobian of ``res(p)`` (N,), shape (N, p).
 
-    Steps: ``REL_STEP lambda`` for ``p[0] = lambda`` and ``REL_STEP max(|kappa|, 1)`` for
-    ``p[1] = kappa``. Large enough to step over the kinks the hands' linear interpolation puts
-    into the model (a kink per hand sample), small enough for a smooth optimum.
+    The residuals are evaluated at ``p + h_a e_a`` and ``p - h_a e_a`` for each parameter ``a``
+    in turn, in that order.
+
+    Args:
+        res: The residuals (N,) at a parameter vector; with ``batched``, the list of residual
+            vectors of a list of parameter vectors, all the points in one call (fit-physics:
+            one batch of physics runs).
+        params: Where, shape (p,).
+        steps: The step ``h_a`` of each parameter (one number: the same for all). Default
+            ``REL_STEP lambda`` for ``p[0] = lambda`` and ``REL_STEP max(|kappa|, 1)`` for
+            ``p[1] = kappa``: large enough to step over the kinks the hands' linear
+            interpolation puts into the model (a kink per hand sample), small enough for a
+            smooth optimum.
+        batched: Whether ``res`` takes the list of all points.
     """
     p = np.asarray(params, float)
-    steps = [REL_STEP * p[0]] + [REL_STEP * max(abs(x), 1.0) for x in p[1:]]
-    cols = []
+    if steps is None:
+        steps = [REL_STEP * p[0]] + [REL_STEP * max(abs(x), 1.0) for x in p[1:]]
+    else:
+        steps = np.broadcast_to(np.asarray(steps, float), p.shape)
+    points = []
     for a, h in enumerate(steps):
         dp = np.zeros_like(p)
         dp[a] = h
-        cols.append((res(p + dp) - res(p - dp)) / (2 * h))
-    return np.column_stack(cols)
+        points += [p + dp, p - dp]
+    values = res(points) if batched else [res(x) for x in points]
+    return np.column_stack(
+        [(values[2 * a] - values[2 * a + 1]) / (2 * h) for a, h in enumerate(steps)]
+    )
 
 
 def marker_variance(J: np.ndarray, r: np.ndarray, e: np.ndarray) -> np.ndarray:
