@@ -312,7 +312,7 @@ def fit_physics_case(rows: int = 6, link_m: float = 0.04, duration_s: float = 0.
 def _fit_physics(results: dict) -> None:
     """One parameter (membrane) on one trial, on a warm local cluster of 2 workers."""
     from foldopt.execution import Runner, local_cluster
-    from foldopt.fit_physics import fit_physics
+    from foldopt.identify import fit_physics
 
     problem, trial = fit_physics_case()
     with local_cluster(2) as client:

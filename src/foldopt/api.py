@@ -191,7 +191,7 @@ def fit_physics_to_folder(
 ):
     """``foldopt fit-physics``: calibrate ``[physics]`` on marker CSVs.
 
-    Writes ``physics.json`` (:meth:`~foldopt.fit_physics.PhysicsFit.as_dict` with the data and
+    Writes ``physics.json`` (:meth:`~foldopt.identify.PhysicsFit.as_dict` with the data and
     problem paths) and ``physics_fit.png`` into ``out``, only if everything succeeds (staged).
 
     Raises:
@@ -199,8 +199,8 @@ def fit_physics_to_folder(
         DataError: A marker file is bad or cannot calibrate anything.
         SolverError: A bad ``fit`` or ``budget``.
     """
-    from .fit_physics import DEFAULT_BUDGET, DEFAULT_FIT, fit_physics, prepare_trial
-    from .identify import read_markers
+    from .identify import fit_physics, prepare_trial, read_markers
+    from .identify.physics import DEFAULT_BUDGET, DEFAULT_FIT
 
     problem = load_problem(problem_path)
     paths = [data_paths] if isinstance(data_paths, (str, Path)) else list(data_paths)

@@ -293,8 +293,8 @@ def physics_fit(fit, trials, path: Path, count: int = 4, most_trials: int = 3):
     the RMS marker error over time of both.
 
     Args:
-        fit: The fit (:class:`~foldopt.fit_physics.PhysicsFit`, with its runs).
-        trials: The :class:`~foldopt.fit_physics.Trial` list it was fitted to.
+        fit: The fit (:class:`~foldopt.identify.PhysicsFit`, with its runs).
+        trials: The :class:`~foldopt.identify.physics.Trial` list it was fitted to.
         path: PNG file.
         count: Instants shown in side view per trial.
         most_trials: Trials shown.

@@ -1,10 +1,17 @@
-"""Identify the cloth's lambda (and optionally its gravity gain kappa) from recorded markers.
+"""Identify the cloth from recorded markers: the model's lambda (and optionally its gravity gain
+kappa), and the physics cloth's ``[physics]`` parameters.
 
 Modules: ``markers`` (the marker file format), ``prepare`` (smoothing, motion window and
-onset, choice of samples), ``fit`` (the fit, with SciPy), ``uncertainty`` (its covariance).
+onset, choice of samples), ``fit`` (the fit of lambda, with SciPy), ``uncertainty`` (its
+covariance).
 The figure of a fit is :func:`foldopt.plots.lambda_fit`, the ``foldopt fit-lambda`` folder job
 :func:`foldopt.api.fit_lambda_to_folder`; ``synthetic`` makes trials with the model (a known
 truth to try a fit on).
+
+The sub-package ``physics`` (``foldopt fit-physics``, :func:`fit_physics`) calibrates the
+``[physics]`` cloth (drag, stiffnesses, damping, mass) on the same marker files: a least-squares
+fit of physics runs driven by the recorded hands, its intervals from the same ``uncertainty``
+module; its method is in :mod:`foldopt.identify.physics`.
 
 Time base: the model needs ``t = 0`` at the start of the motion (its history before ``t = 0``
 is the cloth hanging at rest, ``docs/model.md``), so the model sees ``t - t_first``, the first used
@@ -65,6 +72,7 @@ Method (:func:`fit_lambda`):
 
 from .fit import GRID_POINTS, MASK_ROUNDS, MAX_TIMES, SAG_GRID, LambdaFit, fit_lambda
 from .markers import COLUMNS, MIN_TIMES, MarkerData, markers_from_cloth, read_markers, write_markers
+from .physics import PhysicsFit, fit_physics, prepare_trial
 from .prepare import (
     MIN_MARKERS,
     MOTION_FRACTION,
@@ -97,11 +105,14 @@ __all__ = [
     "Z95",
     "LambdaFit",
     "MarkerData",
+    "PhysicsFit",
     "fit_lambda",
+    "fit_physics",
     "hand_noise_m",
     "markers_from_cloth",
     "motion_onset",
     "motion_window",
+    "prepare_trial",
     "read_markers",
     "smooth_trajectory",
     "synthetic_trial",

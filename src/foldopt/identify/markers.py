@@ -33,7 +33,7 @@ from ..errors import DataError
 from ..util import atomic_write_text
 
 COLUMNS = ("t", "i", "j", "x", "y", "z")
-MIN_TIMES = 3  #: fewest time samples with markers in the window
+MIN_TIMES = 3  #: fewest time samples with markers (fit-lambda's window, a fit-physics trial)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""foldopt fit-physics (issue #13): recovery, identifiability, bad data, Dask = serial.
+"""foldopt fit-physics: recovery, identifiability, bad data, Dask = serial.
 
 A short, coarse cloth keeps each physics run well under a second: 4 x 4 joints of 0.06 m links,
 a 0.1 s swing back and up, 0.05 s of settle, 1 ms steps. The trials are exported from the same
@@ -18,8 +18,8 @@ import pytest
 from foldopt.cli import main
 from foldopt.errors import DataError, FoldoptWarning, SolverError
 from foldopt.execution import Runner
-from foldopt.fit_physics import BOUNDS, HAND_NOISE_WARN_M, fit_physics, prepare_trial
-from foldopt.identify import markers_from_cloth, write_markers
+from foldopt.identify import fit_physics, markers_from_cloth, prepare_trial, write_markers
+from foldopt.identify.physics import BOUNDS, HAND_NOISE_WARN_M
 from foldopt.physics import simulate_cloth
 from foldopt.problem import problem_from_string
 from foldopt.trajectory import min_jerk
