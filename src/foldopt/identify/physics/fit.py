@@ -151,8 +151,10 @@ def _search(ev: _Evaluator, z0, lo, hi, reserve: int):
         best = np.asarray(z0, float) if ev.best is None else ev.best[1]
         return best, f"stopped: {exc}", True
     z = np.asarray(res.x, float)
-    if z.tobytes() not in ev.cache or unc.sumsq(fun(z)) > ev.best[0]:
-        z = ev.best[1]
+    best = ev.best
+    assert best is not None  # least_squares has evaluated z0 at least
+    if z.tobytes() not in ev.cache or unc.sumsq(fun(z)) > best[0]:
+        z = best[1]
     return z, str(res.message), False
 
 
