@@ -5,24 +5,23 @@
 - :mod:`~foldopt.foldsearch.capture`: the capture goal and its smooth score;
 - :mod:`~foldopt.foldsearch.perturb`: the perturbation set and the success rate;
 - :mod:`~foldopt.foldsearch.history`: the evaluations file a search appends to and resumes from;
-- :mod:`~foldopt.foldsearch.search`: CMA-ES on a coarse cloth, confirmation on the problem's
-  cloth, trials under the perturbation set.
+- :mod:`~foldopt.foldsearch.start`: where the search starts (an earlier fold, ``[search]
+  start``, the paper's motion in outline);
+- :mod:`~foldopt.foldsearch.runner`: candidates run on an executor, their evaluations recorded
+  (the screened robust mode, the trial runner);
+- :mod:`~foldopt.foldsearch.search`: CMA-ES on a coarse cloth (the search and robust stages),
+  :func:`fold_search`;
+- :mod:`~foldopt.foldsearch.confirm`: confirmation on the problem's cloth, trials under the
+  perturbation set.
 """
 
-from .capture import Capture, CaptureGoal, capture
+from .capture import Capture, CaptureGoal, capture, goal_of
+from .confirm import trials_of
 from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import FACTORS, Perturbation, sample_perturbations, success_rate
-from .search import (
-    SearchOutcome,
-    fold_search,
-    goal_of,
-    search_cloth,
-    start_from,
-    start_of,
-    start_point,
-    trials_of,
-)
+from .search import SearchOutcome, fold_search, search_cloth
+from .start import start_from, start_of, start_point
 
 __all__ = [
     "FACTORS",

@@ -43,6 +43,7 @@ __all__ = [
     "capture",
     "capture_of_execution",
     "edge_points",
+    "goal_of",
     "segment_distance",
 ]
 
@@ -67,6 +68,12 @@ class CaptureGoal:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise DataError(f"CaptureGoal.{name} must be a finite number > 0, got {value!r}")
+
+
+def goal_of(problem) -> CaptureGoal:
+    """The problem's ``[fold]`` capture goal."""
+    f = problem.fold
+    return CaptureGoal(f.capture_radius_m, f.capture_speed_mps, f.dwell_s)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,159 @@
+"""The fold search's last stages: confirmation of the best candidates, and trials of the best.
+
+**confirm**: the ``[search] confirm`` best distinct candidates on the *confirm executor* (the
+problem's ``[physics]`` cloth; with the robust stage's perturbations too); the best of them is
+the result. When the confirm executor *is* the search executor, a candidate's search runs are
+taken over as its confirmation, without running (the rules in
+:mod:`~foldopt.foldsearch.search`). **trials**: the result under ``[search] trials`` fresh draws
+of the perturbation set, on the confirm executor: the success rate with its 95 % interval.
+Both are recorded by the candidate they ran, so a resumed search that finds a better candidate
+confirms and tries that one. :func:`trials_of` runs a motion under given perturbations, for
+studies of the success rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..errors import DataError, FoldoptError
+from ..util import progress_bar
+from .capture import Capture, capture_of_execution, goal_of
+from .history import Evaluation, History
+from .perturb import sample_perturbations, success_rate
+from .runner import CandidateRunner, TrialRunner, rank_key, same_unit
+
+__all__ = ["confirm_and_try", "trials_of"]
+
+
+def _recorded(history: History, stage: str, unit, generation: int | None = None):
+    """The evaluation of ``stage`` that ran ``unit`` (and ``generation``, for trials)."""
+    for ev in history.of_stage(stage):
+        if same_unit(ev.unit, unit) and (generation is None or ev.generation == generation):
+            return ev
+    return None
+
+
+def _next_index(history: History, stage: str) -> int:
+    return max((e.index for e in history.of_stage(stage)), default=-1) + 1
+
+
+def _distinct(ranked: list[Evaluation], n: int) -> list[Evaluation]:
+    """The ``n`` best candidates of ``ranked`` (best first) at distinct points."""
+    chosen: list[Evaluation] = []
+    for ev in ranked:
+        if all(not same_unit(ev.unit, c.unit) for c in chosen):
+            chosen.append(ev)
+        if len(chosen) == n:
+            break
+    return chosen
+
+
+def confirm_and_try(
+    problem, executor, outcome, ranked, perturbations, progress, on_stage, runners, same=False
+) -> None:
+    """The confirm and trial stages (module docstring), into ``outcome``; ``same``: the confirm
+    executor is the search's (its evaluations are taken over, not run again). Each runner made
+    is appended to ``runners``."""
+    s, history, family = problem.search, outcome.history, outcome.family
+    if on_stage:
+        on_stage("confirm")
+    chosen = _distinct(ranked, s.confirm)
+    runner = CandidateRunner(problem, executor, history, outcome.goal, perturbations, None)
+    runner.keep = True
+    runners.append(runner)
+    todo = _to_confirm(history, chosen, family, same)
+    with progress_bar(len(todo) * (1 + len(perturbations)), "confirm", progress) as bar:
+        runner.bar = bar
+        runner.run(todo, "confirm")
+    confirmed = [_recorded(history, "confirm", c.unit) for c in chosen]
+    confirmed = [e for e in confirmed if e is not None and e.status == "ok"]
+    if not confirmed:
+        return
+    best = min(confirmed, key=rank_key)
+    outcome.best = best
+    outcome.best_params = family.from_unit(np.array(best.unit))
+    outcome.best_execution = runner.kept.get(best.index)
+    outcome.robustness = {**success_rate(0, 0), "failed_runs": 0}
+    if not s.trials:
+        return
+    if on_stage:
+        on_stage("trials")
+    _try(problem, executor, outcome, progress, runners)
+
+
+def _to_confirm(history: History, chosen: list[Evaluation], family, same: bool) -> list:
+    """The items of the chosen candidates to run on the confirm executor (those not confirmed
+    yet); with ``same``, a candidate run on every cloth is taken over into the history."""
+    todo, index = [], _next_index(history, "confirm")
+    for rank, ev in enumerate(chosen):
+        if _recorded(history, "confirm", ev.unit) is not None:
+            continue
+        if same and not ev.extra.get("screened"):
+            # the same deterministic physics: the search's runs are the confirmation, scored as
+            # a confirmation scores them (a screened stage's capped score: its mean again)
+            extra = {k: v for k, v in ev.extra.items() if k != "robust_mean"}
+            history.append(
+                replace(
+                    ev,
+                    index=index,
+                    stage="confirm",
+                    generation=rank,
+                    runs=0,
+                    score=float(ev.extra.get("robust_mean", ev.score)),
+                    extra={**extra, "taken_over_from": f"{ev.stage} {ev.index}"},
+                )
+            )
+        else:
+            params = family.from_unit(np.array(ev.unit))
+            todo.append((index, rank, np.array(ev.unit), ev.params, family.trajectory(params)))
+        index += 1
+    return todo
+
+
+def _try(problem, executor, outcome, progress, runners) -> None:
+    """The trials of ``outcome.best`` (those not recorded yet), into ``outcome``."""
+    s, history, best = problem.search, outcome.history, outcome.best
+    perturbs = sample_perturbations(s.trials, s.seed + 104729)
+    traj = outcome.family.trajectory(outcome.best_params)
+    todo, index = [], _next_index(history, "trial")
+    for k, pert in enumerate(perturbs):
+        if _recorded(history, "trial", best.unit, generation=k) is None:
+            todo.append((index, k, np.array(best.unit), pert.as_dict(), pert))
+            index += 1
+    trial_runner = TrialRunner(problem, executor, history, outcome.goal)
+    runners.append(trial_runner)
+    with progress_bar(len(todo), "trials", progress) as bar:
+        trial_runner.bar = bar
+        trial_runner.run_trials(todo, traj)
+    outcome.trials = [_recorded(history, "trial", best.unit, generation=k) for k in range(s.trials)]
+    outcome.trials = [e for e in outcome.trials if e is not None]
+    ok = [e for e in outcome.trials if e.status == "ok"]
+    rate = success_rate(sum(e.graspable for e in outcome.trials), len(outcome.trials))
+    rate["failed_runs"] = len(outcome.trials) - len(ok)
+    outcome.robustness = rate
+
+
+def trials_of(
+    problem, executor, trajectory, perturbations, goal=None
+) -> list[Capture | FoldoptError]:
+    """The capture of ``trajectory`` under each perturbation (one run each, in one batch).
+
+    For studies of the success rate (e.g. each factor alone, :func:`sample_perturbations` with
+    ``factors=``); an entry is the run's error if it failed.
+    """
+    goal = goal_of(problem) if goal is None else goal
+    limits = problem.robot.limits
+    problems = [p.problem(problem) for p in perturbations]
+    trajs = [p.trajectory(trajectory, limits) for p in perturbations]
+    out: list[Capture | FoldoptError] = []
+    for entry in executor.execute_many(problems, trajs):
+        if isinstance(entry, FoldoptError):
+            out.append(entry)
+            continue
+        try:
+            out.append(capture_of_execution(entry, goal))
+        except DataError as exc:
+            out.append(exc)
+    return out

@@ -1,0 +1,306 @@
+"""Running a fold search's candidates on an executor, and recording their evaluations.
+
+A :class:`CandidateRunner` runs a batch of candidates (each on the nominal cloth and, in robust
+mode, on the perturbed ones) and appends each candidate's
+:class:`~foldopt.foldsearch.history.Evaluation` to the history as soon as its runs are done; in
+the screened robust mode (``[search] robust_screen``) the perturbed runs only follow a good
+nominal one (:meth:`CandidateRunner.run_screened`, the rules in
+:mod:`~foldopt.foldsearch.search`). A :class:`TrialRunner` runs one motion under given
+perturbations (the trials stage). Every runner counts the physics runs it made.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from ..errors import DataError, FoldoptError
+from ..execution.executor import Execution
+from .capture import Capture, capture_of_execution
+from .history import Evaluation
+
+__all__ = [
+    "FAILED_SCORE",
+    "ROBUST_FLOOR",
+    "CandidateRunner",
+    "TrialRunner",
+    "evaluation_of",
+    "failed",
+    "rank_key",
+    "same_unit",
+]
+
+#: Score of a candidate whose run failed (every real score of a fold within a few metres of the
+#: hands is far below).
+FAILED_SCORE = 1e3
+#: Robust mode: a run whose score is below this counts as this (caught with a margin).
+ROBUST_FLOOR = 0.5
+
+
+def rank_key(ev: Evaluation) -> tuple:
+    """Order of candidates, best first: the share of graspable runs (robust mode; nominal: 0
+    or 1), then the score, then the order asked."""
+    share = ev.extra.get("graspable_share", float(ev.graspable))
+    return (-share, ev.score, ev.index)
+
+
+def evaluation_of(item, stage: str, **fields) -> Evaluation:
+    """The evaluation of ``(index, generation, unit, params, _)`` in ``stage``."""
+    index, gen, unit, params, _ = item
+    return Evaluation(
+        index=index,
+        stage=stage,
+        generation=gen,
+        unit=tuple(map(float, unit)),
+        params=params,
+        **fields,
+    )
+
+
+def failed(item, stage: str, runs: int, error: str, wall: float) -> Evaluation:
+    """The evaluation of an item whose run (or its set-up) failed with ``error``."""
+    return evaluation_of(
+        item,
+        stage,
+        status="failed",
+        score=FAILED_SCORE,
+        runs=runs,
+        error=error,
+        wall_time_s=wall,
+    )
+
+
+def same_unit(unit_a, unit_b) -> bool:
+    """The same point of the unit cube (to 1e-9)."""
+    a, b = np.asarray(unit_a, float), np.asarray(unit_b, float)
+    return a.shape == b.shape and float(np.max(np.abs(a - b))) <= 1e-9
+
+
+class CandidateRunner:
+    """Runs candidates on an executor, records each evaluation as its runs finish."""
+
+    def __init__(
+        self, problem, executor, history, goal, perturbations, bar=None, stage="", screen=None
+    ) -> None:
+        self.problem, self.executor, self.history = problem, executor, history
+        self.stage = stage
+        self.goal, self.perturbations, self.bar = goal, perturbations, bar
+        self.screen = screen  # robust mode: perturbed runs only at a nominal score <= this
+        self.kept: dict[int, Execution] = {}  # index -> its nominal execution, if keep
+        self.keep = False
+        self.runs = 0  # runs made by this runner
+
+    @property
+    def screened(self) -> bool:
+        """Whether candidates run on the perturbed cloths only after a good nominal run."""
+        return bool(self.perturbations) and self.screen is not None
+
+    def _ran(self) -> None:
+        self.runs += 1
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def _append(self, evaluation: Evaluation, stage: str) -> None:
+        self.history.append(evaluation)
+        if self.bar is not None:
+            best = min((e.score for e in self.history.of_stage(stage)), default=math.nan)
+            self.bar.set_postfix(best=f"{best:.3g}")
+
+    def variants(self, traj) -> tuple[list, list]:
+        """The nominal run and, in robust mode, the perturbed ones (problems, trajectories).
+
+        Raises:
+            ProblemError: A perturbation that does not fit the motion (a swing beyond the range).
+        """
+        limits = self.problem.robot.limits
+        problems = [self.problem] + [p.problem(self.problem) for p in self.perturbations]
+        trajs = [traj] + [p.trajectory(traj, limits) for p in self.perturbations]
+        return problems, trajs
+
+    def _variants_of(self, items, stage: str) -> dict[int, tuple[list, list]]:
+        """Each item's :meth:`variants` by its position; an item whose variants cannot be made
+        is recorded as failed (the search goes on)."""
+        variants: dict[int, tuple[list, list]] = {}
+        for n, item in enumerate(items):
+            try:
+                variants[n] = self.variants(item[4])
+            except FoldoptError as exc:
+                self.history.append(failed(item, stage, 0, str(exc), 0.0))
+        return variants
+
+    def _execute(
+        self, runs: dict[int, tuple[list, list]], complete: Callable[[int, list], None]
+    ) -> None:
+        """Run every candidate's ``(problems, trajectories)`` in one batch; ``complete(n,
+        entries)`` as soon as all of candidate ``n``'s runs are done (its entries in order)."""
+        problems, trajs, owner = [], [], []
+        for n, (ps, ts) in runs.items():
+            problems += ps
+            trajs += ts
+            owner += [n] * len(ts)
+        count = Counter(owner)
+        done: dict[int, dict[int, object]] = {n: {} for n in count}
+
+        def on_done(k: int, entry) -> None:
+            n = owner[k]
+            done[n][k] = entry
+            self._ran()
+            if len(done[n]) == count[n]:
+                complete(n, [done[n][j] for j in sorted(done[n])])
+
+        if trajs:
+            self.executor.execute_many(problems, trajs, on_done=on_done)
+
+    def run(
+        self,
+        items: list[tuple[int, int, np.ndarray, dict, object]],
+        stage: str,
+        budget_left: int | None = None,
+    ) -> None:
+        """Evaluate ``(index, generation, unit, params, trajectory)`` items; append each.
+        Screened (:attr:`screened`), within ``budget_left`` runs."""
+        if self.screened:
+            self.run_screened(items, stage, budget_left)
+            return
+
+        def complete(n: int, entries: list) -> None:
+            if self.keep and isinstance(entries[0], Execution):
+                self.kept[items[n][0]] = entries[0]
+            self._append(self._evaluation(items[n], entries, stage), stage)
+
+        self._execute(self._variants_of(items, stage), complete)
+
+    def run_screened(self, items, stage: str, budget_left: int | None) -> None:
+        """Robust mode, screened: every candidate's nominal run first (one batch); then, in a
+        second batch, the perturbed runs of those whose nominal score is at most ``screen``,
+        best first, as many as ``budget_left`` allows. A screened-out candidate is scored by
+        its nominal run (above ``screen``; one cut for the budget by ``screen`` at best), its
+        unrun cloths counted as not graspable; one run
+        on every cloth by its robust score capped at ``screen`` (the mean in ``robust_mean``),
+        so that a candidate near a fold ranks above every one far from it."""
+        variants = self._variants_of(items, stage)
+        nominal: dict[int, object] = {}
+
+        def first(n: int, entries: list) -> None:
+            nominal[n] = entries[0]
+
+        self._execute({n: ([ps[0]], [ts[0]]) for n, (ps, ts) in variants.items()}, first)
+        alone = self._nominal(items, list(variants), nominal, stage)
+        passing = self._screen(alone, len(variants), budget_left, stage)
+        screen = float(self.screen)
+
+        def rest(n: int, entries: list) -> None:
+            ev = self._evaluation(items[n], [nominal[n]] + entries, stage)
+            if ev.status == "ok":  # capped: it ranks above every screened-out candidate
+                extra = {**ev.extra, "robust_mean": ev.score}
+                ev = replace(ev, score=min(ev.score, screen), extra=extra)
+            self._append(ev, stage)
+
+        self._execute({n: (variants[n][0][1:], variants[n][1][1:]) for n in passing}, rest)
+
+    def _nominal(self, items, order: list[int], nominal: dict, stage: str) -> dict:
+        """Each candidate's nominal run evaluated alone, those that ran (``status`` ok); a
+        failed run, or a capture that cannot be read, is recorded, nothing more."""
+        alone: dict[int, Evaluation] = {}
+        for n in order:
+            ev = self._evaluation(items[n], [nominal[n]], stage)
+            if ev.status == "ok":
+                alone[n] = ev
+            else:
+                self._append(ev, stage)
+        return alone
+
+    def _screen(self, alone: dict, asked: int, budget_left: int | None, stage: str) -> list:
+        """The candidates to run on the perturbed cloths, best first (nominal score at most
+        ``screen``, as many as ``budget_left`` leaves room for after the ``asked`` nominal
+        runs); the others recorded, scored by their nominal run."""
+        K, screen = len(self.perturbations), float(self.screen)
+        passing = sorted(
+            (n for n in alone if alone[n].score <= screen), key=lambda n: (alone[n].score, n)
+        )
+        near = set(passing)
+        if budget_left is not None:
+            passing = passing[: max(0, (budget_left - asked) // K)]
+        for n in sorted(set(alone) - set(passing)):
+            ev = alone[n]
+            # cut for the budget though near a fold: no better than the screen (it was never
+            # run on the perturbed cloths, so it must not outrank one that was)
+            cut = n in near
+            self._append(
+                replace(
+                    ev,
+                    score=max(ev.score, screen) if cut else ev.score,
+                    members=(ev.score,),
+                    extra={
+                        "graspable_share": float(ev.graspable) / (K + 1),
+                        "screened": "budget" if cut else True,
+                    },
+                ),
+                stage,
+            )
+        return passing
+
+    def _evaluation(self, item, entries, stage) -> Evaluation:
+        wall = float(
+            sum(getattr(e, "wall_time_s", 0.0) for e in entries if isinstance(e, Execution))
+        )
+        errors = [e for e in entries if isinstance(e, FoldoptError)]
+        captures: list[Capture] = []
+        if not errors:
+            try:
+                captures = [capture_of_execution(e, self.goal) for e in entries]
+            except DataError as exc:
+                errors = [exc]
+        if errors:
+            return failed(item, stage, len(entries), str(errors[0]), wall)
+        scores = [c.score for c in captures]
+        robust = len(scores) > 1
+        return evaluation_of(
+            item,
+            stage,
+            status="ok",
+            score=float(np.mean(np.maximum(scores, ROBUST_FLOOR))) if robust else scores[0],
+            runs=len(entries),
+            capture=captures[0].as_dict(),
+            members=tuple(scores) if robust else (),
+            wall_time_s=wall,
+            extra={"graspable_share": float(np.mean([c.graspable for c in captures]))}
+            if robust
+            else {},
+        )
+
+
+class TrialRunner(CandidateRunner):
+    """Runs one motion under given perturbations (the trials stage)."""
+
+    def __init__(self, problem, executor, history, goal) -> None:
+        super().__init__(problem, executor, history, goal, [], None)
+
+    def run_trials(self, items, traj) -> None:
+        """Evaluate ``(index, trial, unit, params, perturbation)`` items of the motion
+        ``traj``, one run each; append each."""
+        problems, trajs, kept = [], [], []
+        limits = self.problem.robot.limits
+        for item in items:
+            pert = item[4]
+            try:
+                trajs.append(pert.trajectory(traj, limits))
+            except FoldoptError as exc:
+                self.history.append(failed(item[:4] + (None,), "trial", 0, str(exc), 0.0))
+                continue
+            problems.append(pert.problem(self.problem))
+            kept.append(item)
+
+        def on_done(n: int, entry) -> None:
+            index, gen, unit, params, _ = kept[n]
+            self._ran()
+            self.history.append(
+                self._evaluation((index, gen, unit, params, None), [entry], "trial")
+            )
+
+        if trajs:
+            self.executor.execute_many(problems, trajs, on_done=on_done)

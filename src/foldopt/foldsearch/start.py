@@ -1,0 +1,107 @@
+"""Where a fold search starts: a point in the unit cube of the motion family's parameters.
+
+The start point is the search stage's first candidate (:mod:`~foldopt.foldsearch.search`): an
+earlier fold's best motion (``foldopt fold --start``, :func:`start_from`), else the problem's
+``[search] start`` motion (:func:`start_of`), else the paper's motion in outline
+(:func:`default_start`); :func:`start_point` chooses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError, ProblemError
+from .family import PARAMETERS, MotionFamily
+
+__all__ = ["default_start", "start_from", "start_of", "start_point"]
+
+
+def default_start(family: MotionFamily) -> np.ndarray:
+    """The search's start point in the unit cube: the paper's fold motion in outline.
+
+    The sliders pull back towards the body (-x) by 0.35 m, or as far as their range lets them;
+    the wrists swing to the far end of their range; the ramps are moderate, the stop hard.
+    """
+    start = family.start
+    p = np.array(
+        [
+            max(start[0] - 0.35, family.lower[0]),
+            0.6,
+            0.3,
+            1.0,
+            family.lower[4]
+            if start[1] > 0.5 * (family.lower[4] + family.upper[4])
+            else family.upper[4],
+            0.5,
+            0.3,
+            0.5,
+        ]
+    )
+    return family.to_unit(np.clip(p, family.lower, family.upper))
+
+
+def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError) -> np.ndarray:
+    """The unit-cube point of a start motion given by its eight parameters by name
+    (:data:`~foldopt.foldsearch.family.PARAMETERS`; ``duration_s`` and other extra keys, as an
+    earlier ``fold.json`` holds them, are ignored).
+
+    Raises:
+        ``error`` (ProblemError): A parameter missing, not a finite number, or outside this
+            problem's family (another problem's limits); the message names ``where``.
+    """
+    params = dict(params)
+    missing = [name for name in PARAMETERS if name not in params]
+    if missing:
+        raise error(f"{where}: the start motion lacks {', '.join(missing)}")
+    values = []
+    for name, lo, hi in zip(PARAMETERS, family.lower, family.upper, strict=True):
+        v = params[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise error(f"{where}: start parameter {name} = {v!r} is not a finite number")
+        if not lo - 1e-9 <= v <= hi + 1e-9:
+            raise error(
+                f"{where}: start parameter {name} = {v!r} is not within this problem's range "
+                f"[{lo:.6g}, {hi:.6g}]"
+            )
+        values.append(float(v))
+    return family.to_unit(values)
+
+
+def start_point(problem, family: MotionFamily, start=None) -> np.ndarray:
+    """The search's start point: an earlier fold's (``start``, :func:`start_from`), else
+    ``[search] start`` (:func:`start_of`), else :func:`default_start`.
+
+    Raises:
+        DataError: A ``start`` fold that cannot be read or does not fit this problem.
+        ProblemError: A ``[search] start`` that does not fit this problem.
+    """
+    if start is not None:
+        return start_from(family, start)
+    if problem.search.start is not None:
+        return start_of(family, problem.search.start, f"{problem.source}: [search] start")
+    return default_start(family)
+
+
+def start_from(family: MotionFamily, path) -> np.ndarray:
+    """A start point in the unit cube: an earlier fold's best motion (its ``fold.json``, or the
+    folder that holds it), for example to make a found fold robust in a second search.
+
+    Raises:
+        DataError: No readable ``fold.json``, no ``best.params`` in it, or a parameter missing,
+            not finite or outside this problem's family (:func:`start_of`).
+    """
+    path = Path(path)
+    file = path / "fold.json" if path.is_dir() else path
+    try:
+        params = json.loads(file.read_text())["best"]["params"]
+    except OSError as exc:
+        raise DataError(f"{file}: cannot read the start fold ({exc.strerror or exc})") from exc
+    except (ValueError, KeyError, TypeError) as exc:
+        raise DataError(f"{file}: not a fold.json with best.params ({exc!r})") from exc
+    if not isinstance(params, dict):
+        raise DataError(f"{file}: best.params is not a table of the motion's parameters")
+    return start_of(family, params, str(file), DataError)
