@@ -1,5 +1,6 @@
-"""What every cloth engine's run shares: input checks, output times, the hand path, the
-divergence check and the progress bar (the engines differ only in the cloth they step)."""
+"""What every cloth engine's run shares: input and settings checks, output times, the hand
+path, the divergence check and the progress bar (the engines differ only in the cloth they
+step)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,22 @@ import math
 import numpy as np
 
 from ..errors import PhysicsError
+from .settings import PhysicsSettings
 
 #: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
 DIVERGE_M = 10.0
+
+
+def checked_settings(settings) -> PhysicsSettings:
+    """An engine's ``settings``: the default :class:`PhysicsSettings` for None.
+
+    Raises:
+        PhysicsError: Anything but a PhysicsSettings.
+    """
+    settings = PhysicsSettings() if settings is None else settings
+    if not isinstance(settings, PhysicsSettings):
+        raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
+    return settings
 
 
 def check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s):

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..errors import PhysicsError
 from .lattice import SpringLattice, cm_to_grid
-from .run import Progress, Samples, check_inputs, hands_at, sample_times
+from .run import Progress, Samples, check_inputs, checked_settings, hands_at, sample_times
 from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 
 __all__ = ["ENGINE_VERSION", "SUBSTEP_SAFETY", "SpringCloth", "simulate_springs"]
@@ -187,9 +187,7 @@ def simulate_springs(
     """
     start = time.perf_counter()
     perturb_m = check_perturbation(perturb_m)
-    settings = PhysicsSettings() if settings is None else settings
-    if not isinstance(settings, PhysicsSettings):
-        raise PhysicsError(f"settings must be a PhysicsSettings, got {type(settings).__name__}")
+    settings = checked_settings(settings)
     if settings.self_collision:
         raise PhysicsError(
             "the springs engine has no self-collision: PhysicsSettings.self_collision must be "
@@ -199,13 +197,37 @@ def simulate_springs(
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)
     t = sample_times(float(hand_t[-1]) + float(horizon_s), sample_dt_s)
     hands = hands_at(t, hand_t, hand_pos)
-    # the engine frame: origin mid-edge at rest, y = 0 the mirror plane
-    origin = hand_pos[0, 0] + [0.0, 0.5 * (cols - 1) * link_m, 0.0]
+    cloth = _hanging(rows, cols, link_m, settings, hand_pos[0, 0])
+    samples = Samples(t, hands, (rows, cols), (rows + cols) * link_m, "springs")
+    _drive(cloth, samples, hand_t, hand_pos, progress, perturb_m, seed)
+    return PhysicsRun(
+        t=t,
+        cloth=samples.out,
+        hands=hands,
+        wall_time_s=time.perf_counter() - start,
+        engine="springs",
+        version=ENGINE_VERSION,
+        settings=settings,
+    )
+
+
+def _hanging(rows: int, cols: int, link_m: float, settings, hand1: np.ndarray) -> SpringCloth:
+    """The cloth at rest, hanging straight down from ``hand1`` ((3,), m), its two top corners
+    held, in the engine frame (module docstring: origin mid-edge at rest, y = 0 the mirror
+    plane)."""
+    origin = hand1 + [0.0, 0.5 * (cols - 1) * link_m, 0.0]
     i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     rest = np.stack([0.0 * i, (j - 0.5 * (cols - 1)) * link_m, -i * link_m], axis=-1)
-    cloth = SpringCloth(rows, cols, link_m, settings, rest, ((0, 0), (0, -1)), origin)
+    return SpringCloth(rows, cols, link_m, settings, rest, ((0, 0), (0, -1)), origin)
+
+
+def _drive(cloth: SpringCloth, samples: Samples, hand_t, hand_pos, progress, perturb_m, seed):
+    """Settle the cloth for ``settle_s`` with its corners at the hands' start (a drag
+    ``settle_drag`` on every joint), displace its free joints by ``perturb_m`` RMS (``seed``),
+    then drive its corners along the hand path, sample by sample into ``samples``."""
+    settings, t, origin = cloth.settings, samples.t, cloth.origin
+    rows, cols = cloth.q.shape[1:]
     start_pos = hand_pos[0] - origin
-    samples = Samples(t, hands, (rows, cols), (rows + cols) * link_m, "springs")
     bar = Progress(progress, settings.settle_s + t[-1], "springs cloth")
     try:
         held_still = lambda times: np.broadcast_to(start_pos, (times.size, 2, 3))  # noqa: E731
@@ -229,13 +251,3 @@ def simulate_springs(
             bar.update(t[k] - t[k - 1])
     finally:
         bar.close()
-    out = samples.out
-    return PhysicsRun(
-        t=t,
-        cloth=out,
-        hands=hands,
-        wall_time_s=time.perf_counter() - start,
-        engine="springs",
-        version=ENGINE_VERSION,
-        settings=settings,
-    )
