@@ -149,6 +149,16 @@ def _solve_nlp(
     """Both stages at one duration (module docstring); with ``proximal = (x_ref, rho)`` only
     the profile stage, from ``x_ref``, with ``rho |x - x_ref|^2`` added (a step that stays near
     a known solution: :mod:`foldopt.refine`)."""
+    lbx, ubx = _bounds(problem, nlp, q0, scale)
+    stages = _Stages(nlp, target.ravel(), lbx, ubx)
+    if proximal is not None:
+        return stages.proximal(*proximal)
+    return stages.lines_then_profile(x0)
+
+
+def _bounds(problem: Problem, nlp: NLP, q0: np.ndarray, scale: float):
+    """The NLP's variable bounds ``(lbx, ubx)``: the limits times ``scale`` (and
+    :data:`LIMIT_MARGIN`), the start at ``q0``, rest at both ends."""
     lim = problem.robot.limits
     js = nlp.joints
     K = nlp.K
@@ -164,76 +174,93 @@ def _solve_nlp(
     lbV, ubV = np.tile(-vmax, (K, 1)), np.tile(vmax, (K, 1))
     lbV[0] = ubV[0] = lbV[-1] = ubV[-1] = 0.0
     lbA, ubA = np.tile(-amax, (K - 1, 1)), np.tile(amax, (K - 1, 1))
-    lbx, ubx = nlp.pack(lbQ, lbV, lbA), nlp.pack(ubQ, ubV, ubA)
-    t0 = time.perf_counter()
-    p = target.ravel()  # column-major (x_1, z_1, x_2, ...), as the NLP's target parameter
-    zeros = np.zeros(nlp.n_dyn)
+    return nlp.pack(lbQ, lbV, lbA), nlp.pack(ubQ, ubV, ubA)
 
-    def run(solver: ca.Function, start: np.ndarray, ahead_lo, params=None):
+
+class _Stages:
+    """The NLP's stages at one duration, within the bounds ``lbx, ubx``, for the target ``p``
+    (column-major ``(x_1, z_1, x_2, ...)``, as the NLP's target parameter)."""
+
+    def __init__(self, nlp: NLP, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> None:
+        self.nlp, self.p, self.lbx, self.ubx = nlp, p, lbx, ubx
+        self.t0 = time.perf_counter()
+
+    def run(self, solver: ca.Function, start: np.ndarray, ahead_lo, params=None):
         """One stage: its solution, IPOPT's stats and the model's profile error (mm)."""
+        nlp, zeros = self.nlp, np.zeros(self.nlp.n_dyn)
         sol = solver(
             x0=start,
-            p=p if params is None else params,
-            lbx=lbx,
-            ubx=ubx,
+            p=self.p if params is None else params,
+            lbx=self.lbx,
+            ubx=self.ubx,
             lbg=np.r_[zeros, np.broadcast_to(ahead_lo, (nlp.n_ahead,))],
             ubg=np.r_[zeros, np.full(nlp.n_ahead, np.inf)],
         )
         xs = np.asarray(sol["x"]).ravel()
-        return xs, solver.stats(), np.asarray(nlp.profile_error(xs, p)).ravel()
+        return xs, solver.stats(), np.asarray(nlp.profile_error(xs, self.p)).ravel()
 
-    no_proximity = np.r_[np.zeros_like(x0), 0.0]
-    if proximal is not None:
-        x_ref, rho = np.clip(proximal[0], lbx, ubx), float(proximal[1])
-        params = np.r_[p, x_ref, np.sqrt(rho)]
-        x, stats, err = run(nlp.polish, x_ref, AHEAD, params)
-        if stats["return_status"] == "Infeasible_Problem_Detected":
-            # the aim's rays exclude every nearby motion: the ray bound relaxed to what the
-            # reference has (feasible there), so no raw point falls further behind its
-            # predecessor than in the reference
-            ahead_ref = np.asarray(nlp.ahead_values(x_ref, p)).ravel()
-            x, stats, err = run(nlp.polish, x_ref, np.minimum(AHEAD, ahead_ref - 1e-9), params)
-        status, success = stats["return_status"], stats["success"]
-        if not success and status in UNCONVERGED_BUT_USABLE and _feasible(nlp, x, lbx, ubx):
-            success = True  # kept, and flagged by its status
+    def usable(self, stats, x: np.ndarray) -> bool:
+        """An unconverged stage whose iterate is kept: a usable status, and feasible."""
+        return stats["return_status"] in UNCONVERGED_BUT_USABLE and _feasible(
+            self.nlp, x, self.lbx, self.ubx
+        )
+
+    def solved(self, x, err, status, success, iterations, stages) -> _Solved:
+        """The result ``x`` (its profile error ``err``), timed from the stages' start."""
         return _Solved(
             x=x,
             f=float(err @ err),
             status=str(status),
             success=bool(success),
-            iterations=int(stats["iter_count"]),
-            time_s=time.perf_counter() - t0,
-            stages=[("proximal", status, int(stats["iter_count"]), _joint_rms(err))],
+            iterations=int(iterations),
+            time_s=time.perf_counter() - self.t0,
+            stages=stages,
         )
-    x, stats, err = run(nlp.lines, np.clip(x0, lbx, ubx), AHEAD)
-    status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
-    stages = [("lines", status, int(iterations), _joint_rms(err))]
-    if not success or _joint_rms(err) > POLISH_ABOVE_MM:
-        # the profile error itself, from stage 1's result, its raw points still kept ahead of
-        # their predecessors (out of the correction's folding regime). Where stage 1 failed its
-        # rays cannot all be followed (a target moved into reach): then without that bound,
-        # from stage 1's iterate as a start nonetheless.
-        x2, stats2, err2 = run(nlp.polish, x, AHEAD if success else -np.inf, np.r_[p, no_proximity])
-        iterations += stats2["iter_count"]
-        stages.append(
-            ("profile", stats2["return_status"], int(stats2["iter_count"]), _joint_rms(err2))
-        )
-        usable = stats2["success"] or (
-            stats2["return_status"] in UNCONVERGED_BUT_USABLE and _feasible(nlp, x2, lbx, ubx)
-        )
-        # a converged stage 1 gives way only to a converged, better stage 2
-        better = stats2["success"] and err2 @ err2 < err @ err
-        if (success and better) or (not success and usable):
-            x, err, status, success = x2, err2, stats2["return_status"], True
-    return _Solved(
-        x=x,
-        f=float(err @ err),
-        status=str(status),
-        success=bool(success),
-        iterations=int(iterations),
-        time_s=time.perf_counter() - t0,
-        stages=stages,
-    )
+
+    def proximal(self, x_ref: np.ndarray, rho: float) -> _Solved:
+        """The profile stage alone from ``x_ref``, with ``rho |x - x_ref|^2`` added."""
+        nlp, p = self.nlp, self.p
+        x_ref, rho = np.clip(x_ref, self.lbx, self.ubx), float(rho)
+        params = np.r_[p, x_ref, np.sqrt(rho)]
+        x, stats, err = self.run(nlp.polish, x_ref, AHEAD, params)
+        if stats["return_status"] == "Infeasible_Problem_Detected":
+            # the aim's rays exclude every nearby motion: the ray bound relaxed to what the
+            # reference has (feasible there), so no raw point falls further behind its
+            # predecessor than in the reference
+            ahead_ref = np.asarray(nlp.ahead_values(x_ref, p)).ravel()
+            x, stats, err = self.run(nlp.polish, x_ref, np.minimum(AHEAD, ahead_ref - 1e-9), params)
+        status, success = stats["return_status"], stats["success"]
+        if not success and self.usable(stats, x):
+            success = True  # kept, and flagged by its status
+        iterations = int(stats["iter_count"])
+        stages = [("proximal", status, iterations, _joint_rms(err))]
+        return self.solved(x, err, status, success, iterations, stages)
+
+    def lines_then_profile(self, x0: np.ndarray) -> _Solved:
+        """Stage 1 (the lines) from ``x0``, then stage 2 (the profile) where stage 1 failed or
+        left more than :data:`POLISH_ABOVE_MM`; the better kept."""
+        nlp = self.nlp
+        x, stats, err = self.run(nlp.lines, np.clip(x0, self.lbx, self.ubx), AHEAD)
+        status, success, iterations = stats["return_status"], stats["success"], stats["iter_count"]
+        stages = [("lines", status, int(iterations), _joint_rms(err))]
+        if not success or _joint_rms(err) > POLISH_ABOVE_MM:
+            # the profile error itself, from stage 1's result, its raw points still kept ahead of
+            # their predecessors (out of the correction's folding regime). Where stage 1 failed
+            # its rays cannot all be followed (a target moved into reach): then without that
+            # bound, from stage 1's iterate as a start nonetheless.
+            no_proximity = np.r_[np.zeros_like(x0), 0.0]
+            ahead = AHEAD if success else -np.inf
+            x2, stats2, err2 = self.run(nlp.polish, x, ahead, np.r_[self.p, no_proximity])
+            iterations += stats2["iter_count"]
+            stages.append(
+                ("profile", stats2["return_status"], int(stats2["iter_count"]), _joint_rms(err2))
+            )
+            usable = stats2["success"] or self.usable(stats2, x2)
+            # a converged stage 1 gives way only to a converged, better stage 2
+            better = stats2["success"] and err2 @ err2 < err @ err
+            if (success and better) or (not success and usable):
+                x, err, status, success = x2, err2, stats2["return_status"], True
+        return self.solved(x, err, status, success, iterations, stages)
 
 
 def _feasible(nlp: NLP, x: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> bool:
@@ -369,44 +396,8 @@ def plan_optimize(
     profile, moved = to_reachable(problem, target)
     start = start_grasp(problem, profile)
     q0 = check_start(problem, start)
-    solve_time = 0.0
-    iterations = 0
-    guesses: dict[float, np.ndarray] = {}
-
-    def solve_at(T: float, scale: float = 1.0) -> _Solved:
-        nonlocal solve_time, iterations
-        nlp = build_nlp(problem, T)
-        if warm_start is not None and len(warm_start) == 3 * nlp.J * nlp.K - nlp.J:
-            x0 = warm_start
-        else:
-            x0 = guesses.get(T)
-            if x0 is None and guesses:
-                # a free duration: start from the nearest duration solved (same layout)
-                x0 = guesses[min(guesses, key=lambda known: abs(known - T))]
-            if x0 is None:
-                x0 = _initial_guess(problem, nlp, profile, q0)
-        near = None
-        if proximity is not None and x0 is warm_start:
-            near = (warm_start, proximity)
-        s = _solve_nlp(problem, nlp, profile, q0, x0, scale, near)
-        solve_time += s.time_s
-        iterations += s.iterations
-        if not s.success:
-            raise SolverError(
-                f"{problem.source}: IPOPT failed at T = {T:.3f} s: {s.status} "
-                f"after {s.iterations} iterations (limits too tight for the "
-                "target, or try more [solver] max_iter)"
-            )
-        guesses[T] = s.x
-        return s
-
-    if problem.motion.free:
-        T = _choose_duration(problem, solve_at)
-    else:
-        T = (
-            round(problem.motion.duration_s * problem.motion.sample_rate_hz)
-            / problem.motion.sample_rate_hz
-        )
+    solve_at = _SolveAt(problem, profile, q0, warm_start, proximity)
+    T = _choose_duration(problem, solve_at) if problem.motion.free else _fixed_duration(problem)
     sol, rt, rounds, retime_time = _reconcile(problem, T, solve_at)
     traj = Trajectory(rt.t, rt.q)
     total = time.perf_counter() - t_start
@@ -425,10 +416,67 @@ def plan_optimize(
         sol.status,
         traj,
         target,
-        solve_time,
+        solve_at.solve_time,
         retime_time,
-        iterations,
+        solve_at.iterations,
         record,
         solution=sol.x,
         warn_target=warn_target,
     )
+
+
+def _fixed_duration(problem: Problem) -> float:
+    """``[motion] duration`` on the sample grid (s)."""
+    return (
+        round(problem.motion.duration_s * problem.motion.sample_rate_hz)
+        / problem.motion.sample_rate_hz
+    )
+
+
+class _SolveAt:
+    """Solves the NLP at a duration T and a limit scale (``solve_at(T, scale)``): from
+    ``warm_start`` where it fits the layout (with ``proximity``: the proximal stage from it),
+    else from the solution at the nearest duration solved, else from the paper method's
+    trajectory; counts IPOPT's time and iterations.
+
+    Raises:
+        SolverError: IPOPT failed (:meth:`__call__`).
+    """
+
+    def __init__(self, problem: Problem, profile, q0, warm_start, proximity) -> None:
+        self.problem, self.profile, self.q0 = problem, profile, q0
+        self.warm_start, self.proximity = warm_start, proximity
+        self.solve_time = 0.0
+        self.iterations = 0
+        self.guesses: dict[float, np.ndarray] = {}
+
+    def _start(self, nlp: NLP, T: float) -> np.ndarray:
+        warm_start, guesses = self.warm_start, self.guesses
+        if warm_start is not None and len(warm_start) == 3 * nlp.J * nlp.K - nlp.J:
+            return warm_start
+        x0 = guesses.get(T)
+        if x0 is None and guesses:
+            # a free duration: start from the nearest duration solved (same layout)
+            x0 = guesses[min(guesses, key=lambda known: abs(known - T))]
+        if x0 is None:
+            x0 = _initial_guess(self.problem, nlp, self.profile, self.q0)
+        return x0
+
+    def __call__(self, T: float, scale: float = 1.0) -> _Solved:
+        problem = self.problem
+        nlp = build_nlp(problem, T)
+        x0 = self._start(nlp, T)
+        near = None
+        if self.proximity is not None and x0 is self.warm_start:
+            near = (self.warm_start, self.proximity)
+        s = _solve_nlp(problem, nlp, self.profile, self.q0, x0, scale, near)
+        self.solve_time += s.time_s
+        self.iterations += s.iterations
+        if not s.success:
+            raise SolverError(
+                f"{problem.source}: IPOPT failed at T = {T:.3f} s: {s.status} "
+                f"after {s.iterations} iterations (limits too tight for the "
+                "target, or try more [solver] max_iter)"
+            )
+        self.guesses[T] = s.x
+        return s
