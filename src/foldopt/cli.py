@@ -215,7 +215,181 @@ def _check_count(text: str) -> int:
     return value
 
 
+def _arg(*flags: str, **options) -> tuple[tuple[str, ...], dict]:
+    """One argument of a subcommand: ``add_argument``'s flags and options."""
+    return flags, options
+
+
+class _OneOf(tuple):
+    """Arguments of which a command line may give one at most (a mutually exclusive group)."""
+
+
+def _one_of(*arguments) -> _OneOf:
+    """The arguments (:func:`_arg`) of a mutually exclusive group."""
+    return _OneOf(arguments)
+
+
+_OUT = _arg("-o", "--out", required=True, help="output folder")
+_QUIET = _arg("-q", "--quiet", action="store_true", help="no progress bar")
+_WHERE = _one_of(
+    _arg("--workers", type=_count, metavar="N", help="local workers (0: serial)"),
+    _arg("--scheduler", metavar="ADDR", help="a Dask scheduler's address"),
+)
+
+#: The subcommands, in the order ``foldopt --help`` lists them: name, help, handler, and its
+#: arguments in order (:func:`_arg`, :func:`_one_of`).
+COMMANDS = (
+    (
+        "simulate",
+        "the model's cloth for a given joint trajectory",
+        _cmd_simulate,
+        (
+            _arg("problem", help="problem file (TOML)"),
+            _arg("--trajectory", required=True, help="trajectory CSV"),
+            _OUT,
+            _arg("--no-fold", action="store_true", help="stop at the end of the motion"),
+        ),
+    ),
+    (
+        "solve",
+        "plan a trajectory that shapes the cloth into the target",
+        _cmd_solve,
+        (
+            _arg("problem", help="problem file (TOML)"),
+            _OUT,
+            _arg("--method", choices=["optimize", "paper"], help="override [solver] method"),
+        ),
+    ),
+    (
+        "fit-lambda",
+        "identify lambda from recorded marker data",
+        _cmd_fit_lambda,
+        (
+            _arg("data", help="marker CSV: t,i,j,x,y,z (s, grid indices from 1, m)"),
+            _arg("--problem", required=True, help="problem file: rows, cols, link"),
+            _OUT,
+            _arg(
+                "--window",
+                nargs=2,
+                type=float,
+                metavar=("T0", "T1"),
+                help="fit over [T0, T1] (s, the file's times); default: while the hands move",
+            ),
+            _arg("--fit-sag", action="store_true", help="fit the gravity gain kappa too"),
+        ),
+    ),
+    (
+        "fit-physics",
+        "calibrate [physics] on recorded marker data",
+        _cmd_fit_physics,
+        (
+            _arg("data", nargs="+", help="marker CSV(s): t,i,j,x,y,z, as for fit-lambda"),
+            _arg("--problem", required=True, help="problem file: cloth, [physics] start"),
+            _OUT,
+            _arg(
+                "--fit",
+                metavar="KEYS",
+                help="comma-separated [physics] keys (default drag_normal,membrane_stiffness,"
+                "bending_stiffness,damping; also drag_tangential, mass)",
+            ),
+            _arg("--budget", type=_count, metavar="RUNS", help="most physics runs (200)"),
+            _WHERE,
+            _QUIET,
+        ),
+    ),
+    (
+        "verify",
+        "run a plan on an independent cloth physics (MuJoCo)",
+        _cmd_verify,
+        (
+            _arg("plan", help="plan folder (with trajectory.csv, plan.json)"),
+            _arg("--problem", help="problem file (default: the one plan.json names)"),
+            _arg(
+                "--export-markers",
+                metavar="DATA.csv",
+                help="also write the physics run in fit-lambda's marker format",
+            ),
+            _QUIET,
+            _arg(
+                "--ensemble",
+                type=_count,
+                default=0,
+                metavar="N",
+                help="also run N copies from perturbed settled states (1e-6 m RMS): fold "
+                "figures as median and range in verify.json's ensemble section",
+            ),
+            _one_of(
+                _arg(
+                    "--workers",
+                    type=_count,
+                    metavar="N",
+                    help="ensemble: local worker processes (0: serial)",
+                ),
+                _arg("--scheduler", metavar="ADDR", help="ensemble: a Dask scheduler's address"),
+            ),
+        ),
+    ),
+    (
+        "refine",
+        "learn from the executed cloth: physics, or a trial",
+        _cmd_refine,
+        (
+            _arg("plan", help="plan folder (from foldopt solve); the refined plan replaces it"),
+            _arg("--iterations", type=int, default=10, help="most executions (default 10)"),
+            _arg("--tol", type=float, default=5.0, help="stop within this RMS of the target (mm)"),
+            _arg(
+                "--markers",
+                metavar="DATA.csv",
+                help="a recorded execution of the folder's plan: one update, the next plan written",
+            ),
+            _arg(
+                "--law",
+                choices=["surrogate", "ilc", "identify", "shift"],
+                default="surrogate",
+                help="update law (default surrogate: through a cheaper physics cloth's "
+                "sensitivity)",
+            ),
+            _arg("--gain", type=float, default=1.0, help="learning gain (default 1)"),
+            _arg(
+                "--check",
+                type=_check_count,
+                metavar="N",
+                help="re-run the refined plan N times from perturbed starts, its figure's spread "
+                "(default 4; 0: no check; the physics only)",
+            ),
+            _arg("--problem", help="problem file (default: the one plan.json names)"),
+            _QUIET,
+        ),
+    ),
+    (
+        "fold",
+        "search for a graspable fold with the physics in the loop",
+        _cmd_fold,
+        (
+            _arg("problem", help='problem file with [fold] goal = "capture"'),
+            _OUT,
+            _arg(
+                "--budget",
+                type=_count,
+                metavar="RUNS",
+                help="physics runs of the search ([search] budget)",
+            ),
+            _WHERE,
+            _arg("--resume", action="store_true", help="continue from OUT/evaluations.jsonl"),
+            _arg(
+                "--start",
+                metavar="FOLD_DIR",
+                help="start from an earlier fold's best motion (its folder or fold.json)",
+            ),
+            _QUIET,
+        ),
+    ),
+    ("schema", "print the problem-file schema", _cmd_schema, ()),
+)
+
+
 def _parser() -> argparse.ArgumentParser:
+    """The ``foldopt`` parser: its subcommands from :data:`COMMANDS`."""
     p = argparse.ArgumentParser(
         prog="foldopt",
         description="Trajectory optimisation for dynamic"
@@ -223,114 +397,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"foldopt {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    s = sub.add_parser("simulate", help="the model's cloth for a given joint trajectory")
-    s.add_argument("problem", help="problem file (TOML)")
-    s.add_argument("--trajectory", required=True, help="trajectory CSV")
-    s.add_argument("-o", "--out", required=True, help="output folder")
-    s.add_argument("--no-fold", action="store_true", help="stop at the end of the motion")
-    s.set_defaults(func=_cmd_simulate)
-    s = sub.add_parser("solve", help="plan a trajectory that shapes the cloth into the target")
-    s.add_argument("problem", help="problem file (TOML)")
-    s.add_argument("-o", "--out", required=True, help="output folder")
-    s.add_argument("--method", choices=["optimize", "paper"], help="override [solver] method")
-    s.set_defaults(func=_cmd_solve)
-    s = sub.add_parser("fit-lambda", help="identify lambda from recorded marker data")
-    s.add_argument("data", help="marker CSV: t,i,j,x,y,z (s, grid indices from 1, m)")
-    s.add_argument("--problem", required=True, help="problem file: rows, cols, link")
-    s.add_argument("-o", "--out", required=True, help="output folder")
-    s.add_argument(
-        "--window",
-        nargs=2,
-        type=float,
-        metavar=("T0", "T1"),
-        help="fit over [T0, T1] (s, the file's times); default: while the hands move",
-    )
-    s.add_argument("--fit-sag", action="store_true", help="fit the gravity gain kappa too")
-    s.set_defaults(func=_cmd_fit_lambda)
-    s = sub.add_parser("fit-physics", help="calibrate [physics] on recorded marker data")
-    s.add_argument("data", nargs="+", help="marker CSV(s): t,i,j,x,y,z, as for fit-lambda")
-    s.add_argument("--problem", required=True, help="problem file: cloth, [physics] start")
-    s.add_argument("-o", "--out", required=True, help="output folder")
-    s.add_argument(
-        "--fit",
-        metavar="KEYS",
-        help="comma-separated [physics] keys (default drag_normal,membrane_stiffness,"
-        "bending_stiffness,damping; also drag_tangential, mass)",
-    )
-    s.add_argument("--budget", type=_count, metavar="RUNS", help="most physics runs (200)")
-    where = s.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_count, metavar="N", help="local workers (0: serial)")
-    where.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler's address")
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=_cmd_fit_physics)
-    s = sub.add_parser("verify", help="run a plan on an independent cloth physics (MuJoCo)")
-    s.add_argument("plan", help="plan folder (with trajectory.csv, plan.json)")
-    s.add_argument("--problem", help="problem file (default: the one plan.json names)")
-    s.add_argument(
-        "--export-markers",
-        metavar="DATA.csv",
-        help="also write the physics run in fit-lambda's marker format",
-    )
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    s.add_argument(
-        "--ensemble",
-        type=_count,
-        default=0,
-        metavar="N",
-        help="also run N copies from perturbed settled states (1e-6 m RMS): fold figures as "
-        "median and range in verify.json's ensemble section",
-    )
-    where = s.add_mutually_exclusive_group()
-    where.add_argument(
-        "--workers", type=_count, metavar="N", help="ensemble: local worker processes (0: serial)"
-    )
-    where.add_argument("--scheduler", metavar="ADDR", help="ensemble: a Dask scheduler's address")
-    s.set_defaults(func=_cmd_verify)
-    s = sub.add_parser("refine", help="learn from the executed cloth: physics, or a trial")
-    s.add_argument("plan", help="plan folder (from foldopt solve); the refined plan replaces it")
-    s.add_argument("--iterations", type=int, default=10, help="most executions (default 10)")
-    s.add_argument("--tol", type=float, default=5.0, help="stop within this RMS of the target (mm)")
-    s.add_argument(
-        "--markers",
-        metavar="DATA.csv",
-        help="a recorded execution of the folder's plan: one update, the next plan written",
-    )
-    s.add_argument(
-        "--law",
-        choices=["surrogate", "ilc", "identify", "shift"],
-        default="surrogate",
-        help="update law (default surrogate: through a cheaper physics cloth's sensitivity)",
-    )
-    s.add_argument("--gain", type=float, default=1.0, help="learning gain (default 1)")
-    s.add_argument(
-        "--check",
-        type=_check_count,
-        metavar="N",
-        help="re-run the refined plan N times from perturbed starts, its figure's spread "
-        "(default 4; 0: no check; the physics only)",
-    )
-    s.add_argument("--problem", help="problem file (default: the one plan.json names)")
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=_cmd_refine)
-    s = sub.add_parser("fold", help="search for a graspable fold with the physics in the loop")
-    s.add_argument("problem", help='problem file with [fold] goal = "capture"')
-    s.add_argument("-o", "--out", required=True, help="output folder")
-    s.add_argument(
-        "--budget", type=_count, metavar="RUNS", help="physics runs of the search ([search] budget)"
-    )
-    where = s.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_count, metavar="N", help="local workers (0: serial)")
-    where.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler's address")
-    s.add_argument("--resume", action="store_true", help="continue from OUT/evaluations.jsonl")
-    s.add_argument(
-        "--start",
-        metavar="FOLD_DIR",
-        help="start from an earlier fold's best motion (its folder or fold.json)",
-    )
-    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=_cmd_fold)
-    s = sub.add_parser("schema", help="print the problem-file schema")
-    s.set_defaults(func=_cmd_schema)
+    for name, help_text, func, arguments in COMMANDS:
+        s = sub.add_parser(name, help=help_text)
+        for argument in arguments:
+            if isinstance(argument, _OneOf):
+                group = s.add_mutually_exclusive_group()
+                for flags, options in argument:
+                    group.add_argument(*flags, **options)
+            else:
+                flags, options = argument
+                s.add_argument(*flags, **options)
+        s.set_defaults(func=func)
     return p
 
 
