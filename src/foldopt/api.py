@@ -287,7 +287,6 @@ def refine_to_folder(
         DataError: A trial that does not match the plan, or a malformed history.
         SolverError: Bad settings (a ``check`` of 1), or no plan within the limits.
     """
-    from . import plots
     from .refine import (
         CHECK_RUNS,
         RefineRecord,
@@ -296,26 +295,16 @@ def refine_to_folder(
         check_runs,
         check_settings,
         refine,
-        trajectory_file,
     )
 
-    plan_dir = Path(plan_dir)
-    if not plan_dir.is_dir():
-        raise ProblemError(f"{plan_dir}: no such plan folder")
-    problem_path = problem_path or plan_problem_path(plan_dir)
-    problem = load_problem(problem_path)
-    if problem.target is None:
-        raise ProblemError(f"{problem_path}: refine needs a [target] profile")
+    plan_dir, problem_path, problem = _refine_problem(plan_dir, problem_path)
     check_settings(iterations, tol_m, gain, min(0.1, gain), law)
     plan = folder_plan(problem, plan_dir)
     pending = None
     check = CHECK_RUNS if check is None else check
     if check and markers is None:
         check_runs(check)
-    if executor is None and markers is None:
-        from .execution import PhysicsExecutor
-
-        executor = PhysicsExecutor()
+    executor = _default_executor(executor, markers)
     checked = bool(check) and markers is None and _is_physics(executor)
     with _surrogate_for(problem, law, surrogate, progress) as (opened, surrogate):
         if markers is None:
@@ -344,6 +333,33 @@ def refine_to_folder(
             result, out_plan, pending = _refine_from_trial(
                 problem, plan, plan_dir, Path(markers), law, gain, tol_m, surrogate
             )
+    _write_refined(plan_dir, problem, problem_path, out_plan, result, pending)
+    return result
+
+
+def _refine_problem(plan_dir, problem_path):
+    """The plan folder, the problem file (default: the one its ``plan.json`` names) and the
+    problem of a refine.
+
+    Raises:
+        ProblemError: No such folder, or a problem without a target.
+    """
+    plan_dir = Path(plan_dir)
+    if not plan_dir.is_dir():
+        raise ProblemError(f"{plan_dir}: no such plan folder")
+    problem_path = problem_path or plan_problem_path(plan_dir)
+    problem = load_problem(problem_path)
+    if problem.target is None:
+        raise ProblemError(f"{problem_path}: refine needs a [target] profile")
+    return plan_dir, problem_path, problem
+
+
+def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result, pending) -> None:
+    """The refined folder, replaced whole: the plan ``out_plan``, every execution's trajectory
+    in ``refine/``, ``refine.json`` (the refinement, and the ``pending`` update) and
+    ``refine.png``."""
+    from .refine import trajectory_file
+
     summary = result.summary()
     summary["next"] = pending
     with staged_output(plan_dir) as stage:
@@ -355,7 +371,6 @@ def refine_to_folder(
             write_trajectory(it.plan.trajectory, stage / trajectory_file(it.index))
         write_json(stage / "refine.json", summary)
         plots.refinement(result, stage / "refine.png")
-    return result
 
 
 @contextlib.contextmanager
@@ -377,6 +392,16 @@ def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
                 surrogate_cloth(problem), horizon_s=0.0, runner=opened, progress=progress
             ),
         )
+
+
+def _default_executor(executor, markers):
+    """``executor``; without it and without ``markers``, the physics with the problem's
+    ``[physics]``."""
+    if executor is None and markers is None:
+        from .execution import PhysicsExecutor
+
+        executor = PhysicsExecutor()
+    return executor
 
 
 def _is_physics(executor) -> bool:
@@ -489,12 +514,11 @@ def fold_to_folder(
         DataError: A history of another search (with ``resume``).
         PhysicsError: Every confirmation run failed.
     """
-    import shutil
     import time
 
     from .errors import FoldoptError, PhysicsError, SolverError
-    from .execution import PhysicsExecutor, Runner
-    from .foldsearch import History, family_of, fold_search, goal_of, search_cloth, start_point
+    from .execution import Runner
+    from .foldsearch import family_of, fold_search_on, goal_of, start_point
     from .foldsearch.capture import capture_of_execution
     from .foldsearch.report import fold_summary, model_capture, plan_record
     from .trajectory import check_limits
@@ -505,30 +529,15 @@ def fold_to_folder(
         raise ProblemError(f'{problem_path}: foldopt fold needs [fold] goal = "capture"')
     x0 = start_point(problem, family_of(problem), start)  # checked before anything is touched
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "evaluations.jsonl"
-    if not resume and path.exists():
-        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(path.stat().st_mtime))
-        os.replace(path, out / f"evaluations-{stamp}.jsonl.old")
-    history = History.load(path)
-    with (Runner() if runner is None else runner).open() as opened:
-        full = PhysicsExecutor(runner=opened)
-        searcher = search_cloth(problem)
-        coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
-            full if not searcher else PhysicsExecutor(searcher, runner=opened)
+    history = _fold_history(out, resume)
+    outcome, traj, shown = fold_search_on(
+        problem, Runner() if runner is None else runner, history, budget, x0, progress
+    )
+    if outcome.best is None:
+        raise PhysicsError(
+            f"{problem_path}: no candidate of the search could be confirmed on the "
+            f"problem's cloth ({outcome.stop_reason}); see {history.path}"
         )
-        outcome = fold_search(
-            problem, coarse, full, history, budget=budget, x0=x0, progress=progress
-        )
-        if outcome.best is None:
-            raise PhysicsError(
-                f"{problem_path}: no candidate of the search could be confirmed on the "
-                f"problem's cloth ({outcome.stop_reason}); see {path}"
-            )
-        traj = outcome.family.trajectory(outcome.best_params).with_grasp(problem.robot)
-        shown = outcome.best_execution
-        if shown is None:  # confirmed in an earlier, resumed call: run it again for the figure
-            shown = full.execute(problem, traj)
     goal = goal_of(problem)
     shown_capture = capture_of_execution(shown, goal)
     try:
@@ -546,8 +555,30 @@ def fold_to_folder(
         "problem": problem_reference(problem_path, out),
         **plan_record(outcome, problem, traj, limits),
     }
-    # the folder is replaced whole (no file of an earlier search left beside the new ones),
-    # the search's records carried over
+    _write_fold(out, problem, outcome, traj, record, summary, shown, shown_capture)
+    return outcome
+
+
+def _fold_history(out: Path, resume: bool):
+    """``out/evaluations.jsonl``, the fold search's history (the folder made if need be);
+    without ``resume`` an earlier one is set aside as ``evaluations-<its time>.jsonl.old``."""
+    import time
+
+    from .foldsearch import History
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "evaluations.jsonl"
+    if not resume and path.exists():
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(path.stat().st_mtime))
+        os.replace(path, out / f"evaluations-{stamp}.jsonl.old")
+    return History.load(path)
+
+
+def _write_fold(out: Path, problem, outcome, traj, record, summary, shown, shown_capture) -> None:
+    """A fold folder's files. The folder is replaced whole (no file of an earlier search left
+    beside the new ones), the search's records carried over."""
+    import shutil
+
     with staged_output(out) as stage:
         for kept in out.glob("evaluations*.jsonl*"):
             shutil.copy2(kept, stage / kept.name)
@@ -557,4 +588,3 @@ def fold_to_folder(
         plots.fold_views(shown, shown_capture, stage / "fold.png", title=f"{problem.name}, physics")
         plots.fold_search(outcome, stage / "search.png")
         plots.fold_robustness(outcome, stage / "robustness.png")
-    return outcome

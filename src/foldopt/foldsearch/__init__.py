@@ -10,7 +10,7 @@
 - :mod:`~foldopt.foldsearch.runner`: candidates run on an executor, their evaluations recorded
   (the screened robust mode, the trial runner);
 - :mod:`~foldopt.foldsearch.search`: CMA-ES on a coarse cloth (the search and robust stages),
-  :func:`fold_search`;
+  :func:`fold_search` (:func:`fold_search_on`: on the physics, where a runner says);
 - :mod:`~foldopt.foldsearch.confirm`: confirmation on the problem's cloth, trials under the
   perturbation set.
 """
@@ -20,7 +20,7 @@ from .confirm import trials_of
 from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import FACTORS, Perturbation, sample_perturbations, success_rate
-from .search import SearchOutcome, fold_search, search_cloth
+from .search import SearchOutcome, fold_search, fold_search_on, search_cloth
 from .start import start_from, start_of, start_point
 
 __all__ = [
@@ -37,6 +37,7 @@ __all__ = [
     "capture",
     "family_of",
     "fold_search",
+    "fold_search_on",
     "goal_of",
     "sample_perturbations",
     "search_cloth",

@@ -76,6 +76,7 @@ __all__ = [
     "SearchOutcome",
     "default_start",
     "fold_search",
+    "fold_search_on",
     "goal_of",
     "search_cloth",
     "start_from",
@@ -229,6 +230,37 @@ def fold_search(
     outcome.runs_this_call = sum(r.runs for r in runners)
     outcome.wall_time_s = time.perf_counter() - started
     return outcome
+
+
+def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress=True):
+    """:func:`fold_search` on the physics, its runs where the
+    :class:`~foldopt.execution.Runner` ``runner`` says (opened for the search): the search on
+    ``[search] grid`` and ``timestep`` (:func:`search_cloth`), confirmation and trials on the
+    problem's ``[physics]`` cloth.
+
+    Returns:
+        The outcome, the best motion's trajectory (with its grasp) and a run of it on the
+        problem's cloth (its confirmation, or run again where an earlier, resumed call
+        confirmed it); those two None if no candidate could be confirmed.
+    """
+    from ..execution import PhysicsExecutor
+
+    with runner.open() as opened:
+        full = PhysicsExecutor(runner=opened)
+        searcher = search_cloth(problem)
+        coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
+            full if not searcher else PhysicsExecutor(searcher, runner=opened)
+        )
+        outcome = fold_search(
+            problem, coarse, full, history, budget=budget, x0=x0, progress=progress
+        )
+        if outcome.best is None:
+            return outcome, None, None
+        traj = outcome.family.trajectory(outcome.best_params).with_grasp(problem.robot)
+        shown = outcome.best_execution
+        if shown is None:  # confirmed in an earlier, resumed call: run it again
+            shown = full.execute(problem, traj)
+    return outcome, traj, shown
 
 
 def _checked_budget(problem, budget: int | None) -> int:
