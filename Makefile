@@ -20,6 +20,7 @@ run: install
 test: install
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(PY) benchmarks/sizes.py
 	$(PY) -m pytest -q
 
 bench: install
@@ -31,6 +32,7 @@ notebooks: install
 lint: install
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(PY) benchmarks/sizes.py
 
 format: install
 	$(VENV)/bin/ruff format src tests benchmarks
