@@ -186,10 +186,11 @@ def test_duration_search_returns_the_shortest_good_duration():
     from types import SimpleNamespace
 
     from foldopt.planners.optimize import _choose_duration
+    from foldopt.problem import Motion
 
     # a score flat from 0.35 s on: the shortest good T is 0.35 s (to the 1 ms grid), not the
     # best-scoring grid point, wherever that is
-    motion = SimpleNamespace(sample_rate_hz=1000.0, min_s=0.2, max_s=0.5)
+    motion = Motion(duration_s=None, min_s=0.2, max_s=0.5, sample_rate_hz=1000.0)
     fake = SimpleNamespace(motion=motion)
 
     def score(T):

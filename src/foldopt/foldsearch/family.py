@@ -162,7 +162,16 @@ class MotionFamily:
     @property
     def longest_s(self) -> float:
         """The longest T (s) a motion may take."""
-        return float(self.duration_s if self.duration_s is not None else self.max_s)
+        longest = self.duration_s if self.duration_s is not None else self.max_s
+        assert longest is not None  # a free T has its bounds
+        return float(longest)
+
+    @property
+    def shortest_s(self) -> float:
+        """The shortest T (s) a motion may take."""
+        shortest = self.duration_s if self.duration_s is not None else self.min_s
+        assert shortest is not None  # a free T has its bounds
+        return float(shortest)
 
     def from_unit(self, u) -> np.ndarray:
         """Parameters for a point of the unit cube (clipped into it)."""
@@ -224,8 +233,7 @@ class MotionFamily:
         slider, wrist = self.moves(params)
         dt = 1.0 / self.sample_rate_hz
         need = max(slider.duration_s, wrist.duration_s, dt)
-        shortest = self.duration_s if self.duration_s is not None else self.min_s
-        T = math.ceil(max(need, shortest) / dt - 1e-9) * dt
+        T = math.ceil(max(need, self.shortest_s) / dt - 1e-9) * dt
         if self.longest_s + 1e-9 < T:
             raise InfeasibleMotionError(
                 f"motion family: the motion needs T = {need:.4f} s, more than "
@@ -255,7 +263,9 @@ class MotionFamily:
     def describe(self, params) -> dict:
         """The parameters by name, with T (s) when the motion fits (else None)."""
         p = self.check(params)
-        out = {name: float(v) for name, v in zip(PARAMETERS, p, strict=True)}
+        out: dict[str, float | None] = {
+            name: float(v) for name, v in zip(PARAMETERS, p, strict=True)
+        }
         try:
             out["duration_s"] = self.duration_of(p)
         except InfeasibleMotionError:

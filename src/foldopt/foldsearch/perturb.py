@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -150,7 +151,9 @@ def sample_perturbations(
     for _ in range(n):
         draw = {f: float(rng.uniform(*RANGES[f])) for f in FACTORS}  # all drawn: same stream
         hand = int(rng.integers(1, 3))
-        kw = {f: draw[f] for f in ("mass", "membrane", "bending", "drag") if f in factors}
+        kw: dict[str, Any] = {
+            f: draw[f] for f in ("mass", "membrane", "bending", "drag") if f in factors
+        }
         if "late" in factors:
             kw.update(late_s=draw["late"], late_hand=hand)
         if "swing" in factors:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -157,7 +157,7 @@ class CandidateRunner:
 
     def run(
         self,
-        items: list[tuple[int, int, np.ndarray, dict, object]],
+        items: Sequence[tuple[int, int, np.ndarray, dict, object]],
         stage: str,
         budget_left: int | None = None,
     ) -> None:

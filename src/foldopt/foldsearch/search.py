@@ -94,7 +94,7 @@ def search_cloth(problem) -> dict:
     """The ``[physics]`` settings the fold search's cloth changes (``[search] grid`` and
     ``timestep``); empty when the search runs on the judge cloth itself."""
     judge_grid = problem.physics.grid or (problem.cloth.rows, problem.cloth.cols)
-    changed = {}
+    changed: dict[str, object] = {}
     if tuple(problem.search.grid) != tuple(judge_grid):
         changed["grid"] = tuple(problem.search.grid)
     step = problem.search.timestep_s

@@ -295,7 +295,7 @@ def _choose_duration(problem: Problem, solved_cb) -> float:
     """
     m = problem.motion
     rate = m.sample_rate_hz
-    lo, hi = m.min_s, m.max_s
+    lo, hi = m.shortest_s, m.longest_s
     scores: dict[float, float] = {}
 
     def f(T: float) -> float:
@@ -428,7 +428,7 @@ def plan_optimize(
 def _fixed_duration(problem: Problem) -> float:
     """``[motion] duration`` on the sample grid (s)."""
     return (
-        round(problem.motion.duration_s * problem.motion.sample_rate_hz)
+        round(problem.motion.longest_s * problem.motion.sample_rate_hz)
         / problem.motion.sample_rate_hz
     )
 

@@ -148,8 +148,8 @@ def _search(ev: _Evaluator, z0, lo, hi, reserve: int):
     try:
         res = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0)
     except _BudgetSpentError as exc:
-        best = np.asarray(z0, float) if ev.best is None else ev.best[1]
-        return best, f"stopped: {exc}", True
+        spent = np.asarray(z0, float) if ev.best is None else ev.best[1]
+        return spent, f"stopped: {exc}", True
     z = np.asarray(res.x, float)
     best = ev.best
     assert best is not None  # least_squares has evaluated z0 at least
