@@ -78,10 +78,8 @@ def _override_limits(base: Limits, r: dict, given: set[tuple[str, str]]) -> Limi
     return Limits(lower, upper, velocity, acceleration)
 
 
-def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]) -> Problem:
-    from ..profiles import target_from_values
-
-    c, r, mo = values["cloth"], values["robot"], values["motion"]
+def _motion(mo: dict, where: str) -> Motion:
+    """The ``[motion]`` section: a fixed duration on the sample grid, or a free one in range."""
     if mo["duration"] == "free":
         if mo["min"] is None or mo["max"] is None:
             raise ProblemError(f'{where}: [motion] duration = "free" needs min and max')
@@ -100,17 +98,13 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
             )
     if motion.sample_rate_hz * motion.longest_s < 2:
         raise ProblemError(f"{where}: [motion] sample_rate gives fewer than 2 samples")
-    link = c["link"]
-    lam = c["lam"]
-    if lam is None:
-        T = motion.duration_s if motion.duration_s is not None else None
-        if T is None:
-            raise ProblemError(f'{where}: [cloth] lam: required when duration = "free"')
-        lam = T / ((c["rows"] - 1) * link)
-    spacing = c["hand_spacing"] if c["hand_spacing"] is not None else (c["cols"] - 1) * link
-    cloth = ClothModel(
-        rows=c["rows"], cols=c["cols"], link_m=link, lam_s_per_m=lam, blend=c["blend"], sag=c["sag"]
-    )
+    return motion
+
+
+def _robot(r: dict, c: dict, where: str, base_dir: Path, given: set[tuple[str, str]]) -> Robot:
+    """The ``[robot]`` section: the built-in or a URDF (relative to the problem file), with the
+    hand spacing and the limits the file gives."""
+    spacing = c["hand_spacing"] if c["hand_spacing"] is not None else (c["cols"] - 1) * c["link"]
     model = r["model"]
     if model in BUILTIN_MODELS:
         robot = load_robot(model, spacing)
@@ -122,7 +116,24 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
                 f"{where}: [cloth] hand_spacing = {spacing} m, but the URDF places hand 2 at "
                 f"{robot.hand_spacing_m:.4f} m"
             )
-    robot = robot.with_limits(_override_limits(robot.limits, r, given))
+    return robot.with_limits(_override_limits(robot.limits, r, given))
+
+
+def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]) -> Problem:
+    from ..profiles import target_from_values
+
+    c = values["cloth"]
+    motion = _motion(values["motion"], where)
+    link = c["link"]
+    lam = c["lam"]
+    if lam is None:
+        if motion.duration_s is None:
+            raise ProblemError(f'{where}: [cloth] lam: required when duration = "free"')
+        lam = motion.duration_s / ((c["rows"] - 1) * link)
+    cloth = ClothModel(
+        rows=c["rows"], cols=c["cols"], link_m=link, lam_s_per_m=lam, blend=c["blend"], sag=c["sag"]
+    )
+    robot = _robot(values["robot"], c, where, base_dir, given)
     target = target_from_values(values["target"], cloth, where)
     grasp = values["start"]["grasp"]
     fold = section_settings("fold", values["fold"])

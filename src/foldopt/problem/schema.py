@@ -381,50 +381,53 @@ _KIND_TEXT = {
 }
 
 
+def _value(spec: Key, value: Any, where: str) -> Any:
+    """One given value checked against its key (``where`` names the file, section and key)."""
+    ok, v = _kind_ok(spec.kind, value)
+    if not ok:
+        raise ProblemError(f"{where}: must be {_KIND_TEXT[spec.kind]}, got {value!r}")
+    if spec.choices is not None and v not in spec.choices:
+        raise ProblemError(
+            f"{where}: must be one of {', '.join(map(repr, spec.choices))}, got {v!r}"
+        )
+    if spec.check is not None and v != "free":
+        msg = spec.check(v)
+        if msg:
+            raise ProblemError(f"{where}: {msg}, got {value!r}")
+    return v
+
+
+def _section(section: str, body: dict, where: str) -> dict[str, Any]:
+    """One section's values, checked, with defaults filled in."""
+    keys = SCHEMA[section]
+    for key in body:
+        if key not in keys:
+            raise ProblemError(
+                f"{where}: [{section}] {key}: unknown key (known: {', '.join(keys)})"
+            )
+    values: dict[str, Any] = {}
+    for key, spec in keys.items():
+        if key in body:
+            values[key] = _value(spec, body[key], f"{where}: [{section}] {key}")
+        elif spec.default is REQUIRED:
+            raise ProblemError(f"{where}: [{section}] {key}: missing ({spec.doc})")
+        else:
+            values[key] = spec.default
+    return values
+
+
 def validate(data: dict, where: str) -> dict[str, dict[str, Any]]:
     """Check ``data`` (a parsed TOML document) against :data:`SCHEMA`; fill in defaults.
 
     Raises:
         ProblemError: naming ``where`` and the offending ``[section] key``.
     """
-    out: dict[str, dict[str, Any]] = {}
     for section, body in data.items():
         if section not in SCHEMA:
             raise ProblemError(f"{where}: unknown section [{section}] (known: {', '.join(SCHEMA)})")
         if not isinstance(body, dict):
             raise ProblemError(f"{where}: [{section}] must be a table")
-    for section, keys in SCHEMA.items():
-        body = data.get(section, {})
-        values: dict[str, Any] = {}
-        for key in body:
-            if key not in keys:
-                raise ProblemError(
-                    f"{where}: [{section}] {key}: unknown key (known: {', '.join(keys)})"
-                )
-        for key, spec in keys.items():
-            if key not in body:
-                if spec.default is REQUIRED:
-                    raise ProblemError(f"{where}: [{section}] {key}: missing ({spec.doc})")
-                values[key] = None if spec.default is REQUIRED else spec.default
-                continue
-            ok, v = _kind_ok(spec.kind, body[key])
-            if not ok:
-                raise ProblemError(
-                    f"{where}: [{section}] {key}: must be {_KIND_TEXT[spec.kind]},"
-                    f" got {body[key]!r}"
-                )
-            if spec.choices is not None and v not in spec.choices:
-                raise ProblemError(
-                    f"{where}: [{section}] {key}: must be one of "
-                    f"{', '.join(map(repr, spec.choices))}, got {v!r}"
-                )
-            if spec.check is not None and v != "free":
-                msg = spec.check(v)
-                if msg:
-                    raise ProblemError(f"{where}: [{section}] {key}: {msg}, got {body[key]!r}")
-            values[key] = v
-        out[section] = values
-    return out
+    return {section: _section(section, data.get(section, {}), where) for section in SCHEMA}
 
 
 def schema_text() -> str:
