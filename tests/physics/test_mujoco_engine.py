@@ -16,7 +16,7 @@ from foldopt.physics import PhysicsRun, PhysicsSettings, simulate_cloth
 from foldopt.physics.mesh import cloth_mesh
 from foldopt.physics.mujoco_engine import _Cloth
 
-from .helpers import START, min_jerk_hands
+from ..helpers import START, min_jerk_hands
 
 G = 9.81
 N = 8  # grid of the motion tests: 8 x 8 joints, 0.2 m square

@@ -13,7 +13,7 @@ from foldopt import FoldoptWarning, ReachError, SolverError, problem_from_string
 from foldopt.plan import profile_error
 from foldopt.planners import plan_optimize, plan_paper, solve
 
-from .helpers import arc_problem
+from ..helpers import arc_problem
 
 
 def _quiet(fn, *args, **kw):

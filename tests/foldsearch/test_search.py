@@ -705,7 +705,7 @@ def test_the_shipped_fold_problems_load_and_their_start_fits(name):
     from foldopt import load_problem
     from foldopt.foldsearch import start_point
 
-    problem = load_problem(Path(__file__).parent.parent / "problems" / name)
+    problem = load_problem(Path(__file__).parents[2] / "problems" / name)
     assert problem.fold.goal == "capture"
     family = family_of(problem)
     x0 = start_point(problem, family)  # a start beyond this problem's limits is an error

@@ -29,7 +29,7 @@ from foldopt.identify import (
     write_markers,
 )
 
-from .helpers import make_problem
+from ..helpers import make_problem
 
 ROWS, COLS, LAM, SAG = 10, 6, 0.8, 0.4
 PROBLEM_TOML = f"""

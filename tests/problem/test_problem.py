@@ -135,7 +135,7 @@ def test_file_values_reach_the_typed_settings():
 def test_shipped_problems_load():
     from pathlib import Path
 
-    files = sorted(Path(__file__).parent.parent.joinpath("problems").glob("*.toml"))
+    files = sorted(Path(__file__).parents[2].joinpath("problems").glob("*.toml"))
     assert files
     for f in files:
         load_problem(f)
@@ -144,7 +144,7 @@ def test_shipped_problems_load():
 def test_readme_schema_table_is_the_schema():
     from pathlib import Path
 
-    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
     start, end = "<!-- schema:start -->\n", "\n<!-- schema:end -->"
     block = readme[readme.index(start) + len(start) : readme.index(end)]
     assert block == schema_text().rstrip()
@@ -176,7 +176,7 @@ def test_resampled_profile_starts_at_the_grasp_and_keeps_links():
 def test_shipped_hook_target_starts_where_the_file_says():
     from pathlib import Path
 
-    p = load_problem(Path(__file__).parent.parent / "problems" / "hook.toml")
+    p = load_problem(Path(__file__).parents[2] / "problems" / "hook.toml")
     assert np.allclose(p.target[0], [0.0, 0.10])
     assert np.allclose(np.linalg.norm(np.diff(p.target, axis=0), axis=1), p.cloth.link_m)
 

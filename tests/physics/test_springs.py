@@ -26,7 +26,7 @@ from foldopt.physics.air import aero_forces
 from foldopt.physics.lattice import SpringLattice, cm_to_grid, grid_to_cm
 from foldopt.physics.springs import ENGINE_VERSION, SUBSTEP_SAFETY, SpringCloth
 
-from .helpers import START, min_jerk_hands
+from ..helpers import START, min_jerk_hands
 
 G = 9.81
 NU = 1.0 / 3.0  # the lattice's Poisson ratio (module docstring of foldopt.physics.lattice)
