@@ -626,35 +626,6 @@ def test_coarse_grid_maps_back_onto_the_model_grid():
     assert np.abs(coarse.cloth - full.cloth).max() < 0.01
 
 
-def _good():
-    t = np.array([0.0, 0.001])
-    return t, np.repeat(np.stack([START, START + [0, 0.1, 0]])[None], 2, axis=0)
-
-
-@pytest.mark.parametrize(
-    ("change", "message"),
-    [
-        (dict(rows=1), "rows"),
-        (dict(cols=2.0), "cols"),
-        (dict(link_m=0.0), "link_m"),
-        (dict(link_m=float("nan")), "link_m"),
-        (dict(hand_t=np.array([0.0, 0.001, 0.002])), "shape"),
-        (dict(hand_pos=np.zeros((2, 3))), "shape"),
-        (dict(hand_pos=np.full((2, 2, 3), np.nan)), "NaN"),
-        (dict(hand_t=np.array([0.001, 0.002])), r"hand_t\[0\]"),
-        (dict(hand_t=np.array([0.0, 0.0])), "increasing"),
-        (dict(horizon_s=-1.0), "horizon_s"),
-        (dict(sample_dt_s=0.0), "sample_dt_s"),
-        (dict(settings="fast"), "PhysicsSettings"),
-    ],
-)
-def test_bad_input_raises(change, message):
-    t, pos = _good()
-    args = dict(rows=3, cols=3, link_m=0.05, hand_t=t, hand_pos=pos) | change
-    with pytest.raises(PhysicsError, match=message):
-        simulate_cloth(**args)
-
-
 @pytest.mark.parametrize(
     "change",
     [

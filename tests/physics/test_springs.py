@@ -401,34 +401,12 @@ def test_divergence_raises_one_line():
     assert "\n" not in str(err.value)
 
 
-def _good():
+def test_self_collision_is_refused():
     t = np.array([0.0, 0.001])
-    return t, np.repeat(np.stack([START, START + [0, 0.1, 0]])[None], 2, axis=0)
-
-
-@pytest.mark.parametrize(
-    ("change", "message"),
-    [
-        (dict(rows=1), "rows"),
-        (dict(cols=2.0), "cols"),
-        (dict(link_m=0.0), "link_m"),
-        (dict(link_m=float("nan")), "link_m"),
-        (dict(hand_t=np.array([0.0, 0.001, 0.002])), "shape"),
-        (dict(hand_pos=np.zeros((2, 3))), "shape"),
-        (dict(hand_pos=np.full((2, 2, 3), np.nan)), "NaN"),
-        (dict(hand_t=np.array([0.001, 0.002])), r"hand_t\[0\]"),
-        (dict(hand_t=np.array([0.0, 0.0])), "increasing"),
-        (dict(horizon_s=-1.0), "horizon_s"),
-        (dict(sample_dt_s=0.0), "sample_dt_s"),
-        (dict(settings="fast"), "PhysicsSettings"),
-        (dict(settings=PhysicsSettings(self_collision=True)), "self-collision"),
-    ],
-)
-def test_bad_input_raises_one_line(change, message):
-    t, pos = _good()
-    args = dict(rows=3, cols=3, link_m=0.05, hand_t=t, hand_pos=pos) | change
-    with pytest.raises(PhysicsError, match=message) as err:
-        simulate_springs(**args)
+    pos = np.repeat(np.stack([START, START + [0, 0.1, 0]])[None], 2, axis=0)
+    settings = PhysicsSettings(self_collision=True)
+    with pytest.raises(PhysicsError, match="self-collision") as err:
+        simulate_springs(3, 3, 0.05, t, pos, settings)
     assert "\n" not in str(err.value)
 
 

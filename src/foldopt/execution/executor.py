@@ -29,7 +29,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -103,7 +103,11 @@ class Execution:
 
 @runtime_checkable
 class Executor(Protocol):
-    """Carries out trajectories: the physics, the model, or a recorded trial."""
+    """Carries out trajectories: the physics, the model, or a recorded trial.
+
+    An executor that derives from it inherits an ``execute_many`` that calls ``execute`` on
+    each trajectory in turn (for executors with nothing to run in parallel).
+    """
 
     def execute(self, problem: Problem, trajectory: Trajectory) -> Execution:
         """The cloth over ``trajectory`` and the fold horizon; raises a FoldoptError on failure."""
@@ -120,7 +124,7 @@ class Executor(Protocol):
         ``problem`` is one problem for all, or one per trajectory (e.g. perturbed cloths);
         ``on_done(n, entry)`` is called as soon as trajectory ``n`` is done.
         """
-        ...
+        return execute_each(self, problem, trajectories, on_done)
 
 
 def problems_for(
@@ -321,36 +325,25 @@ class PhysicsExecutor:
         return replace(problem.physics, **self.overrides)
 
     def _jobs(self, problem: Problem, trajectory: Trajectory, label: str) -> list[PhysicsJob]:
-        settings = self.settings_for(problem)
-        keep = {"keep_from_s": float(trajectory.t[-1])} if self.keep_from_stop else {}
-        perturb = self.perturb_m
-        if perturb is None:
-            perturb = DEFAULT_PERTURB_M if self.ensemble > 1 else 0.0
-        if self.ensemble == 1 and self.perturb_m is None:
-            return [
-                physics_job(
-                    problem,
-                    trajectory,
-                    settings,
-                    self.horizon_s,
-                    engine=self.engine,
-                    label=label,
-                    **keep,
-                )
+        common: dict[str, Any] = {"engine": self.engine}
+        if self.keep_from_stop:
+            common["keep_from_s"] = float(trajectory.t[-1])
+        if self.ensemble == 1 and self.perturb_m is None:  # one run of the settled state itself
+            members: list[dict[str, Any]] = [{"label": label}]
+        else:
+            perturb = self.perturb_m if self.perturb_m is not None else DEFAULT_PERTURB_M
+            members = [
+                {
+                    "perturb_m": perturb,
+                    "seed": self.seed + k,
+                    "label": f"{label}, member {k}" if self.ensemble > 1 else label,
+                }
+                for k in range(self.ensemble)
             ]
+        settings = self.settings_for(problem)
         return [
-            physics_job(
-                problem,
-                trajectory,
-                settings,
-                self.horizon_s,
-                engine=self.engine,
-                perturb_m=perturb,
-                seed=self.seed + k,
-                label=f"{label}, member {k}" if self.ensemble > 1 else label,
-                **keep,
-            )
-            for k in range(self.ensemble)
+            physics_job(problem, trajectory, settings, self.horizon_s, **common, **member)
+            for member in members
         ]
 
     def _member(self, outcome: RunOutcome, trajectory: Trajectory) -> Execution | FoldoptError:

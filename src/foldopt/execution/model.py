@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
-from ..errors import FoldoptError, ProblemError
-from .executor import Execution, execute_each
+from ..errors import ProblemError
+from .executor import Execution, Executor
 
 if TYPE_CHECKING:
     from ..problem import Problem
@@ -20,7 +20,7 @@ __all__ = ["MODEL_PARAMETERS", "ModelExecutor"]
 MODEL_PARAMETERS = ("lam_s_per_m", "sag", "blend", "gravity", "eps_m")
 
 
-class ModelExecutor:
+class ModelExecutor(Executor):
     """Trajectories carried out by the algebraic model (Eq. 1-6 and the fold phase), with some
     of its parameters changed: a cheap stand-in for reality.
 
@@ -73,12 +73,3 @@ class ModelExecutor:
             engine="model",
             wall_time_s=time.perf_counter() - start,
         )
-
-    def execute_many(
-        self,
-        problem: Problem | Sequence[Problem],
-        trajectories: Sequence[Trajectory],
-        on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
-    ) -> list[Execution | FoldoptError]:
-        """Each trajectory in turn (the model is fast); errors in place."""
-        return execute_each(self, problem, trajectories, on_done)

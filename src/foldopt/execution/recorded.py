@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import DataError, FoldoptError
-from .executor import Execution, execute_each, grasp_path
+from ..errors import DataError
+from .executor import Execution, Executor, grasp_path
 
 if TYPE_CHECKING:
     from ..problem import Problem
@@ -24,7 +24,7 @@ __all__ = ["HAND_TOLERANCE_M", "RecordedExecutor"]
 HAND_TOLERANCE_M = 2e-3
 
 
-class RecordedExecutor:
+class RecordedExecutor(Executor):
     """Recorded trials standing in for the executor: each trajectory is answered by the
     recording whose measured hands follow it.
 
@@ -135,12 +135,3 @@ class RecordedExecutor:
             f"{path}: recorded hands deviate from the trajectory by {dev * 1e3:.2f} mm at "
             f"t = {when:.4f} s, more than the {self.tolerance_m * 1e3:.2f} mm tolerance{others}"
         )
-
-    def execute_many(
-        self,
-        problem: Problem | Sequence[Problem],
-        trajectories: Sequence[Trajectory],
-        on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
-    ) -> list[Execution | FoldoptError]:
-        """Each trajectory's matching recording; a DataError entry where none matches."""
-        return execute_each(self, problem, trajectories, on_done)
