@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from foldopt import plots
 from foldopt.cloth import ClothModel
 from foldopt.errors import FoldoptError, TrajectoryError
 from foldopt.fold import (
@@ -15,7 +16,6 @@ from foldopt.fold import (
     FoldResult,
     fold_after,
     fold_phase,
-    plot_fold,
     stop_velocities,
 )
 from foldopt.simulate import Simulation
@@ -314,10 +314,10 @@ def test_fold_after_a_motion_uses_its_stop_and_a_bounded_sample_step():
     assert r.as_dict() == direct.as_dict()
 
 
-def test_plot_fold_writes_a_figure(tmp_path):
+def test_the_fold_figure_is_written(tmp_path):
     _, r = thrown(9.81, np.array([0.06, 0.0, -0.02]), np.array([-0.6, 0.0, 0.9]))
     path = tmp_path / "fold.png"
-    plot_fold(r, path)
+    plots.fold_result(r, path)
     assert path.exists()
 
 

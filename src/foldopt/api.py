@@ -125,7 +125,7 @@ def verify_folder(
     ``ensemble`` section.
     """
     from .identify import write_markers
-    from .verify import plot_verification, verify
+    from .verify import verify
 
     plan_dir = Path(plan_dir)
     if not plan_dir.is_dir():
@@ -146,7 +146,7 @@ def verify_folder(
         summary["ensemble"] = ens.summary()
     with staged_output(plan_dir, replace=False) as stage:
         write_json(stage / "verify.json", summary)
-        plot_verification(result, stage / "verify.png")
+        plots.verification(result, stage / "verify.png")
         write_npz(
             stage / "verify.npz",
             t=result.physics.t,

@@ -61,7 +61,6 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -294,61 +293,6 @@ def fold_after(
         dt_s=dt_s,
         stop_time_s=stop,
     )
-
-
-def plot_fold(result: FoldResult, path: str | Path, count: int = 8) -> None:
-    """Side view (x-z) of hand 1's column over the fold, and the free edge's distance vs time.
-
-    Left: ``count`` snapshots of column 1 from the stop (light) to the end (dark), hand 1 and the
-    capture circle around it, the free-edge corner's path dotted. Right: the distance of the free
-    edge from the grasp points, the capture radius and the grasp time.
-    """
-    from .plots import _plt, _save
-
-    plt = _plt()
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.5, 4.2))
-    col = result.cloth[:, :, 0, :]
-    idx = np.unique(np.linspace(0, len(result.t) - 1, count).round().astype(int))
-    colours = plt.cm.viridis(np.linspace(0.9, 0.0, len(idx)))
-    for k, colour in zip(idx, colours, strict=True):
-        ax.plot(
-            col[k, :, 0],
-            col[k, :, 2],
-            "o-",
-            ms=2.5,
-            lw=1,
-            color=colour,
-            label=f"t = {result.t[k]:.3f} s",
-        )
-    ax.plot(col[:, -1, 0], col[:, -1, 2], ":", lw=0.8, color="tab:gray", label="free corner")
-    hand = result.hands[0, 0]
-    ax.add_patch(
-        plt.Circle(
-            (hand[0], hand[2]), result.capture_radius_m, fill=False, ls="--", color="tab:red"
-        )
-    )
-    ax.plot(hand[0], hand[2], "ks", ms=7, label="hand 1")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("z (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    ax.set_title("fold phase: hand 1's column (side view)", fontsize=10)
-    bx.plot(result.t, result.distance_m * 1000, color="tab:blue", label="free edge")
-    bx.axhline(result.capture_radius_m * 1000, ls="--", color="tab:red", label="capture radius")
-    bx.axvline(
-        result.grasp_time_s,
-        ls=":",
-        color="k",
-        label=f"closest {result.min_distance_m * 1000:.1f} mm at {result.grasp_time_s:.3f} s",
-    )
-    bx.set_xlabel("t (s)")
-    bx.set_ylabel("distance to the grasp points (mm)")
-    bx.grid(alpha=0.3)
-    bx.legend(fontsize=7, loc="best")
-    bx.set_title("captured" if result.captured else "not captured", fontsize=10)
-    fig.tight_layout()
-    _save(fig, Path(path))
 
 
 # ---------------------------------------------------------------------- internals
