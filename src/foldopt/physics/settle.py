@@ -7,9 +7,10 @@ so it is computed once per such combination and reused:
 
 - in memory, within a process (the last :data:`MEMORY_SIZE` states);
 - on disk, as ``<key>.npz`` in the cache folder (``$FOLDOPT_CACHE``, default
-  ``~/.cache/foldopt``, subfolder ``settle``), written atomically (a temporary file, then
-  ``os.replace``). A file that cannot be read, or whose stored key, size or values do not fit,
-  is ignored and recomputed, never trusted.
+  ``~/.cache/foldopt``, subfolder ``settle``), written atomically
+  (:func:`foldopt.util.atomic_write`: a temporary file, then ``os.replace``). A file that cannot
+  be read, or whose stored key, size or values do not fit, is ignored and recomputed, never
+  trusted.
 
 The key is a SHA-256 hash of every input of the settle, conservatively all of them: the cache
 format, the engine and its version, the simulated grid and link, the exact start points and
@@ -25,7 +26,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from collections import OrderedDict
 from collections.abc import Callable
@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FoldoptWarning
+from ..util import atomic_write
 from .settings import PhysicsSettings
 
 __all__ = ["SettledState", "cache_folder", "settle_key", "settled_state"]
@@ -114,15 +115,7 @@ def _read(path: Path, key: str, size: int) -> np.ndarray | None:
 def _write(path: Path, key: str, state: np.ndarray) -> None:
     """Write the state atomically; a folder that cannot be written only warns."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".settle-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, key=np.array(key), state=state)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(path, lambda f: np.savez(f, key=np.array(key), state=state))
     except OSError as exc:
         warnings.warn(
             f"settle cache {path.parent}: cannot write ({exc}); not cached on disk",

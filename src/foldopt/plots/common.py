@@ -18,19 +18,16 @@ def pyplot():
 
 
 def save_figure(fig, path: Path) -> None:
-    """Save ``fig`` to ``path`` (format from its suffix) atomically, and close it."""
-    import os
-    import tempfile
+    """Save ``fig`` to ``path`` atomically (:func:`~foldopt.util.atomic_write`), in the format
+    its suffix names (matplotlib's default without one), and close it."""
+    from ..util import atomic_write
 
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    fig.savefig(tmp, dpi=110)
-    from ..util import _umask_mode
-
-    os.chmod(tmp, _umask_mode())
-    os.replace(tmp, path)
-    pyplot().close(fig)
+    fmt = path.suffix[1:].lower() or None
+    try:
+        atomic_write(path, lambda f: fig.savefig(f, dpi=110, format=fmt))
+    finally:
+        pyplot().close(fig)
 
 
 def equal_limits(ax, points: np.ndarray, pad: float = 0.02) -> None:
