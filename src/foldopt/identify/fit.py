@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 
 import numpy as np
@@ -72,6 +72,9 @@ class LambdaFit:
         hand_noise_m: Estimated sd of the measured hands' noise (m).
         method: How the fit and its uncertainty were computed.
         fit_time_s: Wall time of the fit (s).
+        prepared: What the fit was made from (:func:`~foldopt.identify.prepare.prepare`): the
+            smoothed hands on the model's clock and every observation in the window (the
+            figure, :func:`foldopt.plots.lambda_fit`, shows them); not in :meth:`as_dict`.
     """
 
     lam: float
@@ -91,6 +94,7 @@ class LambdaFit:
     hand_noise_m: float
     method: str
     fit_time_s: float
+    prepared: Setup = field(repr=False, compare=False)
 
     def as_dict(self) -> dict:
         """JSON-ready summary (``lambda.json``)."""
@@ -322,4 +326,5 @@ def fit_lambda(
         hand_noise_m=s.hand_noise_m,
         method=_method(fit_sag, min(unc.BLOCKS, len(s.times))),
         fit_time_s=time.perf_counter() - start,
+        prepared=every,
     )

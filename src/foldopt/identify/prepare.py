@@ -176,6 +176,7 @@ class Setup:
     hand_noise_m: float  # estimated sd of the measured hands' noise
     window_s: tuple[float, float]  # file time base
     times: np.ndarray  # (E,) indices into data.t evaluated
+    window_times: np.ndarray  # (W,) indices into data.t of every sample in the window (W >= E)
     e: np.ndarray  # (P,) index into times of each observation
     ij: np.ndarray  # (P, 2) grid indices from 1
     xyz: np.ndarray  # (P, 3) m
@@ -263,7 +264,7 @@ def prepare(model: ClothModel, data: MarkerData, window, smooth_s: float, max_ti
             f"[{t0:g}, {t1:g}] s (less than one link, {model.link_m * 1000:g} mm): no motion "
             "to identify lambda from"
         )
-    times = np.unique(data.k[inside[data.k]])
+    window_times = times = np.unique(data.k[inside[data.k]])
     if len(times) > max_times:
         times = times[np.unique(np.round(np.linspace(0, len(times) - 1, max_times)).astype(int))]
     pos = np.full(len(data.t), -1)
@@ -277,6 +278,7 @@ def prepare(model: ClothModel, data: MarkerData, window, smooth_s: float, max_ti
         hand_noise_m=noise,
         window_s=(t0, t1),
         times=times,
+        window_times=window_times,
         e=e,
         ij=ij,
         xyz=data.xyz[sel],

@@ -27,12 +27,14 @@ def lambda_fit(fit, data, model, path: Path, count: int = 4):
     """
     from dataclasses import replace
 
-    from ..identify.prepare import as_model, prepare, well_conditioned
+    from ..identify.prepare import as_model, well_conditioned
 
     model = as_model(model)
-    s = prepare(model, data, fit.window_s, fit.smooth_s, len(data.t))
+    s = fit.prepared  # the smoothed hands and the window the fit used
     sag = fit.sag if fit.sag is not None else model.sag
-    show = s.times[np.unique(np.linspace(0, len(s.times) - 1, count).round().astype(int))]
+    show = s.window_times[
+        np.unique(np.linspace(0, len(s.window_times) - 1, count).round().astype(int))
+    ]
     t_show = s.hand_t[show]
     m = replace(model, lam_s_per_m=fit.lam, sag=float(sag))
     cloth = m.evaluate(t_show, s.hand_t, s.hand_r)
