@@ -176,8 +176,8 @@ def test_surrogate_law_reaches_the_target_through_a_surrogate(small):
     assert r.best.rms_m <= 1e-3 and r.stop_reason == "tolerance"
     for it in r.iterations[1:]:
         c = np.asarray(it.plan.record.coefficients)
-        # within the trust radius (IPOPT relaxes bounds by 1e-8 relative: bound_relax_factor)
-        assert np.abs(c).max() <= it.gain * RADIUS * (1 + 1e-7)
+        # within the trust radius (the QP's active-set solver holds an active bound exactly)
+        assert np.abs(c).max() <= it.gain * RADIUS * (1 + 1e-12)
         assert it.plan.limits.ok and it.plan.converged
     assert r.settings["surrogate_runs"] >= 13  # one batch of finite differences at least
 
@@ -236,6 +236,123 @@ def test_a_surrogate_step_stays_within_the_limits_it_touches(small):
     want = np.full(n, 0.01)
     c = step_within_limits(traj, lim, -J @ want, J, radius=1.0)
     np.testing.assert_allclose(c, want, atol=1e-6)
+
+
+def _kkt_certificate(traj, lim, robot, error, J, radius, c):
+    """How far ``c`` is from optimal for the step's QP, measured independently of the
+    solver's own assembly: the constraints rebuilt from :func:`stepped` and the limits (as the
+    module docstring states them), the gradient of ``|e + J c|^2`` written as a non-negative
+    combination of the active constraints' outward normals (``nnls``). Returns the largest
+    violation, the relative residual of that combination and how many limits (not radius
+    bounds) are active."""
+    from scipy.optimize import nnls
+
+    from foldopt.refine.surrogate import MARGIN, POSITION_MARGIN, stepped
+    from foldopt.trajectory import sample_rates
+
+    def rows_at(x):
+        q = stepped(traj, x, robot).q
+        v, a = sample_rates(traj.t, q)
+        return np.concatenate([v.T.ravel(), a.T.ravel(), q.T.ravel()])
+
+    n = len(c)
+    base = rows_at(np.zeros(n))
+    A = np.column_stack([rows_at(np.eye(n)[i]) - base for i in range(n)])  # linear in c
+    v0, a0 = sample_rates(traj.t, traj.q)
+
+    def band(limit, value):  # within MARGIN of a limit, or the base's own value if nearer
+        return np.minimum(limit, np.maximum(MARGIN * limit, np.abs(value)))
+
+    vl = np.concatenate([band(lim.velocity[j], v0[:, j]) for j in range(4)])
+    al = np.concatenate([band(lim.acceleration[j], a0[:, j]) for j in range(4)])
+    lo = np.concatenate(
+        [
+            -vl,
+            -al,
+            np.concatenate(
+                [np.minimum(traj.q[:, j], lim.lower[j] + POSITION_MARGIN) for j in range(4)]
+            ),
+        ]
+    )
+    hi = np.concatenate(
+        [
+            vl,
+            al,
+            np.concatenate(
+                [np.maximum(traj.q[:, j], lim.upper[j] - POSITION_MARGIN) for j in range(4)]
+            ),
+        ]
+    )
+    A = np.vstack([A, np.eye(n)])
+    value = np.concatenate([base + A[:-n] @ c, c])
+    lo, hi = np.r_[lo, np.full(n, -radius)], np.r_[hi, np.full(n, radius)]
+    scale = np.linalg.norm(A, axis=1) + 1e-300
+    violation = float(np.max(np.r_[(lo - value) / scale, (value - hi) / scale, 0.0]))
+    at_hi, at_lo = (hi - value) / scale < 1e-9, (value - lo) / scale < 1e-9
+    normals = np.vstack([A[at_hi], -A[at_lo]]).T
+    gradient = 2 * J.T @ (error + J @ c)
+    moved = scale[:-n] > 1e-12 * scale.max()  # rows that some coefficient changes
+    limits_active = int(np.sum((at_hi[:-n] | at_lo[:-n]) & moved))
+    if normals.shape[1] == 0:
+        return violation, float(np.linalg.norm(gradient)), limits_active
+    _, residual = nnls(
+        normals / scale[np.r_[np.nonzero(at_hi)[0], np.nonzero(at_lo)[0]]],
+        -gradient,
+        maxiter=50 * normals.shape[1],
+    )
+    return violation, residual / float(np.linalg.norm(gradient)), limits_active
+
+
+def test_the_surrogate_step_is_the_constrained_least_squares_optimum(small):
+    """The step solves its QP: against SciPy's bounded least squares where only the trust
+    radius binds, and by its KKT conditions, rebuilt independently, where the limits bind."""
+    from dataclasses import replace
+
+    from scipy.optimize import lsq_linear
+
+    from foldopt.refine.surrogate import STEPS, step_within_limits
+
+    problem, plan, _ = small
+    traj, lim = plan.trajectory, problem.robot.limits
+    rng = np.random.default_rng(3)
+    n, m = 2 * STEPS, 2 * len(problem.target)
+    loose = replace(
+        lim,
+        lower=lim.lower - 10.0,
+        upper=lim.upper + 10.0,
+        velocity=100 * lim.velocity,
+        acceleration=100 * lim.acceleration,
+    )
+    for _ in range(3):  # only the trust radius binds: the bounded least-squares solution
+        J = 0.01 * rng.normal(size=(m, n))
+        error = 0.01 * rng.normal(size=m)
+        c = step_within_limits(traj, loose, error, J, radius=0.2)
+        want = lsq_linear(J, -error, bounds=(-0.2, 0.2), method="bvls", tol=1e-14).x
+        assert np.abs(c).max() == pytest.approx(0.2)  # the radius is active
+        np.testing.assert_allclose(c, want, rtol=0, atol=1e-9)
+    for radius in (10.0, 50.0):  # the limits bind (with some of the radius bounds, at 10)
+        rng = np.random.default_rng(11)
+        J = 0.01 * rng.normal(size=(m, n))
+        error = rng.normal(size=m)
+        c = step_within_limits(traj, lim, error, J, radius=radius)
+        got = _kkt_certificate(traj, lim, problem.robot, error, J, radius, c)
+        violation, residual, active = got
+        assert violation < 1e-9 and residual < 1e-6 and active > 0, (radius, got)
+
+
+def test_a_surrogate_step_with_no_solution_is_a_solver_error(small):
+    from dataclasses import replace
+
+    from foldopt.refine.surrogate import STEPS, step_within_limits
+    from foldopt.trajectory import sample_rates
+
+    problem, plan, _ = small
+    traj, lim = plan.trajectory, problem.robot.limits
+    v0, _ = sample_rates(traj.t, traj.q)
+    slow = replace(lim, velocity=0.1 * np.abs(v0).max(axis=0))  # the base is far too fast
+    J = np.ones((2 * len(problem.target), 2 * STEPS))
+    with pytest.raises(SolverError, match="the step's QP"):
+        step_within_limits(traj, slow, np.ones(len(J)), J, radius=1e-3)
 
 
 def test_markers_workflow_with_the_surrogate_law(tmp_path):

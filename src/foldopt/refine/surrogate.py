@@ -23,7 +23,8 @@ profile, once, at the given plan. The step solves
 .. math:: \min_c\; \lVert (y_b - p) + J c \rVert^2 \quad \text{s.t.}\;
           |c_i| \le g\, R,\ \text{every limit on every sample},
 
-a convex QP (IPOPT): ``y_b`` the executed profile, ``p`` the target, ``R`` the trust radius
+a convex QP (qpOASES, an active-set method, through CasADi's ``conic`` interface:
+:func:`least_squares_qp`): ``y_b`` the executed profile, ``p`` the target, ``R`` the trust radius
 (``RADIUS`` units at gain ``g = 1``; the loop halves ``g`` after a worse execution). The speeds
 and accelerations are the samples' finite differences, as
 :func:`~foldopt.trajectory.check_limits` measures them (at rest before and after), held within
@@ -57,8 +58,8 @@ SCALE = (0.005, 0.05)
 #: 2 every step was worse than its base; at 0.5 most steps improve.
 RADIUS = 0.5
 #: Share of a speed or acceleration limit a step may use, and how far (m, rad) it stays inside
-#: a joint's range (or the base's own value, if nearer), above IPOPT's tolerances; the samples
-#: are checked again.
+#: a joint's range (or the base's own value, if nearer), above the QP solver's tolerances; the
+#: samples are checked again.
 MARGIN = 0.999
 POSITION_MARGIN = 1e-6
 #: Default surrogate: the problem's physics on (about) half its grid, at this step (s).
@@ -146,25 +147,25 @@ def sensitivity(problem: Problem, trajectory: Trajectory, surrogate: Executor) -
     return Sensitivity(J, len(runs))
 
 
-def step_within_limits(
-    trajectory: Trajectory, limits, error: np.ndarray, jacobian: np.ndarray, radius: float
-) -> np.ndarray:
-    """The step coefficients of the QP in the module docstring.
+def limit_rows(trajectory: Trajectory, limits, n: int) -> tuple[np.ndarray, ...]:
+    """The step's limits as rows ``lower <= A c <= upper`` of the coefficients ``c`` (n,).
 
-    Raises:
-        SolverError: IPOPT did not solve it.
+    Per joint: the speed and the acceleration of every sample (finite differences, at rest
+    before and after, as :func:`~foldopt.trajectory.check_limits` measures them) within
+    ``MARGIN`` of its limit (or the base's own value, if it is nearer the limit), and every
+    sample's position within ``POSITION_MARGIN`` of the joint's range (or the base's own value).
+
+    Returns:
+        ``A`` (R, n), ``lower`` (R,) and ``upper`` (R,).
     """
-    import casadi as ca
-
     t, q = trajectory.t, trajectory.q
-    K, n = len(t), jacobian.shape[1]
+    K = len(t)
     D = _displacement(t).reshape(K, 4, n)  # the joints' change per unit coefficient
     # finite differences are linear: the step's rates are the base's plus the steps', as
     # check_limits measures both
     v0, a0 = sample_rates(t, q)
     Dv, Da = sample_rates(t, D)
-    opti = ca.Opti()
-    c = opti.variable(n)
+    rows, lower, upper = [], [], []
     for j in range(4):
         vlim = np.minimum(
             limits.velocity[j], np.maximum(MARGIN * limits.velocity[j], np.abs(v0[:, j]))
@@ -172,23 +173,86 @@ def step_within_limits(
         alim = np.minimum(
             limits.acceleration[j], np.maximum(MARGIN * limits.acceleration[j], np.abs(a0[:, j]))
         )
-        opti.subject_to(opti.bounded(-vlim, v0[:, j] + ca.mtimes(Dv[:, j, :], c), vlim))
-        opti.subject_to(opti.bounded(-alim, a0[:, j] + ca.mtimes(Da[:, j, :], c), alim))
-        lower = np.minimum(q[:, j], limits.lower[j] + POSITION_MARGIN)
-        upper = np.maximum(q[:, j], limits.upper[j] - POSITION_MARGIN)
-        opti.subject_to(opti.bounded(lower, q[:, j] + ca.mtimes(D[:, j, :], c), upper))
-    opti.subject_to(opti.bounded(-radius, c, radius))
-    opti.minimize(ca.sumsqr(np.ravel(error) + ca.mtimes(jacobian, c)))
-    opti.solver(
-        "ipopt",
-        {"print_time": False},
-        {"print_level": 0, "sb": "yes", "tol": 1e-10, "constr_viol_tol": 1e-10},
-    )
-    try:
-        solution = opti.solve()
-    except RuntimeError as exc:
-        raise SolverError(f"refine (surrogate): the step's QP failed ({exc})") from None
-    return np.asarray(solution.value(c), float).ravel()
+        lo = np.minimum(q[:, j], limits.lower[j] + POSITION_MARGIN)
+        hi = np.maximum(q[:, j], limits.upper[j] - POSITION_MARGIN)
+        rows += [Dv[:, j, :], Da[:, j, :], D[:, j, :]]
+        lower += [-vlim - v0[:, j], -alim - a0[:, j], lo - q[:, j]]
+        upper += [vlim - v0[:, j], alim - a0[:, j], hi - q[:, j]]
+    return np.vstack(rows), np.concatenate(lower), np.concatenate(upper)
+
+
+def step_within_limits(
+    trajectory: Trajectory, limits, error: np.ndarray, jacobian: np.ndarray, radius: float
+) -> np.ndarray:
+    """The step coefficients of the QP in the module docstring (:func:`limit_rows`, and
+    ``|c_i| <= radius``), by qpOASES.
+
+    Raises:
+        SolverError: The QP has no solution (the base beyond a limit where no step can bring
+            it back) or qpOASES failed.
+    """
+    J = np.asarray(jacobian, float)
+    A, lower, upper = limit_rows(trajectory, limits, J.shape[1])
+    return least_squares_qp(J, np.ravel(error), A, lower, upper, radius)
+
+
+def least_squares_qp(
+    J: np.ndarray,
+    e: np.ndarray,
+    A: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    radius: float,
+) -> np.ndarray:
+    """``argmin_c |e + J c|^2`` s.t. ``lower <= A c <= upper`` and ``|c_i| <= radius``.
+
+    Solved by qpOASES through CasADi's ``conic`` interface: an active-set method, so the
+    constraints it holds active are met exactly (to round-off). A positive semi-definite
+    ``J^T J`` (fewer profile coordinates than coefficients) is allowed; a solution is then one
+    of many with the least error. The rows are scaled to unit norm and the objective to a unit
+    largest curvature first (the solution is the same, the solver's tolerances mean the same
+    whatever the units); rows no coefficient moves are checked here and left out.
+
+    Raises:
+        SolverError: No ``c`` meets the constraints, or qpOASES failed.
+    """
+    import contextlib
+    import io
+
+    import casadi as ca
+
+    n = J.shape[1]
+    norm = np.linalg.norm(A, axis=1)
+    fixed = norm == 0
+    if np.any(lower[fixed] > 0) or np.any(upper[fixed] < 0):
+        raise SolverError(
+            "refine (surrogate): the step's QP has no solution (the base is beyond a limit "
+            "where no step changes it)"
+        )
+    A, lower, upper, norm = A[~fixed], lower[~fixed], upper[~fixed], norm[~fixed]
+    H, g = J.T @ J, J.T @ e
+    curvature = float(np.max(np.diag(H), initial=0.0)) or 1.0
+    qp = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(len(A), n)}
+    options = {"printLevel": "none", "hessian_type": "semidef", "error_on_fail": False}
+    # CasADi's qpOASES prints its licence on every solver it makes, through Python's stdout
+    with contextlib.redirect_stdout(io.StringIO()):
+        solver = ca.conic("surrogate_step", "qpoases", qp, options)
+        solution = solver(
+            h=H / curvature,
+            g=g / curvature,
+            a=A / norm[:, None],
+            lba=lower / norm,
+            uba=upper / norm,
+            lbx=-radius,
+            ubx=radius,
+        )
+    stats = solver.stats()
+    c = np.asarray(solution["x"], float).ravel()
+    if not stats.get("success") or not np.all(np.isfinite(c)):
+        raise SolverError(
+            f"refine (surrogate): the step's QP failed (qpOASES: {stats.get('return_status')})"
+        )
+    return c
 
 
 @dataclass(frozen=True)
