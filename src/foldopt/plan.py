@@ -33,11 +33,17 @@ class ProfileError:
     max_m: float
 
 
-def compare_profile(cloth_at_stop: np.ndarray, target: np.ndarray, column: int = 0) -> ProfileError:
-    """Hand ``column``'s (0 or -1) side view of a cloth (rows, cols, 3) against ``target``."""
-    achieved = cloth_at_stop[:, column][:, [0, 2]]
+def profile_against(achieved: np.ndarray, target: np.ndarray) -> ProfileError:
+    """A side-view profile (N, 2) (x, z) against ``target`` (N, 2): the one measure of a
+    profile's error (:func:`compare_profile`, and refine's histories read back)."""
+    achieved = np.asarray(achieved, float)
     d = np.linalg.norm(achieved - target, axis=1)
     return ProfileError(achieved, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
+
+
+def compare_profile(cloth_at_stop: np.ndarray, target: np.ndarray, column: int = 0) -> ProfileError:
+    """Hand ``column``'s (0 or -1) side view of a cloth (rows, cols, 3) against ``target``."""
+    return profile_against(cloth_at_stop[:, column][:, [0, 2]], target)
 
 
 def profile_error(sim: Simulation, target: np.ndarray, column: int = 0) -> ProfileError:

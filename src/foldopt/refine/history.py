@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..plan import Plan, ProfileError, compare_profile
+from ..plan import Plan, compare_profile, profile_against
 from ..problem import Problem
 from .law import Measured, aimed_problem, planning_model
 from .loop import Iteration, Loop, start_loop
@@ -63,12 +63,6 @@ def as_refined(problem: Problem, plan: Plan, record_: RefineRecord) -> Plan:
     )
 
 
-def _profile(achieved, target: np.ndarray) -> ProfileError:
-    achieved = np.asarray(achieved, float)
-    d = np.linalg.norm(achieved - target, axis=1)
-    return ProfileError(achieved, d, float(np.sqrt(np.mean(d**2))), float(d.max()))
-
-
 def restore_loop(problem: Problem, plan: Plan, summary: dict, folder) -> Loop:
     """The :class:`Loop` a plan folder's ``refine.json`` describes (the markers workflow).
 
@@ -113,7 +107,8 @@ def restore_loop(problem: Problem, plan: Plan, summary: dict, folder) -> Loop:
                 solution=sol,
                 warn_target=False,
             )
-            h1, h2 = _profile(e["measured_hand1"], target), _profile(e["measured_hand2"], target)
+            h1 = profile_against(e["measured_hand1"], target)
+            h2 = profile_against(e["measured_hand2"], target)
             loop.history.append(
                 Iteration(
                     index=int(e["iteration"]),
