@@ -75,7 +75,7 @@ def test_a_diverging_execution_is_a_clean_error(small):
             raise PhysicsError("MuJoCo cloth simulation diverged at t = 0.1000 s")
 
     with pytest.raises(PhysicsError, match="diverged"):
-        refine(problem, plan, Diverging(), iterations=3)
+        refine(problem, plan, Diverging(), iterations=3, law="ilc")
 
 
 def test_bad_settings_are_errors(small):
@@ -83,6 +83,34 @@ def test_bad_settings_are_errors(small):
     for kw in ({"iterations": 0}, {"gain": -1.0}, {"law": "magic"}, {"tol_m": -1.0}):
         with pytest.raises(SolverError, match="refine: need"):
             refine(problem, plan, reality, **kw)
+
+
+def test_refine_settings_are_typed_once():
+    """One set of defaults (law surrogate): refine(), api.refine_to_folder and the CLI."""
+    import inspect
+    from dataclasses import FrozenInstanceError
+
+    from foldopt.cli import _parser
+    from foldopt.refine import RefineSettings
+
+    d = RefineSettings()
+    assert d.law == "surrogate"
+    for fn in (refine, api.refine_to_folder):
+        params = inspect.signature(fn).parameters
+        for name in ("law", "iterations", "tol_m", "gain"):
+            assert params[name].default == getattr(d, name), (fn.__name__, name)
+    assert inspect.signature(refine).parameters["min_gain"].default == d.min_gain
+    args = _parser().parse_args(["refine", "plan"])
+    assert (args.law, args.iterations, args.gain) == (d.law, d.iterations, d.gain)
+    assert args.tol * 1e-3 == pytest.approx(d.tol_m, rel=1e-15)
+    with pytest.raises(FrozenInstanceError):
+        d.law = "ilc"
+    with pytest.raises(SolverError, match="refine: need"):
+        RefineSettings(gain=0.05)  # below the default min_gain
+    low = RefineSettings.with_gain(0.05, law="ilc")
+    assert (low.gain, low.min_gain, low.law) == (0.05, 0.05, "ilc")
+    with pytest.raises(SolverError, match="refine: need"):
+        RefineSettings.with_gain(1.0, law="magic")
 
 
 def test_correct_links_keeps_the_first_point_and_the_link():

@@ -6,16 +6,15 @@ import contextlib
 import json
 import os
 import warnings
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
-
-import numpy as np
 
 from . import plots
 from .errors import FoldoptWarning, ProblemError
 from .plan import Plan
 from .problem import load_problem
+from .refine.settings import RefineSettings
 from .simulate import Simulation, simulate
 from .trajectory import read_trajectory, write_trajectory
 from .util import staged_output, write_json, write_npz
@@ -264,11 +263,11 @@ def folder_plan(problem, plan_dir: Path) -> Plan:
 
 def refine_to_folder(
     plan_dir: Path,
-    iterations: int = 10,
-    tol_m: float = 0.005,
+    iterations: int = RefineSettings.iterations,
+    tol_m: float = RefineSettings.tol_m,
     markers: Path | None = None,
-    law: str = "surrogate",
-    gain: float = 1.0,
+    law: str = RefineSettings.law,
+    gain: float = RefineSettings.gain,
     problem_path=None,
     executor=None,
     progress: bool = False,
@@ -285,24 +284,15 @@ def refine_to_folder(
     ``surrogate`` (default: :func:`~foldopt.refine.surrogate.surrogate_cloth` on a local
     cluster, one worker per CPU). With a physics executor, the refined plan is then re-run
     ``check`` times from perturbed settled states (:mod:`foldopt.refine.check`; default
-    ``CHECK_RUNS``, 0: not).
+    ``CHECK_RUNS``, 0: not). The defaults are those of :class:`~foldopt.refine.RefineSettings`;
+    the gain's floor ``min_gain`` is its default, or ``gain`` if that is smaller.
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
         DataError: A trial that does not match the plan, or a malformed history.
         SolverError: Bad settings (a ``check`` of 1), or no plan within the limits.
     """
-    from . import plots
-    from .refine import (
-        CHECK_RUNS,
-        RefineRecord,
-        as_refined,
-        check_plan,
-        check_runs,
-        check_settings,
-        refine,
-        trajectory_file,
-    )
+    from .refine import CHECK_RUNS, check_runs, refine_from_trial, trajectory_file
 
     plan_dir = Path(plan_dir)
     if not plan_dir.is_dir():
@@ -311,7 +301,7 @@ def refine_to_folder(
     problem = load_problem(problem_path)
     if problem.target is None:
         raise ProblemError(f"{problem_path}: refine needs a [target] profile")
-    check_settings(iterations, tol_m, gain, min(0.1, gain), law)
+    settings = RefineSettings.with_gain(gain, law=law, iterations=iterations, tol_m=tol_m)
     plan = folder_plan(problem, plan_dir)
     pending = None
     check = CHECK_RUNS if check is None else check
@@ -322,32 +312,22 @@ def refine_to_folder(
 
         executor = PhysicsExecutor()
     checked = bool(check) and markers is None and _is_physics(executor)
-    with _surrogate_for(problem, law, surrogate, progress) as (client, surrogate):
+    with _surrogate_for(problem, settings.law, surrogate, progress) as (client, surrogate):
         if markers is None:
-            result = refine(
+            result, out_plan = _refine_and_check(
                 problem,
                 plan,
                 executor,
-                iterations,
-                tol_m,
-                gain,
-                law=law,
-                progress=progress,
-                surrogate=surrogate,
+                settings,
+                surrogate,
+                check if checked else 0,
+                client,
+                progress,
+                plan_dir,
             )
-            best = result.best
-            out_plan = as_refined(
-                problem, best.plan, RefineRecord(best.index, True, law, best.aim, best.rms_m)
-            )
-            if checked:
-                found = check_plan(
-                    problem, best.plan, executor, check, client=client, progress=progress
-                )
-                result = replace(result, check=found)
-                _warn_if_optimistic(plan_dir, result, tol_m)
         else:
-            result, out_plan, pending = _refine_from_trial(
-                problem, plan, plan_dir, Path(markers), law, gain, tol_m, surrogate
+            result, out_plan, pending = refine_from_trial(
+                problem, plan, plan_dir, Path(markers), settings, surrogate
             )
     summary = result.summary()
     summary["next"] = pending
@@ -361,6 +341,26 @@ def refine_to_folder(
         write_json(stage / "refine.json", summary)
         plots.refinement(result, stage / "refine.png")
     return result
+
+
+def _refine_and_check(
+    problem, plan, executor, settings, surrogate, check: int, client, progress: bool, plan_dir
+):
+    """The loop on ``executor`` (:func:`~foldopt.refine.refine`), then ``check`` re-runs of its
+    best plan (none at 0). Returns the refinement and the plan to write."""
+    from .refine import RefineRecord, as_refined, check_plan, refine
+
+    result = refine(
+        problem, plan, executor, **asdict(settings), progress=progress, surrogate=surrogate
+    )
+    best = result.best
+    record = RefineRecord(best.index, True, settings.law, best.aim, best.rms_m)
+    out_plan = as_refined(problem, best.plan, record)
+    if check:
+        found = check_plan(problem, best.plan, executor, check, client=client, progress=progress)
+        result = replace(result, check=found)
+        _warn_if_optimistic(plan_dir, result, settings.tol_m)
+    return result, out_plan
 
 
 @contextlib.contextmanager
@@ -403,56 +403,6 @@ def _warn_if_optimistic(plan_dir: Path, result, tol_m: float) -> None:
             FoldoptWarning,
             stacklevel=2,
         )
-
-
-def _refine_from_trial(
-    problem, plan: Plan, plan_dir: Path, markers: Path, law, gain, tol_m, surrogate=None
-):
-    """The markers workflow: the trial (a recorded execution of the folder's plan) added to
-    the history in ``refine.json``, and the next plan to execute (or the best, at the
-    tolerance). Returns the refinement, the plan to write and the pending update (or None)."""
-    from .errors import DataError
-    from .executor import RecordedExecutor
-    from .refine import RefineRecord, as_refined, restore_loop, start_loop
-
-    history_path = plan_dir / "refine.json"
-    pending = None
-    if history_path.exists():
-        try:
-            state = json.loads(history_path.read_text())
-            nxt = state["next"]
-        except (OSError, ValueError, KeyError, TypeError):
-            raise DataError(f"{history_path}: not a refine history") from None
-        if not isinstance(nxt, dict):
-            raise DataError(
-                f"{history_path}: no plan waits for a trial (the loop ended: "
-                f"{state.get('stop_reason')}); the folder holds the best plan"
-            )
-        loop = restore_loop(problem, plan, state, plan_dir)
-        aim, g = np.asarray(nxt["aim"], float), float(nxt["gain"])
-        if nxt["solution"] is not None:
-            plan = replace(plan, solution=np.asarray(nxt["solution"], float))
-    else:
-        loop = start_loop(problem, plan, law, gain, min(0.1, gain))
-        aim, g = problem.target, 0.0
-    loop.surrogate = surrogate
-    executed = RecordedExecutor(markers).execute(problem, plan.trajectory)
-    columns = executed.cloth[executed.stop_index][:, [0, -1]]
-    if not np.isfinite(columns).all():
-        raise DataError(f"{markers}: the hand columns have missing markers at the stop")
-    loop.add(plan, aim, g, executed)
-    reason = loop.stop_reason(len(loop.history) + 1, tol_m)
-    best = loop.best
-    if reason is None or best is None:  # go on: the next plan to execute
-        aim, next_plan, g = loop.propose()
-        pending = {"aim": aim, "gain": g, "solution": next_plan.solution}
-        record = RefineRecord(len(loop.history), False, loop.law, aim, None)
-        out_plan = as_refined(problem, next_plan, record)
-    else:
-        record = RefineRecord(best.index, True, loop.law, best.aim, best.rms_m)
-        out_plan = as_refined(problem, best.plan, record)
-    result = loop.result(reason or "next plan written")
-    return result, out_plan, pending
 
 
 def with_fold_of(problem, plan: Plan) -> Plan:

@@ -212,6 +212,8 @@ def _check_count(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from .refine.settings import LAWS, RefineSettings
+
     p = argparse.ArgumentParser(
         prog="foldopt",
         description="Trajectory optimisation for dynamic"
@@ -284,8 +286,18 @@ def _parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("refine", help="learn from the executed cloth: physics, or a trial")
     s.add_argument("plan", help="plan folder (from foldopt solve); the refined plan replaces it")
-    s.add_argument("--iterations", type=int, default=10, help="most executions (default 10)")
-    s.add_argument("--tol", type=float, default=5.0, help="stop within this RMS of the target (mm)")
+    s.add_argument(
+        "--iterations",
+        type=int,
+        default=RefineSettings.iterations,
+        help=f"most executions (default {RefineSettings.iterations})",
+    )
+    s.add_argument(
+        "--tol",
+        type=float,
+        default=1e3 * RefineSettings.tol_m,
+        help=f"stop within this RMS of the target (mm, default {1e3 * RefineSettings.tol_m:g})",
+    )
     s.add_argument(
         "--markers",
         metavar="DATA.csv",
@@ -293,11 +305,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--law",
-        choices=["surrogate", "ilc", "identify", "shift"],
-        default="surrogate",
-        help="update law (default surrogate: through a cheaper physics cloth's sensitivity)",
+        choices=[RefineSettings.law, *(law for law in LAWS if law != RefineSettings.law)],
+        default=RefineSettings.law,
+        help=f"update law (default {RefineSettings.law}; surrogate: through a cheaper physics "
+        "cloth's sensitivity)",
     )
-    s.add_argument("--gain", type=float, default=1.0, help="learning gain (default 1)")
+    s.add_argument(
+        "--gain",
+        type=float,
+        default=RefineSettings.gain,
+        help=f"learning gain (default {RefineSettings.gain:g})",
+    )
     s.add_argument(
         "--check",
         type=_check_count,

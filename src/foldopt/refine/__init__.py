@@ -37,6 +37,14 @@ both hands alike, solved as a QP within every limit through the stop profile's s
 measured on a cheaper physics cloth and corrected by each execution;
 :mod:`foldopt.refine.surrogate`). Their measured behaviour is in the README ("Refinement").
 
+**Settings.** The law (default ``surrogate``), the most executions, the tolerance and the
+gains are a :class:`RefineSettings` (:mod:`foldopt.refine.settings`), the defaults of
+:func:`refine`, :func:`foldopt.api.refine_to_folder` and ``foldopt refine`` alike.
+
+**The markers workflow.** :func:`refine_from_trial` (:mod:`foldopt.refine.trial`) adds a
+recorded trial of a plan folder's plan to the history in its ``refine.json`` and makes one
+update: the next plan to execute.
+
 **The check.** The stop profile can be chaotic, so the best of the executions is an optimistic
 draw; :func:`check_plan` re-runs the refined plan from perturbed settled states and gives what
 to expect of it (:mod:`foldopt.refine.check`; ``foldopt refine`` does it by default).
@@ -47,8 +55,10 @@ model with other parameters standing in for reality (:mod:`foldopt.executor`).
 
 from .check import CHECK_RUNS, Check, check_plan, check_runs
 from .history import RefineRecord, as_refined, restore_loop
-from .law import LAWS, Measured, correct_links, measure, propose
-from .loop import Iteration, Loop, Refinement, check_settings, refine, start_loop, trajectory_file
+from .law import Measured, correct_links, measure, propose
+from .loop import Iteration, Loop, Refinement, refine, start_loop, trajectory_file
+from .settings import LAWS, RefineSettings, check_settings
+from .trial import refine_from_trial
 
 __all__ = [
     "CHECK_RUNS",
@@ -58,6 +68,7 @@ __all__ = [
     "Loop",
     "Measured",
     "RefineRecord",
+    "RefineSettings",
     "Refinement",
     "as_refined",
     "check_plan",
@@ -67,6 +78,7 @@ __all__ = [
     "measure",
     "propose",
     "refine",
+    "refine_from_trial",
     "restore_loop",
     "start_loop",
     "trajectory_file",

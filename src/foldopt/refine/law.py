@@ -70,7 +70,6 @@ def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:
     return out
 
 
-LAWS = ("ilc", "identify", "shift", "surrogate")
 #: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
 #: Measured on paper_fold with the default physics (air, isotropic mesh; issue #11): at 100 the
 #: first step made the stop profile worse (54.1 -> 57.9 mm RMS, best 40.4 mm in 7 runs); at

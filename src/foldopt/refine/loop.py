@@ -14,7 +14,8 @@ from ..problem import Problem
 from ..trajectory import Trajectory
 from ..util import progress_bar
 from .check import Check
-from .law import LAWS, Measured, identify_model, measure, planning_model, propose
+from .law import Measured, identify_model, measure, planning_model, propose
+from .settings import RefineSettings
 from .surrogate import Sensitivity, SurrogateRecord, sensitivity, surrogate_step
 
 
@@ -109,7 +110,7 @@ class Refinement:
     best_index: int | None
     stop_reason: str
     target: np.ndarray = field(repr=False)
-    law: str = "ilc"
+    law: str
     next_gain: float = 1.0
     settings: dict = field(default_factory=dict)
     check: Check | None = None
@@ -331,11 +332,11 @@ def refine(
     problem: Problem,
     plan: Plan,
     executor: Executor,
-    iterations: int = 10,
-    tol_m: float = 0.005,
-    gain: float = 1.0,
-    min_gain: float = 0.1,
-    law: str = "ilc",
+    iterations: int = RefineSettings.iterations,
+    tol_m: float = RefineSettings.tol_m,
+    gain: float = RefineSettings.gain,
+    min_gain: float = RefineSettings.min_gain,
+    law: str = RefineSettings.law,
     progress: bool = False,
     surrogate: Executor | None = None,
 ) -> Refinement:
@@ -345,11 +346,9 @@ def refine(
         problem: The problem the plan was made for (its target is the goal).
         plan: The plan to start from (executed first, as iteration 0).
         executor: Runs a trajectory (:class:`Executor`).
-        iterations: Most executions, the first included (>= 1).
-        tol_m: Stop when the executed profile is within this RMS of the target (m).
-        gain: First learning gain (> 0).
-        min_gain: Stop when the gain would fall below this without improvement.
-        law: ``"ilc"``, ``"shift"``, ``"identify"`` or ``"surrogate"`` (module docstring).
+        iterations, tol_m, gain, min_gain, law: The loop's settings
+            (:class:`~foldopt.refine.settings.RefineSettings`, whose defaults they are; law
+            ``"surrogate"``, ``"ilc"``, ``"shift"`` or ``"identify"``, module docstring).
         progress: Show a progress bar over the executions.
         surrogate: The ``surrogate`` law's cheaper physics (required by it; for example
             ``PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0)``,
@@ -364,18 +363,18 @@ def refine(
         FoldoptError: The executor's, as it raised it (a diverging physics run is a
             :class:`~foldopt.errors.PhysicsError`).
     """
-    check_settings(iterations, tol_m, gain, min_gain, law)
-    if law == "surrogate" and surrogate is None:
+    s = RefineSettings(law, iterations, tol_m, gain, min_gain)  # checked
+    if s.law == "surrogate" and surrogate is None:
         raise SolverError("refine: the surrogate law needs a surrogate executor")
-    loop = start_loop(problem, plan, law, gain, min_gain)
+    loop = start_loop(problem, plan, s.law, s.gain, s.min_gain)
     loop.surrogate = surrogate
     aim, current, g = problem.target, plan, 0.0
     started = time.perf_counter()
-    with progress_bar(iterations, "refine", progress) as bar:
+    with progress_bar(s.iterations, "refine", progress) as bar:
         while True:
             loop.add(current, aim, g, executor.execute(problem, current.trajectory), started)
             _tick(bar, loop)
-            reason = loop.stop_reason(iterations, tol_m)
+            reason = loop.stop_reason(s.iterations, s.tol_m)
             if reason is not None:
                 break
             started = time.perf_counter()
@@ -418,16 +417,6 @@ def start_loop(problem: Problem, plan: Plan, law: str, gain: float, min_gain: fl
         sag=problem.cloth.sag,
         next_gain=gain,
     )
-
-
-def check_settings(iterations: int, tol_m: float, gain: float, min_gain: float, law: str):
-    """Raise a one-line :class:`SolverError` for settings the loop cannot run with."""
-    ok = iterations >= 1 and gain > 0 and 0 < min_gain <= gain and tol_m >= 0 and law in LAWS
-    if not ok:
-        raise SolverError(
-            f"refine: need iterations >= 1, gain > 0, 0 < min_gain <= gain, tol >= 0 and a law "
-            f"in {', '.join(LAWS)}; got {iterations}, {gain}, {min_gain}, {tol_m}, {law!r}"
-        )
 
 
 def _tick(bar, loop: Loop) -> None:
