@@ -15,6 +15,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import FoldoptError
+from .refine.settings import LAWS, RefineSettings
 
 
 def _cmd_simulate(args) -> None:
@@ -335,8 +336,19 @@ COMMANDS = (
         _cmd_refine,
         (
             _arg("plan", help="plan folder (from foldopt solve); the refined plan replaces it"),
-            _arg("--iterations", type=int, default=10, help="most executions (default 10)"),
-            _arg("--tol", type=float, default=5.0, help="stop within this RMS of the target (mm)"),
+            _arg(
+                "--iterations",
+                type=int,
+                default=RefineSettings.iterations,
+                help=f"most executions (default {RefineSettings.iterations})",
+            ),
+            _arg(
+                "--tol",
+                type=float,
+                default=1e3 * RefineSettings.tol_m,
+                help="stop within this RMS of the target "
+                f"(mm, default {1e3 * RefineSettings.tol_m:g})",
+            ),
             _arg(
                 "--markers",
                 metavar="DATA.csv",
@@ -344,12 +356,17 @@ COMMANDS = (
             ),
             _arg(
                 "--law",
-                choices=["surrogate", "ilc", "identify", "shift"],
-                default="surrogate",
-                help="update law (default surrogate: through a cheaper physics cloth's "
-                "sensitivity)",
+                choices=[RefineSettings.law, *(law for law in LAWS if law != RefineSettings.law)],
+                default=RefineSettings.law,
+                help=f"update law (default {RefineSettings.law}; surrogate: through a cheaper "
+                "physics cloth's sensitivity)",
             ),
-            _arg("--gain", type=float, default=1.0, help="learning gain (default 1)"),
+            _arg(
+                "--gain",
+                type=float,
+                default=RefineSettings.gain,
+                help=f"learning gain (default {RefineSettings.gain:g})",
+            ),
             _arg(
                 "--check",
                 type=_check_count,
