@@ -20,6 +20,7 @@ run: install
 test: install
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(VENV)/bin/mypy
 	$(PY) benchmarks/sizes.py
 	$(PY) -m pytest -q
 
@@ -32,6 +33,7 @@ notebooks: install
 lint: install
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(VENV)/bin/mypy
 	$(PY) benchmarks/sizes.py
 
 format: install

@@ -158,7 +158,7 @@ def _cmd_refine(args) -> None:
         print(r.check.line())
 
 
-def _cmd_fold(args) -> None:  # issue #12
+def _cmd_fold(args) -> None:
     from . import api
 
     out = api.fold_to_folder(

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class Verification:
     def summary(self) -> dict:
         """The JSON-ready content of ``verify.json``."""
         s = self.physics.settings
-        out = {
+        out: dict[str, Any] = {
             "physics_profile_rms_m": None
             if self.physics_profile is None
             else self.physics_profile.rms_m,
@@ -73,7 +74,10 @@ class Verification:
                 "stop_all_joints": self.model_vs_physics_stop_rms_m,
                 "stop_hand1_profile": self.model_vs_physics_profile_stop_rms_m,
             },
-            "fold": {"physics": self.physics_fold.as_dict(), "model": self.model.fold.as_dict()},
+            "fold": {
+                "physics": self.physics_fold.as_dict(),
+                "model": None if self.model.fold is None else self.model.fold.as_dict(),
+            },
             "engine": self.physics.engine,
             "version": self.physics.version,
             "settings": {k: getattr(s, k) for k in s.__dataclass_fields__},

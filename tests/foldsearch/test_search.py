@@ -1,4 +1,4 @@
-"""The fold search (issue #12): the capture score, the motion family, the search and its record."""
+"""The fold search: the capture score, the motion family, the search and its record."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The fold search (issue #12): motions that fold the cloth, found with the physics in the loop.
+"""The fold search: motions that fold the cloth, found with the physics in the loop.
 
 - :mod:`~foldopt.foldsearch.family`: the pull-and-swing motion family, within every limit by
   construction;

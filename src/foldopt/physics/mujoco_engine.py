@@ -41,9 +41,9 @@ stiffness of every hinge at every step, which was 80 % of a step's cost on the 1
 the cloth's bending is so soft (its fastest bending mode about 60 rad/s on a 4.4 cm grid) that
 an explicit force is stable at any step the membrane allows (``omega h = 0.03`` at 0.5 ms), and
 differs from the implicit one by ``O(h)`` of the bending force. ``"implicit"`` keeps MuJoCo's
-own bending inside its implicit step (the engine before 2026-12-17).
+own bending inside its implicit step.
 
-Air (issue #10): MuJoCo's own fluid models act on bodies (their equivalent inertia box) or on
+Air: MuJoCo's own fluid models act on bodies (their equivalent inertia box) or on
 geoms with ``fluidshape="ellipsoid"``; flex vertices are point-mass bodies without geoms, so they
 see no drag from it that depends on the cloth's surface. The engine therefore applies
 :func:`foldopt.physics.air.aero_forces` on the membrane flex's own triangles before every step,

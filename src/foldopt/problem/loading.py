@@ -53,6 +53,17 @@ class Problem:
     cache: dict = field(repr=False, default_factory=dict, compare=False)
 
     @property
+    def target_profile(self) -> np.ndarray:
+        """The target profile (N, 2) (m), for a stage that needs one.
+
+        Raises:
+            ProblemError: The problem has no ``[target]``.
+        """
+        if self.target is None:
+            raise ProblemError(f"{self.source}: no [target] profile")
+        return self.target
+
+    @property
     def name(self) -> str:
         """The problem's name: its file stem."""
         return Path(self.source).stem

@@ -128,7 +128,7 @@ def check_plan(
         executed = repeat.execute(problem, plan.trajectory)
     except FoldoptError as exc:
         return Check(seeds, np.zeros(0), np.zeros(0), perturb_m, str(exc))
-    hand1 = [measure(problem, m, problem.target).hand1 for m in executed.members]
+    hand1 = [measure(problem, m, problem.target_profile).hand1 for m in executed.members]
     profiles = np.stack([h.achieved for h in hand1])
     mean = profiles.mean(axis=0)
     spread_m = np.sqrt(np.mean(np.sum((profiles - mean) ** 2, axis=-1), axis=-1))

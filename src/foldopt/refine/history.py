@@ -86,7 +86,10 @@ def restore_loop(problem: Problem, plan: Plan, summary: dict, folder) -> Loop:
             float(summary["sag"]),
         )
         target = np.asarray(summary["target"], float)
-        if target.shape != problem.target.shape or np.abs(target - problem.target).max() > 1e-9:
+        if (
+            target.shape != problem.target_profile.shape
+            or np.abs(target - problem.target_profile).max() > 1e-9
+        ):
             raise DataError(f"{where}: its target is not the problem's")
         for e in summary["iterations"]:
             traj = read_trajectory(folder / e["trajectory_file"])

@@ -71,7 +71,7 @@ def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:
 
 
 #: Proximity weight of the ``ilc`` law's step (mm^2 per unit of the NLP's scaled variables).
-#: Measured on paper_fold with the default physics (air, isotropic mesh; issue #11): at 100 the
+#: Measured on paper_fold with the default physics (air, isotropic mesh): at 100 the
 #: first step made the stop profile worse (54.1 -> 57.9 mm RMS, best 40.4 mm in 7 runs); at
 #: 2000, 54.1 -> 15.1 mm at once, then no better (21.5, 17.9, 15.3, 15.4); at 10000 the motion
 #: stays nearer the one executed, where the physics answers the model's step consistently:
@@ -118,7 +118,7 @@ def identify_model(model: Problem, executed: Execution) -> Problem:
     except DataError:
         return model
     sag = model.cloth.sag if fit.sag is None else fit.sag
-    return planning_model(model, model.motion.duration_s, fit.lam, sag)
+    return planning_model(model, model.motion.longest_s, fit.lam, sag)  # T is fixed
 
 
 def propose(

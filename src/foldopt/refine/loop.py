@@ -158,7 +158,7 @@ def record(
     started: float,
 ) -> Iteration:
     """An execution measured against the problem's target: one :class:`Iteration`."""
-    target = problem.target
+    target = problem.target_profile
     return Iteration(
         index=index,
         plan=plan,
@@ -236,7 +236,7 @@ class Loop:
         t0 = time.perf_counter() if started is None else started  # the re-plan's start
         before = self.best
         model = self.model()
-        base_aim = self.problem.target if before is None else before.aim
+        base_aim = self.problem.target_profile if before is None else before.aim
         step = record(
             self.problem, len(self.history), plan, aim, executed, gain, base_aim, model, t0
         )
@@ -266,10 +266,12 @@ class Loop:
         while g >= self.min_gain:
             try:
                 if sens is not None:
-                    aim, plan = surrogate_step(self.model(), self.problem.target, base, g, sens)
+                    aim, plan = surrogate_step(
+                        self.model(), self.problem.target_profile, base, g, sens
+                    )
                 else:
                     aim, plan = propose(
-                        self.model(), self.problem.target, base, g, self.law, self.start_xz
+                        self.model(), self.problem.target_profile, base, g, self.law, self.start_xz
                     )
                 return aim, plan, g
             except SolverError:
@@ -321,7 +323,7 @@ class Loop:
             list(self.history),
             index,
             stop_reason,
-            self.problem.target,
+            self.problem.target_profile,
             self.law,
             self.next_gain,
             settings,
@@ -368,7 +370,7 @@ def refine(
         raise SolverError("refine: the surrogate law needs a surrogate executor")
     loop = start_loop(problem, plan, s.law, s.gain, s.min_gain)
     loop.surrogate = surrogate
-    aim, current, g = problem.target, plan, 0.0
+    aim, current, g = loop.problem.target_profile, plan, 0.0
     started = time.perf_counter()
     with progress_bar(s.iterations, "refine", progress) as bar:
         while True:
@@ -406,12 +408,15 @@ def start_loop(problem: Problem, plan: Plan, law: str, gain: float, min_gain: fl
     """A new :class:`Loop` for ``plan`` (its T and start grasp point are kept)."""
     if problem.target is None:
         problem = replace(problem, target=np.asarray(plan.target, float))
+    grasp = plan.trajectory.grasp
+    if grasp is None:
+        grasp = problem.robot.grasp_points_batch(plan.trajectory.q)
     return Loop(
         problem=problem,
         law=law,
         gain=gain,
         min_gain=min_gain,
-        start_xz=np.asarray(plan.trajectory.grasp[0, 0][[0, 2]], float),
+        start_xz=np.asarray(grasp[0, 0][[0, 2]], float),
         duration_s=plan.duration_s,
         lam=plan.lam,
         sag=problem.cloth.sag,

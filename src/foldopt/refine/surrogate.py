@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -49,12 +50,12 @@ from ..problem import Problem
 from ..trajectory import Trajectory, sample_rates
 from .law import measure
 
-#: Smooth steps per joint kind (slider, wrist). Measured on paper_fold (issue #11): with 6 the
+#: Smooth steps per joint kind (slider, wrist). Measured on paper_fold: with 6 the
 #: predicted floor was 7-11 mm and the executions stalled at 12.3 mm; with 10, 8.4 mm.
 STEPS = 10
 #: Size of a unit step: slider (m), wrist (rad).
 SCALE = (0.005, 0.05)
-#: Trust radius at gain 1 (units of ``SCALE``). Measured on small_cloth (issue #11): at 1 and
+#: Trust radius at gain 1 (units of ``SCALE``). Measured on small_cloth: at 1 and
 #: 2 every step was worse than its base; at 0.5 most steps improve.
 RADIUS = 0.5
 #: Share of a speed or acceleration limit a step may use, and how far (m, rad) it stays inside
@@ -137,11 +138,12 @@ def sensitivity(problem: Problem, trajectory: Trajectory, surrogate: Executor) -
     """
     n = 2 * STEPS
     trajs = [trajectory] + [stepped(trajectory, np.eye(n)[i], problem.robot) for i in range(n)]
-    runs = surrogate.execute_many(problem, trajs)
-    for r in runs:
+    runs = []
+    for r in surrogate.execute_many(problem, trajs):
         if not isinstance(r, Execution):
             raise r
-    target = problem.target
+        runs.append(r)
+    target = problem.target_profile
     profiles = [measure(problem, r, target).profile for r in runs]
     J = np.stack([(p - profiles[0]).ravel() for p in profiles[1:]], axis=1)
     return Sensitivity(J, len(runs))
@@ -233,7 +235,11 @@ def least_squares_qp(
     H, g = J.T @ J, J.T @ e
     curvature = float(np.max(np.diag(H), initial=0.0)) or 1.0
     qp = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(len(A), n)}
-    options = {"printLevel": "none", "hessian_type": "semidef", "error_on_fail": False}
+    options: dict[str, Any] = {
+        "printLevel": "none",
+        "hessian_type": "semidef",
+        "error_on_fail": False,
+    }
     # CasADi's qpOASES prints its licence on every solver it makes, through Python's stdout
     with contextlib.redirect_stdout(io.StringIO()):
         solver = ca.conic("surrogate_step", "qpoases", qp, options)

@@ -67,7 +67,7 @@ def refine_from_trial(
             plan = replace(plan, solution=np.asarray(nxt["solution"], float))
     else:
         loop = start_loop(problem, plan, settings.law, settings.gain, settings.min_gain)
-        aim, g = problem.target, 0.0
+        aim, g = problem.target_profile, 0.0
     loop.surrogate = surrogate
     executed = RecordedExecutor(markers).execute(problem, plan.trajectory)
     columns = executed.cloth[executed.stop_index][:, [0, -1]]

@@ -15,7 +15,7 @@ from foldopt.identify import write_markers
 from foldopt.planners import solve
 from foldopt.refine import correct_links, refine
 
-from .helpers import LINE_TOML, arc_problem
+from ..helpers import LINE_TOML, arc_problem
 
 
 @pytest.fixture(scope="module")
