@@ -2,7 +2,8 @@
 
 A module counts its lines; a function (or method) counts ``end_lineno - lineno + 1``
 from the ast, its docstring included. Prints every module and every function over
-a limit, with its line count, and exits 1 if there is any.
+a limit, with its line count, and exits 1 if there is any; else one line with the largest
+module and the longest function.
 
     python benchmarks/sizes.py [FOLDER] [--max-module 600] [--max-function 80]
 """
@@ -38,18 +39,25 @@ def _shown(path: Path) -> Path:
         return path
 
 
-def oversized(folder: Path, max_module: int, max_function: int) -> list[str]:
-    """The lines to print: one per module or function over its limit."""
-    found = []
+def sizes(folder: Path) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
+    """Every module's line count and every function's, each with where it is."""
+    modules, functions = [], []
     for path in sorted(folder.rglob("*.py")):
         text = path.read_text(encoding="utf-8")
         shown = _shown(path)
-        n_lines = len(text.splitlines())
-        if n_lines > max_module:
-            found.append(f"{shown}: module {n_lines} lines (> {max_module})")
+        modules.append((len(text.splitlines()), f"{shown}"))
         for name, line, length in _functions(ast.parse(text, filename=str(path))):
-            if length > max_function:
-                found.append(f"{shown}:{line}: {name} {length} lines (> {max_function})")
+            functions.append((length, f"{shown}:{line}: {name}"))
+    return modules, functions
+
+
+def oversized(folder: Path, max_module: int, max_function: int) -> list[str]:
+    """The lines to print: one per module or function over its limit."""
+    modules, functions = sizes(folder)
+    found = [
+        f"{where}: module {n} lines (> {max_module})" for n, where in modules if n > max_module
+    ]
+    found += [f"{where} {n} lines (> {max_function})" for n, where in functions if n > max_function]
     return found
 
 
@@ -64,6 +72,13 @@ def main(argv: list[str] | None = None) -> int:
     found = oversized(args.folder, args.max_module, args.max_function)
     for line in found:
         print(line)
+    if not found:
+        modules, functions = sizes(args.folder)
+        (m, module), (f, function) = max(modules), max(functions)
+        print(
+            f"{len(modules)} modules within {args.max_module} lines (largest {module}, {m}), "
+            f"{len(functions)} functions within {args.max_function} (longest {function}, {f})"
+        )
     return 1 if found else 0
 
 
