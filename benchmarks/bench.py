@@ -77,7 +77,7 @@ def _forward(results: dict) -> None:
 
 
 def _paper_fold_text(shift_m: float = 0.0) -> str:
-    path = Path(__file__).resolve().parents[2] / "problems" / "paper_fold.toml"
+    path = Path(__file__).resolve().parents[1] / "problems" / "paper_fold.toml"
     text = path.read_text()
     return text.replace("center = [0.0, -0.12]", f"center = [0.0, {-0.12 + shift_m}]")
 
@@ -187,15 +187,13 @@ def _refine(results: dict) -> None:
     from foldopt.execution import PhysicsExecutor, Runner, local_cluster
     from foldopt.problem import problem_from_string
     from foldopt.refine import refine
-    from foldopt.refine.surrogate import surrogate_cloth
+    from foldopt.refine.surrogate import default_surrogate
 
     warnings.simplefilter("ignore", FoldoptWarning)
     problem = problem_from_string(_paper_fold_text())
     plan = planners.solve(problem, fold=False)
     with local_cluster(2) as client:
-        surrogate = PhysicsExecutor(
-            surrogate_cloth(problem), horizon_s=0.0, runner=Runner(client=client)
-        )
+        surrogate = default_surrogate(problem, Runner(client=client))
         t0 = time.perf_counter()
         r = refine(
             problem,
@@ -333,7 +331,7 @@ def _fold(results: dict) -> None:
     from foldopt.foldsearch import family_of, search_cloth
     from foldopt.problem import load_problem
 
-    problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "fold.toml")
+    problem = load_problem(Path(__file__).resolve().parents[1] / "problems" / "fold.toml")
     fam = family_of(problem)
     rng = np.random.default_rng(0)
     trajs = []

@@ -138,3 +138,23 @@ def test_hand_spacing_must_match_the_physics_cloth(small_plan):
     wide.write_text(SMALL.replace("link = 0.03", "link = 0.03\nhand_spacing = 0.2"))
     with pytest.raises(PhysicsError, match="hand spacing"):
         verify_folder(out, wide)
+
+
+def test_an_engine_s_bug_is_an_internal_error_not_a_physics_one(small_plan, monkeypatch, capsys):
+    """A run that fails for another reason than the physics (here a bug in the engine) is not
+    reported as the plan's physics failing: verify raises it as internal, the CLI exits 2."""
+    from foldopt import load_problem, read_trajectory
+    from foldopt.physics import mujoco_engine
+    from foldopt.verify import verify
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    problem_path, out = small_plan
+    monkeypatch.setattr(mujoco_engine, "simulate_cloth", broken)
+    problem = load_problem(problem_path)
+    with pytest.raises(RuntimeError, match="ZeroDivisionError: a bug"):
+        verify(problem, read_trajectory(out / "trajectory.csv"))
+    assert main(["verify", str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a bug" in err[0]

@@ -5,13 +5,11 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import warnings
-from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import plots
-from .errors import FoldoptWarning, ProblemError
+from .errors import ProblemError
 from .plan import Plan
 from .problem import load_problem
 from .refine.settings import RefineSettings
@@ -90,15 +88,25 @@ def solve_to_folder(problem_path, out: Path, method: str | None = None) -> Plan:
     return plan
 
 
+def plan_folder(plan_dir) -> Path:
+    """``plan_dir`` as a path.
+
+    Raises:
+        ProblemError: No such folder.
+    """
+    plan_dir = Path(plan_dir)
+    if not plan_dir.is_dir():
+        raise ProblemError(f"{plan_dir}: no such plan folder")
+    return plan_dir
+
+
 def plan_problem_path(plan_dir: Path) -> Path:
     """The problem file a plan folder's ``plan.json`` names (relative to the folder).
 
     Raises:
         ProblemError: The folder does not exist, or has no readable ``plan.json`` naming it.
     """
-    plan_dir = Path(plan_dir)
-    if not plan_dir.is_dir():
-        raise ProblemError(f"{plan_dir}: no such plan folder")
+    plan_dir = plan_folder(plan_dir)
     try:
         recorded = json.loads((plan_dir / "plan.json").read_text())["problem"]
     except (OSError, ValueError, KeyError, TypeError):
@@ -125,9 +133,7 @@ def verify_folder(
     from .identify import write_markers
     from .verify import verify
 
-    plan_dir = Path(plan_dir)
-    if not plan_dir.is_dir():
-        raise ProblemError(f"{plan_dir}: no such plan folder")
+    plan_dir = plan_folder(plan_dir)
     traj_path = plan_dir / "trajectory.csv"
     if problem_path is None:
         problem_path = plan_problem_path(plan_dir)
@@ -199,7 +205,6 @@ def fit_physics_to_folder(
         SolverError: A bad ``fit`` or ``budget``.
     """
     from .identify import fit_physics, prepare_trial, read_markers
-    from .identify.physics import DEFAULT_BUDGET, DEFAULT_FIT
 
     problem = load_problem(problem_path)
     paths = [data_paths] if isinstance(data_paths, (str, Path)) else list(data_paths)
@@ -208,8 +213,8 @@ def fit_physics_to_folder(
     result = fit_physics(
         problem,
         trials,
-        fit=DEFAULT_FIT if fit is None else fit,
-        budget=DEFAULT_BUDGET if budget is None else budget,
+        fit=fit,
+        budget=budget,
         runner=runner,
         progress=progress,
     )
@@ -218,42 +223,6 @@ def fit_physics_to_folder(
         write_json(stage / "physics.json", summary)
         plots.physics_fit(result, trials, stage / "physics_fit.png")
     return result
-
-
-class _NoRecord:
-    """A plan read back from a folder: its planner's record is in its ``plan.json``."""
-
-    def as_dict(self) -> dict:
-        return {}
-
-
-def folder_plan(problem, plan_dir: Path) -> Plan:
-    """The plan a folder holds, measured again; an optimiser plan with its NLP solution (the
-    problem re-solved, and used only if it gives the folder's trajectory again).
-
-    Raises:
-        ProblemError: No readable ``plan.json``.
-    """
-    from .plan import finish_plan
-    from .planners import solve
-
-    plan_dir = Path(plan_dir)
-    try:
-        saved = json.loads((plan_dir / "plan.json").read_text())
-        method, status = str(saved["method"]), str(saved["status"])
-    except (OSError, ValueError, KeyError, TypeError):
-        raise ProblemError(f"{plan_dir}: no readable plan.json") from None
-    traj = read_trajectory(plan_dir / "trajectory.csv")
-    if method == "optimize" and problem.target is not None:
-        again = solve(problem, "optimize", fold=False)
-        q = again.trajectory.q
-        if q.shape == traj.q.shape and float(abs(q - traj.q).max()) < 1e-9:
-            return again
-    target = problem.target
-    record = _NoRecord()
-    return finish_plan(
-        problem, method, status, traj, target, 0.0, 0.0, 0, record, warn_target=False
-    )
 
 
 def refine_to_folder(
@@ -287,29 +256,21 @@ def refine_to_folder(
         DataError: A trial that does not match the plan, or a malformed history.
         SolverError: Bad settings (a ``check`` of 1), or no plan within the limits.
     """
-    from .refine import CHECK_RUNS, check_runs, refine_from_trial
+    from .plan import read_plan
+    from .refine import CHECK_RUNS, check_runs, refine_and_check, refine_from_trial
 
     plan_dir, problem_path, problem = _refine_problem(plan_dir, problem_path)
     settings = RefineSettings.with_gain(gain, law=law, iterations=iterations, tol_m=tol_m)
-    plan = folder_plan(problem, plan_dir)
+    plan = read_plan(problem, plan_dir)
     pending = None
     check = CHECK_RUNS if check is None else check
     if check and markers is None:
         check_runs(check)
     executor = _default_executor(executor, markers)
-    checked = bool(check) and markers is None and _is_physics(executor)
     with _surrogate_for(problem, settings.law, surrogate, progress) as (opened, surrogate):
         if markers is None:
-            result, out_plan = _refine_and_check(
-                problem,
-                plan,
-                executor,
-                settings,
-                surrogate,
-                check if checked else 0,
-                opened,
-                progress,
-                plan_dir,
+            result, out_plan = refine_and_check(
+                problem, plan, executor, settings, surrogate, check, opened, progress, plan_dir
             )
         else:
             result, out_plan, pending = refine_from_trial(
@@ -326,9 +287,7 @@ def _refine_problem(plan_dir, problem_path):
     Raises:
         ProblemError: No such folder, or a problem without a target.
     """
-    plan_dir = Path(plan_dir)
-    if not plan_dir.is_dir():
-        raise ProblemError(f"{plan_dir}: no such plan folder")
+    plan_dir = plan_folder(plan_dir)
     problem_path = problem_path or plan_problem_path(plan_dir)
     problem = load_problem(problem_path)
     if problem.target is None:
@@ -355,27 +314,6 @@ def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result
         plots.refinement(result, stage / "refine.png")
 
 
-def _refine_and_check(
-    problem, plan, executor, settings, surrogate, check: int, runner, progress: bool, plan_dir
-):
-    """The loop on ``executor`` (:func:`~foldopt.refine.refine`), then ``check`` re-runs of its
-    best plan (none at 0; on ``runner`` if the executor names no place). Returns the
-    refinement and the plan to write."""
-    from .refine import RefineRecord, as_refined, check_plan, refine
-
-    result = refine(
-        problem, plan, executor, **asdict(settings), progress=progress, surrogate=surrogate
-    )
-    best = result.best
-    record = RefineRecord(best.index, True, settings.law, best.aim, best.rms_m)
-    out_plan = as_refined(problem, best.plan, record)
-    if check:
-        found = check_plan(problem, best.plan, executor, check, runner=runner, progress=progress)
-        result = replace(result, check=found)
-        _warn_if_optimistic(plan_dir, result, settings.tol_m)
-    return result, out_plan
-
-
 @contextlib.contextmanager
 def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
     """``(runner, surrogate)`` for the length of a refine: the ``surrogate`` law's default
@@ -385,16 +323,11 @@ def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
     if law != "surrogate" or surrogate is not None:
         yield None, surrogate
         return
-    from .execution import PhysicsExecutor, Runner
-    from .refine.surrogate import surrogate_cloth
+    from .execution import Runner
+    from .refine.surrogate import default_surrogate
 
     with Runner().open() as opened:
-        yield (
-            opened,
-            PhysicsExecutor(
-                surrogate_cloth(problem), horizon_s=0.0, runner=opened, progress=progress
-            ),
-        )
+        yield opened, default_surrogate(problem, opened, progress)
 
 
 def _default_executor(executor, markers):
@@ -405,26 +338,6 @@ def _default_executor(executor, markers):
 
         executor = PhysicsExecutor()
     return executor
-
-
-def _is_physics(executor) -> bool:
-    from .execution import PhysicsExecutor
-
-    return isinstance(executor, PhysicsExecutor)
-
-
-def _warn_if_optimistic(plan_dir: Path, result, tol_m: float) -> None:
-    """Warn when the refined plan's re-runs are worse than its execution by more than the
-    tolerance: the loop's figure was a lucky draw of a chaotic stop."""
-    c, best = result.check, result.best
-    if c.error is None and c.median_rms_m - best.rms_m > tol_m:
-        warnings.warn(
-            f"{plan_dir}: the best execution's {1e3 * best.rms_m:.1f} mm is a lucky draw of a "
-            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * c.median_rms_m:.1f} mm "
-            f"(median; {1e3 * c.rms_m.min():.1f}-{1e3 * c.rms_m.max():.1f}; refine.json, check)",
-            FoldoptWarning,
-            stacklevel=2,
-        )
 
 
 def with_fold_of(problem, plan: Plan) -> Plan:
@@ -469,17 +382,16 @@ def fold_to_folder(
     """
     import time
 
-    from .errors import FoldoptError, PhysicsError, SolverError
+    from .errors import PhysicsError
     from .execution import Runner
     from .foldsearch import family_of, fold_search_on, goal_of, start_point
     from .foldsearch.capture import capture_of_execution
-    from .foldsearch.report import fold_summary, model_capture, plan_record
-    from .trajectory import check_limits
+    from .foldsearch.report import fold_summary, found_motion, plan_record
+    from .foldsearch.search import require_capture
 
     started = time.perf_counter()
     problem = load_problem(problem_path)
-    if problem.fold.goal != "capture":
-        raise ProblemError(f'{problem_path}: foldopt fold needs [fold] goal = "capture"')
+    require_capture(problem)
     x0 = start_point(problem, family_of(problem), start)  # checked before anything is touched
     out = Path(out)
     history = _fold_history(out, resume)
@@ -491,18 +403,8 @@ def fold_to_folder(
             f"{problem_path}: no candidate of the search could be confirmed on the "
             f"problem's cloth ({outcome.stop_reason}); see {history.path}"
         )
-    goal = goal_of(problem)
-    shown_capture = capture_of_execution(shown, goal)
-    try:
-        model = model_capture(problem, traj, goal)
-    except FoldoptError as exc:  # the model's prediction is a comparison, not the result
-        model = {"error": str(exc)}
-    limits = check_limits(traj, problem.robot.limits)
-    if not limits.ok:  # the family is within the limits by construction: a defect if not
-        raise SolverError(
-            f"{problem_path}: the found motion breaks a limit (speed x{limits.max_speed_ratio:.3f}"
-            f", acceleration x{limits.max_accel_ratio:.3f}); not written"
-        )
+    shown_capture = capture_of_execution(shown, goal_of(problem))
+    model, limits = found_motion(problem, traj, str(problem_path))
     summary = fold_summary(outcome, problem, model, time.perf_counter() - started)
     record = {
         "problem": problem_reference(problem_path, out),

@@ -15,6 +15,9 @@ from pathlib import Path
 
 from . import __version__
 from .errors import FoldoptError
+from .execution.jobs import DEFAULT_PERTURB_M
+from .identify.physics.parameters import DEFAULT_BUDGET, DEFAULT_FIT, KEYS
+from .refine.check import CHECK_RUNS
 from .refine.settings import LAWS, RefineSettings
 
 
@@ -206,13 +209,16 @@ def _count(text: str) -> int:
 
 
 def _check_count(text: str) -> int:
-    """0, or an integer >= 2 (argparse type of ``refine --check``: one re-run has no spread)."""
+    """0, or a number of re-runs :func:`~foldopt.refine.check_runs` accepts (argparse type of
+    ``refine --check``)."""
+    from .refine import check_runs
+
     try:
         value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0 or value == 1:
-        raise argparse.ArgumentTypeError(f"must be 0 or an integer >= 2, got {text!r}")
+        if value != 0:
+            check_runs(value)
+    except (ValueError, FoldoptError):
+        raise argparse.ArgumentTypeError(f"must be 0 or an integer >= 2, got {text!r}") from None
     return value
 
 
@@ -290,10 +296,15 @@ COMMANDS = (
             _arg(
                 "--fit",
                 metavar="KEYS",
-                help="comma-separated [physics] keys (default drag_normal,membrane_stiffness,"
-                "bending_stiffness,damping; also drag_tangential, mass)",
+                help=f"comma-separated [physics] keys (default {','.join(DEFAULT_FIT)}; "
+                f"also {', '.join(k for k in KEYS if k not in DEFAULT_FIT)})",
             ),
-            _arg("--budget", type=_count, metavar="RUNS", help="most physics runs (200)"),
+            _arg(
+                "--budget",
+                type=_count,
+                metavar="RUNS",
+                help=f"most physics runs ({DEFAULT_BUDGET})",
+            ),
             _WHERE,
             _QUIET,
         ),
@@ -316,8 +327,8 @@ COMMANDS = (
                 type=_count,
                 default=0,
                 metavar="N",
-                help="also run N copies from perturbed settled states (1e-6 m RMS): fold "
-                "figures as median and range in verify.json's ensemble section",
+                help=f"also run N copies from perturbed settled states ({DEFAULT_PERTURB_M:g} m "
+                "RMS): fold figures as median and range in verify.json's ensemble section",
             ),
             _one_of(
                 _arg(
@@ -372,7 +383,7 @@ COMMANDS = (
                 type=_check_count,
                 metavar="N",
                 help="re-run the refined plan N times from perturbed starts, its figure's spread "
-                "(default 4; 0: no check; the physics only)",
+                f"(default {CHECK_RUNS}; 0: no check; the physics only)",
             ),
             _arg("--problem", help="problem file (default: the one plan.json names)"),
             _QUIET,

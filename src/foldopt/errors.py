@@ -41,11 +41,13 @@ class RunFailedError(PhysicsError):
     Attributes:
         run: The run's name (its job's label).
         reason: ``"<ErrorType>: <message>"`` of what ended it.
+        expected: It ended as foldopt says a run can end (a FoldoptError: divergence, bad
+            input); False for a bug in an engine or a lost worker.
     """
 
-    def __init__(self, run: str, reason: str) -> None:
+    def __init__(self, run: str, reason: str, expected: bool = True) -> None:
         super().__init__(f"{run}: {reason}")
-        self.run, self.reason = run, reason
+        self.run, self.reason, self.expected = run, reason, expected
 
 
 class FoldoptWarning(UserWarning):

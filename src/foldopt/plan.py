@@ -9,7 +9,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .errors import FoldoptWarning
+from .errors import FoldoptWarning, ProblemError
 from .fold import FoldResult
 from .problem import Problem
 from .simulate import Simulation, model_fold, simulate
@@ -208,4 +208,42 @@ def finish_plan(
         record=record,
         source=problem.source,
         solution=solution,
+    )
+
+
+class _NoRecord:
+    """A plan read back from a folder: its planner's record is in its ``plan.json``."""
+
+    def as_dict(self) -> dict:
+        return {}
+
+
+def read_plan(problem: Problem, plan_dir: Path) -> Plan:
+    """The plan a folder holds, measured again; an optimiser plan with its NLP solution (the
+    problem re-solved, and used only if it gives the folder's trajectory again).
+
+    Raises:
+        ProblemError: No readable ``plan.json``.
+    """
+    import json
+
+    from .planners import solve
+    from .trajectory import read_trajectory
+
+    plan_dir = Path(plan_dir)
+    try:
+        saved = json.loads((plan_dir / "plan.json").read_text())
+        method, status = str(saved["method"]), str(saved["status"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ProblemError(f"{plan_dir}: no readable plan.json") from None
+    traj = read_trajectory(plan_dir / "trajectory.csv")
+    if method == "optimize" and problem.target is not None:
+        again = solve(problem, "optimize", fold=False)
+        q = again.trajectory.q
+        if q.shape == traj.q.shape and float(abs(q - traj.q).max()) < 1e-9:
+            return again
+    target = problem.target
+    record = _NoRecord()
+    return finish_plan(
+        problem, method, status, traj, target, 0.0, 0.0, 0, record, warn_target=False
     )

@@ -1,4 +1,4 @@
-"""Small shared helpers: atomic file writes and staged output folders."""
+"""Small shared helpers: argument checks, atomic file writes and staged output folders."""
 
 from __future__ import annotations
 
@@ -12,6 +12,12 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+
+
+def is_count(value, low: int = 0) -> bool:
+    """Whether ``value`` is an integer (Python's or numpy's, not a bool) of at least ``low``."""
+    number = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    return bool(number and value >= low)
 
 
 @contextlib.contextmanager

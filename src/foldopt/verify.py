@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import PhysicsError
+from .errors import PhysicsError, RunFailedError
 from .fold import FoldResult, grasp_timing
 from .physics import PhysicsRun
 from .plan import ProfileError, compare_profile
@@ -105,25 +105,35 @@ def verify(
         trajectory: The joint trajectory (a plan's ``trajectory.csv``).
         target: The target profile (N, 2) (m); default the problem's.
         progress: Show a progress bar over simulated time.
-        executor: The physics (a :class:`~foldopt.execution.PhysicsExecutor`); default the
-            problem's ``[physics]``, run in this process.
+        executor: The physics (a :class:`~foldopt.execution.PhysicsExecutor`; one run of it,
+            over the motion and the problem's fold horizon, whatever its ensemble, horizon or
+            samples kept); default the problem's ``[physics]``, run in this process.
 
     Raises:
         PhysicsError: The hand spacing differs from the cloth's width (the physics cloth is
             held by two corners of its grasped edge), or the simulation diverges.
+        RuntimeError: The engine failed for another reason (a bug, a lost worker).
     """
     from .execution import PhysicsExecutor, Runner, physics_sample_step
 
     physics_sample_step(problem, trajectory)  # refused before the model runs
     if executor is None:
         executor = PhysicsExecutor(runner=Runner.serial(), progress=progress)
+    else:
+        executor = executor.but(ensemble=1, horizon_s=None, keep_from_stop=False, progress=progress)
     target = problem.target if target is None else target
     radius = problem.fold.capture_radius_m
     t0 = time.perf_counter()
     model = simulate(problem, trajectory)  # the motion and the fold phase
     model_time = time.perf_counter() - t0
     K = model.stop_index + 1
-    run = executor.execute(problem, trajectory).run
+    try:
+        run = executor.execute(problem, trajectory).run
+    except RunFailedError as exc:
+        if exc.expected:
+            raise
+        raise RuntimeError(f"physics run failed: {exc.reason}") from None
+    assert run is not None  # a physics execution holds its run
     # physics samples: k dt, plus the exact end; the motion's samples are the first K
     if not np.allclose(run.t[:K], model.t, atol=1e-9):
         raise PhysicsError("physics: sample times do not match the trajectory's")

@@ -22,7 +22,6 @@ min and max over the members that completed, and how many failed (diverged).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -31,9 +30,11 @@ import numpy as np
 
 from ..errors import FoldoptError, PhysicsError, RunFailedError
 from ..fold import FoldResult, grasp_timing
+from ..physics.settings import check_perturbation
 from ..plan import ProfileError, compare_profile
 from ..problem import Problem
 from ..trajectory import Trajectory
+from ..util import is_count
 from .executor import Execution, PhysicsExecutor
 from .jobs import DEFAULT_PERTURB_M
 from .runner import Runner
@@ -200,14 +201,14 @@ def run_ensemble(
             :func:`foldopt.execution.executor.physics_job`); a diverging member is not an
             error, it is counted in the summary.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not is_count(n, 1):
         raise PhysicsError(f"ensemble: the member count must be an integer >= 1, got {n!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if not is_count(seed, 0):
         raise PhysicsError(f"ensemble: seed must be an integer >= 0, got {seed!r}")
-    if not (isinstance(perturb_m, (int, float)) and math.isfinite(perturb_m) and perturb_m >= 0):
-        raise PhysicsError(
-            f"ensemble: perturb_m must be a finite number >= 0 (m), got {perturb_m!r}"
-        )
+    try:
+        perturb_m = check_perturbation(perturb_m)
+    except PhysicsError as exc:
+        raise PhysicsError(f"ensemble: {exc}") from None
     start = time.perf_counter()
     stop_time = float(np.asarray(trajectory.t, float)[-1])
     executor = PhysicsExecutor(

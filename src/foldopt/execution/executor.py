@@ -35,6 +35,7 @@ import numpy as np
 
 from ..errors import DataError, FoldoptError, PhysicsError, ProblemError, RunFailedError
 from ..physics.settings import PhysicsRun, PhysicsSettings
+from ..util import is_count
 from .jobs import DEFAULT_PERTURB_M, PhysicsJob, RunOutcome
 from .runner import Runner
 
@@ -292,7 +293,7 @@ class PhysicsExecutor:
         unknown = sorted(set(self.overrides) - names)
         if unknown:
             raise PhysicsError(f"PhysicsExecutor: unknown physics setting(s) {', '.join(unknown)}")
-        if isinstance(ensemble, bool) or not isinstance(ensemble, int) or ensemble < 1:
+        if not is_count(ensemble, 1):
             raise PhysicsError(
                 f"PhysicsExecutor: ensemble must be an integer >= 1, got {ensemble!r}"
             )
@@ -333,11 +334,8 @@ class PhysicsExecutor:
         else:
             perturb = self.perturb_m if self.perturb_m is not None else DEFAULT_PERTURB_M
             members = [
-                {
-                    "perturb_m": perturb,
-                    "seed": self.seed + k,
-                    "label": f"{label}, member {k}" if self.ensemble > 1 else label,
-                }
+                {"label": f"{label}, member {k}" if self.ensemble > 1 else label}
+                | ({"perturb_m": perturb, "seed": self.seed + k} if perturb > 0 else {})
                 for k in range(self.ensemble)
             ]
         settings = self.settings_for(problem)
@@ -348,7 +346,7 @@ class PhysicsExecutor:
 
     def _member(self, outcome: RunOutcome, trajectory: Trajectory) -> Execution | FoldoptError:
         if outcome.run is None:
-            return RunFailedError(outcome.job.name, outcome.describe())
+            return RunFailedError(outcome.job.name, outcome.describe(), outcome.expected)
         stop = 0 if self.keep_from_stop else int(np.asarray(trajectory.t).size) - 1
         return _from_run(outcome.run, stop)
 

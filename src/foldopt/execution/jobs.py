@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import FoldoptError, PhysicsError
 from ..physics.engines import ENGINE_NAMES, is_engine_name, resolve_engine
 from ..physics.settings import PhysicsRun, PhysicsSettings
+from ..util import is_count
 
 __all__ = ["DEFAULT_PERTURB_M", "PhysicsJob", "RunOutcome", "one_line", "run_job"]
 
@@ -45,7 +46,7 @@ def _number(name: str, value, low: float, strict: bool) -> float:
 
 
 def _count(name: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+    if not is_count(value, low):
         raise PhysicsError(f"PhysicsJob.{name} must be an integer >= {low}, got {value!r}")
     return int(value)
 

@@ -35,22 +35,14 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-import numpy as np
-
 from ..errors import FoldoptWarning, PhysicsError
-from ..util import progress_bar
+from ..util import is_count, progress_bar
 from .jobs import PhysicsJob, RunOutcome, one_line, run_job
 
 __all__ = ["CONNECT_TIMEOUT_S", "Runner", "local_cluster"]
 
 #: How long (s) connecting to a scheduler by address may take.
 CONNECT_TIMEOUT_S = 20
-
-
-def _is_count(value, low: int) -> bool:
-    return bool(
-        not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= low
-    )
 
 
 @dataclass(frozen=True)
@@ -73,7 +65,7 @@ class Runner:
     client: Any = None
 
     def __post_init__(self) -> None:
-        if self.workers is not None and not _is_count(self.workers, 0):
+        if self.workers is not None and not is_count(self.workers, 0):
             raise PhysicsError(f"Runner: workers must be an integer >= 0, got {self.workers!r}")
         if self.scheduler is not None and self.client is not None:
             raise PhysicsError("Runner: give a scheduler address or a client, not both")
@@ -220,7 +212,7 @@ def local_cluster(workers: int | None = None) -> Iterator:
     from distributed import Client, LocalCluster
 
     n = (os.cpu_count() or 1) if workers is None else workers
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not is_count(n, 1):
         raise PhysicsError(f"local cluster: workers must be an integer >= 1, got {workers!r}")
     cluster = LocalCluster(
         n_workers=int(n),

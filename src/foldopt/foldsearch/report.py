@@ -28,7 +28,32 @@ from __future__ import annotations
 from .capture import capture
 from .perturb import FACTORS, RANGES
 
-__all__ = ["fold_summary", "model_capture", "plan_record"]
+__all__ = ["fold_summary", "found_motion", "model_capture", "plan_record"]
+
+
+def found_motion(problem, trajectory, where: str) -> tuple[dict, object]:
+    """The model's prediction for the found motion (``{"error": ...}`` where the model cannot
+    run it: a comparison, not the result) and its limit report.
+
+    Raises:
+        SolverError: The motion breaks a limit (the family is within the limits by
+            construction: a defect if not); ``where`` names the problem.
+    """
+    from ..errors import FoldoptError, SolverError
+    from ..trajectory import check_limits
+    from .capture import goal_of
+
+    try:
+        model = model_capture(problem, trajectory, goal_of(problem))
+    except FoldoptError as exc:
+        model = {"error": str(exc)}
+    limits = check_limits(trajectory, problem.robot.limits)
+    if not limits.ok:
+        raise SolverError(
+            f"{where}: the found motion breaks a limit (speed x{limits.max_speed_ratio:.3f}"
+            f", acceleration x{limits.max_accel_ratio:.3f}); not written"
+        )
+    return model, limits
 
 
 def model_capture(problem, trajectory, goal) -> dict:

@@ -263,6 +263,12 @@ def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress
     return outcome, traj, shown
 
 
+def require_capture(problem) -> None:
+    """Raise a ProblemError unless the problem asks for a capture (``[fold] goal``)."""
+    if problem.fold.goal != "capture":
+        raise ProblemError(f'{problem.source}: a fold search needs [fold] goal = "capture"')
+
+
 def _checked_budget(problem, budget: int | None) -> int:
     """The search stage's budget (default ``[search] budget``), of a problem that asks for a
     capture.
@@ -270,8 +276,7 @@ def _checked_budget(problem, budget: int | None) -> int:
     Raises:
         ProblemError: No capture goal, or a budget below one generation's runs.
     """
-    if problem.fold.goal != "capture":
-        raise ProblemError(f'{problem.source}: a fold search needs [fold] goal = "capture"')
+    require_capture(problem)
     s = problem.search
     budget = s.budget if budget is None else int(budget)
     if budget < s.population:

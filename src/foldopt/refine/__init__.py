@@ -53,7 +53,7 @@ to expect of it (:mod:`foldopt.refine.check`; ``foldopt refine`` does it by defa
 model with other parameters standing in for reality (:mod:`foldopt.execution`).
 """
 
-from .check import CHECK_RUNS, Check, check_plan, check_runs
+from .check import CHECK_RUNS, Check, check_plan, check_runs, refine_and_check, warn_if_lucky
 from .history import RefineRecord, as_refined, restore_loop
 from .law import Measured, correct_links, measure, propose
 from .loop import Iteration, Loop, Refinement, refine, start_loop, trajectory_file
@@ -78,8 +78,10 @@ __all__ = [
     "measure",
     "propose",
     "refine",
+    "refine_and_check",
     "refine_from_trial",
     "restore_loop",
     "start_loop",
     "trajectory_file",
+    "warn_if_lucky",
 ]

@@ -13,15 +13,17 @@ figure it was selected by.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ..errors import FoldoptError, SolverError
+from ..errors import FoldoptError, FoldoptWarning, SolverError
 from ..execution import DEFAULT_PERTURB_M, PhysicsExecutor, Runner, spread
 from ..physics.settings import check_perturbation
 from ..plan import Plan
 from ..problem import Problem
+from ..util import is_count
 from .law import measure
 
 #: Re-runs of the refined plan by default (``foldopt refine --check``).
@@ -85,7 +87,7 @@ class Check:
 def check_runs(runs) -> None:
     """Raise a one-line :class:`SolverError` unless ``runs`` is an integer >= 2 (one re-run has
     no spread)."""
-    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 2:
+    if not is_count(runs, 2):
         raise SolverError(f"refine: the check needs at least 2 re-runs, got {runs!r}")
 
 
@@ -133,3 +135,41 @@ def check_plan(
     mean = profiles.mean(axis=0)
     spread_m = np.sqrt(np.mean(np.sum((profiles - mean) ** 2, axis=-1), axis=-1))
     return Check(seeds, np.array([h.rms_m for h in hand1]), spread_m, perturb_m)
+
+
+def refine_and_check(
+    problem, plan, executor, settings, surrogate, check: int, runner, progress: bool, where
+):
+    """The loop on ``executor`` (:func:`~foldopt.refine.refine`, ``settings`` a
+    :class:`~foldopt.refine.RefineSettings`), then, on a physics executor, ``check`` re-runs of
+    its best plan (none at 0; on ``runner`` if the executor names no place), with a warning
+    naming ``where`` when the best was a lucky draw. Returns the refinement and the plan to
+    write (the best, as refined)."""
+    from .history import RefineRecord, as_refined
+    from .loop import refine
+
+    result = refine(
+        problem, plan, executor, **asdict(settings), progress=progress, surrogate=surrogate
+    )
+    best = result.best
+    record = RefineRecord(best.index, True, settings.law, best.aim, best.rms_m)
+    out_plan = as_refined(problem, best.plan, record)
+    if check and isinstance(executor, PhysicsExecutor):
+        found = check_plan(problem, best.plan, executor, check, runner=runner, progress=progress)
+        result = replace(result, check=found)
+        warn_if_lucky(where, result, settings.tol_m)
+    return result, out_plan
+
+
+def warn_if_lucky(where, result, tol_m: float) -> None:
+    """Warn when the refined plan's re-runs are worse than its execution by more than the
+    tolerance: the loop's figure was a lucky draw of a chaotic stop."""
+    c, best = result.check, result.best
+    if c.error is None and c.median_rms_m - best.rms_m > tol_m:
+        warnings.warn(
+            f"{where}: the best execution's {1e3 * best.rms_m:.1f} mm is a lucky draw of a "
+            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * c.median_rms_m:.1f} mm "
+            f"(median; {1e3 * c.rms_m.min():.1f}-{1e3 * c.rms_m.max():.1f}; refine.json, check)",
+            FoldoptWarning,
+            stacklevel=2,
+        )

@@ -78,7 +78,8 @@ def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:
 #: 54.1 -> 23.1 -> 16.3 -> 14.9 -> 13.0 mm, each at gain 1.
 ILC_PROXIMITY = 10000.0
 #: The ``identify`` law's: its re-fitted model explains the execution, so its step is trusted
-#: further (in the model family one identified step reaches the target, tests/test_refine.py).
+#: further (in the model family one identified step reaches the target:
+#: tests/refine/test_refine.py).
 IDENTIFY_PROXIMITY = 100.0
 
 

@@ -353,7 +353,7 @@ def refine(
             ``"surrogate"``, ``"ilc"``, ``"shift"`` or ``"identify"``, module docstring).
         progress: Show a progress bar over the executions.
         surrogate: The ``surrogate`` law's cheaper physics (required by it; for example
-            ``PhysicsExecutor(surrogate_cloth(problem), horizon_s=0.0)``,
+            ``default_surrogate(problem)`` (:mod:`~foldopt.refine.surrogate`),
             :mod:`foldopt.refine.surrogate`).
 
     Returns:

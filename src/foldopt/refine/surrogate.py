@@ -81,6 +81,17 @@ def surrogate_cloth(problem: Problem) -> dict:
     return {"grid": grid, "timestep_s": SURROGATE_STEP_S}
 
 
+def default_surrogate(problem: Problem, runner=None, progress: bool = False):
+    """The surrogate law's default cheaper physics: a
+    :class:`~foldopt.execution.PhysicsExecutor` on :func:`surrogate_cloth`, the stop profile
+    only (no fold horizon), its runs on ``runner`` (a :class:`~foldopt.execution.Runner`)."""
+    from ..execution import PhysicsExecutor
+
+    return PhysicsExecutor(
+        surrogate_cloth(problem), horizon_s=0.0, runner=runner, progress=progress
+    )
+
+
 def smooth_steps(t: np.ndarray, n: int = STEPS) -> np.ndarray:
     """``n`` rest-to-rest smooth steps over the motion ``t`` (K,), (K, n), each 0 -> 1."""
     t = np.asarray(t, float)

@@ -247,8 +247,8 @@ def _continued_search(ev: _Evaluator, z0, lo, hi):
 def fit_physics(
     problem,
     trials,
-    fit=DEFAULT_FIT,
-    budget: int = DEFAULT_BUDGET,
+    fit=None,
+    budget: int | None = None,
     runner=None,
     progress: bool = False,
     smooth_s: float = SMOOTH_S,
@@ -259,8 +259,9 @@ def fit_physics(
         problem: The :class:`~foldopt.problem.Problem`: its cloth grid and ``[physics]``
             (start values and every setting not fitted, e.g. ``grid`` for a coarse physics).
         trials: :class:`~foldopt.identify.MarkerData` (or prepared :class:`Trial`) list.
-        fit: Problem-file keys to fit (:data:`KEYS`).
-        budget: Most physics runs of the whole fit (start, search and uncertainty).
+        fit: Problem-file keys to fit (:data:`KEYS`); default :data:`DEFAULT_FIT`.
+        budget: Most physics runs of the whole fit (start, search and uncertainty); default
+            :data:`DEFAULT_BUDGET`.
         runner: Where the physics runs go (:class:`~foldopt.execution.Runner`, opened once
             for the whole fit); default a local cluster of one process per CPU.
         progress: A progress bar over the runs (tqdm).
@@ -272,6 +273,8 @@ def fit_physics(
             than divergence.
     """
     start_time = time.perf_counter()
+    fit = DEFAULT_FIT if fit is None else fit
+    budget = DEFAULT_BUDGET if budget is None else budget
     keys, trials = _checked(problem, trials, fit, budget, smooth_s)
     lo = np.log([BOUNDS[k][0] for k in keys])
     hi = np.log([BOUNDS[k][1] for k in keys])
