@@ -164,6 +164,28 @@ def test_verify_finds_the_problem_from_any_folder(tmp_path):
     assert (tmp_path / "out" / "small" / "verify.json").exists()
 
 
+def test_a_copied_plan_folder_stands_alone(tmp_path):
+    """A plan folder keeps its problem file's text: copied where the recorded path does not
+    lead, it is verified with its own copy, and the command says so (one warning line)."""
+    import shutil
+
+    (tmp_path / "problems").mkdir()
+    (tmp_path / "problems" / "small.toml").write_text(LINE_TOML)
+    assert run("solve", "problems/small.toml", "-o", "out/small", cwd=tmp_path).returncode == 0
+    assert (tmp_path / "out" / "small" / "problem.toml").read_text() == LINE_TOML
+    moved = tmp_path / "elsewhere" / "deep" / "small"
+    shutil.copytree(tmp_path / "out" / "small", moved)
+    res = run("verify", str(moved), "-q")
+    assert res.returncode == 0, res.stderr
+    warned = [line for line in res.stderr.splitlines() if "warning" in line]
+    assert len(warned) == 1 and "using the folder's copy, problem.toml" in warned[0]
+    report = json.loads((moved / "verify.json").read_text())
+    assert report["problem"] == str(moved / "problem.toml")
+    # the original folder still uses the original file, without a warning
+    res = run("verify", "out/small", "-q", cwd=tmp_path)
+    assert res.returncode == 0 and "warning" not in res.stderr
+
+
 def test_verify_names_a_missing_plan_folder(tmp_path):
     res = run("verify", str(tmp_path / "nowhere"), "-q")
     assert res.returncode == 1

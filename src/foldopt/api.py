@@ -5,17 +5,18 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import plots
-from .errors import ProblemError
+from .errors import FoldoptWarning, ProblemError
 from .plan import Plan
 from .problem import load_problem
 from .refine.settings import RefineSettings
 from .simulate import Simulation, simulate
 from .trajectory import read_trajectory, write_trajectory
-from .util import staged_output, write_json, write_npz
+from .util import atomic_write_text, staged_output, write_json, write_npz
 
 if TYPE_CHECKING:
     from .identify import LambdaFit
@@ -72,6 +73,15 @@ def write_plan(plan: Plan, out: Path, problem_ref: str | None = None) -> dict:
     return summary
 
 
+#: The copy of its problem file a plan folder keeps (used when the original cannot be read).
+PROBLEM_COPY = "problem.toml"
+
+
+def keep_problem(stage: Path, problem_path) -> None:
+    """A copy of the problem file's text in the folder being written (:data:`PROBLEM_COPY`)."""
+    atomic_write_text(stage / PROBLEM_COPY, Path(problem_path).read_text())
+
+
 def problem_reference(problem_path, out: Path) -> str:
     """The problem file as seen from the output folder ``out`` (what ``plan.json`` records)."""
     return os.path.relpath(Path(problem_path).resolve(), Path(out).resolve())
@@ -85,6 +95,7 @@ def solve_to_folder(problem_path, out: Path, method: str | None = None) -> Plan:
     plan = solve(problem, method)
     with staged_output(out) as stage:
         write_plan(plan, stage, problem_reference(problem_path, out))
+        keep_problem(stage, problem_path)
     return plan
 
 
@@ -101,7 +112,9 @@ def plan_folder(plan_dir) -> Path:
 
 
 def plan_problem_path(plan_dir: Path) -> Path:
-    """The problem file a plan folder's ``plan.json`` names (relative to the folder).
+    """The problem file a plan folder's ``plan.json`` names (relative to the folder); where
+    that file cannot be read (a folder copied or moved), the folder's own copy
+    (:data:`PROBLEM_COPY`), with a warning saying so.
 
     Raises:
         ProblemError: The folder does not exist, or has no readable ``plan.json`` naming it.
@@ -111,7 +124,16 @@ def plan_problem_path(plan_dir: Path) -> Path:
         recorded = json.loads((plan_dir / "plan.json").read_text())["problem"]
     except (OSError, ValueError, KeyError, TypeError):
         raise ProblemError(f"{plan_dir}: no plan.json naming the problem; pass --problem") from None
-    return plan_dir / recorded  # an absolute recorded path stays as it is
+    named = plan_dir / recorded  # an absolute recorded path stays as it is
+    copy = plan_dir / PROBLEM_COPY
+    if not named.is_file() and copy.is_file():
+        warnings.warn(
+            f"{plan_dir}: {recorded} cannot be read; using the folder's copy, {PROBLEM_COPY}",
+            FoldoptWarning,
+            stacklevel=2,
+        )
+        return copy
+    return named
 
 
 def verify_folder(
@@ -312,6 +334,7 @@ def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result
             write_trajectory(it.plan.trajectory, stage / trajectory_file(it.index))
         write_json(stage / "refine.json", summary)
         plots.refinement(result, stage / "refine.png")
+        keep_problem(stage, problem_path)
 
 
 @contextlib.contextmanager
@@ -443,3 +466,4 @@ def _write_fold(out: Path, problem, outcome, traj, record, summary, shown, shown
         plots.fold_views(shown, shown_capture, stage / "fold.png", title=f"{problem.name}, physics")
         plots.fold_search(outcome, stage / "search.png")
         plots.fold_robustness(outcome, stage / "robustness.png")
+        keep_problem(stage, problem.source)
