@@ -187,12 +187,7 @@ class MujocoCloth:
         self.link_m = float(link_m)
         self.mesh = cloth_mesh(rows, cols, link_m, settings.mesh, settings.mass_kg)
         explicit = settings.bending_force == "explicit" and settings.bending_stiffness > 0
-
-        def xml(part: str) -> str:
-            if settings.mesh == "grid":
-                return _grid_xml(rows, cols, link_m, self.rest, settings, part)
-            return _mesh_xml(self.mesh, origin, settings, part)
-
+        xml = self.part_xml
         try:
             spec = mujoco.MjSpec.from_string(xml("membrane" if explicit else "all"))
             held_bodies = 0
@@ -222,6 +217,15 @@ class MujocoCloth:
         # B from the bending-only model: the same bodies, so the same qpos layout
         adr = tuple(map(tuple, self.vert_adr.tolist()))
         self.bending = bending_matrix(xml("bending"), adr) if explicit else None
+
+    def part_xml(self, part: str) -> str:
+        """MJCF text of the ``part`` ``"all"``, ``"membrane"`` or ``"bending"`` of this cloth's
+        elasticity: the same vertex bodies (so the same qpos layout), and for ``"all"`` and
+        ``"membrane"`` the same first flex (vertices and elements) as :attr:`model`."""
+        rows, cols = self.rest.shape[:2]
+        if self.settings.mesh == "grid":
+            return _grid_xml(rows, cols, self.link_m, self.rest, self.settings, part)
+        return _mesh_xml(self.mesh, self.rest[0, 0], self.settings, part)
 
     def _map_vertices(self, origin: np.ndarray, link_m: float) -> None:
         """Find each mesh vertex's flex vertex from its compiled position, and its slide qpos."""
@@ -261,6 +265,7 @@ class MujocoCloth:
         mesh_of = np.empty(nvert, dtype=int)
         mesh_of[flex_of] = np.arange(nvert)
         elem = m.flex_elem[m.flex_elemdataadr[0] : m.flex_elemdataadr[0] + 3 * m.flex_elemnum[0]]
+        self.mesh_of_flex = mesh_of  # (V,) mesh vertex id of each flex vertex
         self.triangles = mesh_of[elem.reshape(-1, 3)]  # the flex's own triangles, mesh ids
         self.vert_adr = vert_adr  # (V, 3) qpos = dof addresses
         self.vert_base = base[flex_of]  # (V, 3) m, as compiled
