@@ -8,6 +8,8 @@
 - :mod:`~foldopt.physics.settle`: the settled hanging state, computed once and cached.
 - :mod:`~foldopt.physics.mujoco_engine`: the MuJoCo flex cloth, :func:`simulate_cloth`.
 - :mod:`~foldopt.physics.mujoco_model`: its MuJoCo model (MJCF, vertex map, bending operator).
+- :mod:`~foldopt.physics.membrane`: MuJoCo's membrane (stretch) force in array operations,
+  its constants read from the compiled model (for a batched engine).
 - :mod:`~foldopt.physics.springs` (with :mod:`~foldopt.physics.lattice`): a numpy mass-spring
   cloth written from scratch, :func:`simulate_springs`, the same interface.
 
