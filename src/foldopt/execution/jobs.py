@@ -7,6 +7,13 @@ perturbation and seed, the engine's name) and pickles small: the arrays of the h
 function every worker runs, and the serial path too, so results are the same bit for bit
 wherever a job runs (the physics is deterministic for given inputs).
 
+An engine may also advance many runs at once: its function then carries a ``batched``
+attribute, a function of a list of members (each a dict of the engine function's keyword
+arguments: ``rows``, ``cols``, ``link_m``, ``hand_t``, ``hand_pos``, ``settings``,
+``horizon_s``, ``sample_dt_s``, ``perturb_m``, ``seed``) that returns one entry per member, its
+:class:`~foldopt.physics.settings.PhysicsRun` or the exception that ended that member alone.
+:func:`run_jobs` gives such an engine all of its jobs in one call.
+
 What crosses the wire back: a run's cloth, ``K x rows x cols x 3`` doubles (13 MB for 1401
 samples of a 20 x 20 cloth). A job can ask for less: ``keep_from_s`` drops the samples before that
 time, ``keep_every`` keeps every k-th sample of the rest (the first and the last always kept).
@@ -17,6 +24,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -26,7 +34,15 @@ from ..physics.engines import ENGINE_NAMES, is_engine_name, resolve_engine
 from ..physics.settings import PhysicsRun, PhysicsSettings
 from ..util import is_count
 
-__all__ = ["DEFAULT_PERTURB_M", "PhysicsJob", "RunOutcome", "one_line", "run_job"]
+__all__ = [
+    "DEFAULT_PERTURB_M",
+    "PhysicsJob",
+    "RunOutcome",
+    "batched_form",
+    "one_line",
+    "run_job",
+    "run_jobs",
+]
 
 #: Default RMS perturbation (m) of a settled state, for ensembles and re-runs: a thousandth of
 #: a millimetre, far below any cloth's manufacturing or hanging tolerance, so that every
@@ -249,16 +265,96 @@ def run_job(
     try:
         run = _engine_call(job, progress)
     except Exception as exc:  # the run's error, reported with it; the batch goes on
-        return RunOutcome(
-            index=index,
-            job=job,
-            run=None,
-            error_type=type(exc).__name__,
-            error=one_line(exc),
-            expected=isinstance(exc, FoldoptError),
-            wall_time_s=time.perf_counter() - start,
-            worker=worker,
-            cpu_time_s=time.process_time() - cpu,
-        )
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        return _failed(job, index, worker, exc, wall, cpu)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     return RunOutcome(index, job, run, None, None, True, wall, worker, cpu)
+
+
+def batched_form(engine: str):
+    """The engine's function of a list of members, or None if it runs one job at a time.
+
+    Raises:
+        PhysicsError: An unknown engine.
+    """
+    return getattr(resolve_engine(engine), "batched", None)
+
+
+def _member(job: PhysicsJob) -> dict:
+    """The engine's keyword arguments for one job."""
+    return {
+        "rows": job.rows,
+        "cols": job.cols,
+        "link_m": job.link_m,
+        "hand_t": job.hand_t,
+        "hand_pos": job.hand_pos,
+        "settings": job.settings,
+        "horizon_s": job.horizon_s,
+        "sample_dt_s": job.sample_dt_s,
+        "perturb_m": job.perturb_m,
+        "seed": job.seed,
+    }
+
+
+def _failed(job, index, worker, exc: BaseException, wall: float, cpu: float) -> RunOutcome:
+    return RunOutcome(
+        index=index,
+        job=job,
+        run=None,
+        error_type=type(exc).__name__,
+        error=one_line(exc),
+        expected=isinstance(exc, FoldoptError),
+        wall_time_s=wall,
+        worker=worker,
+        cpu_time_s=cpu,
+    )
+
+
+def _run_together(batched, jobs, indices, worker: str) -> list[RunOutcome]:
+    """Jobs of one batched engine in one call; each member's time its share of the call's."""
+    start, cpu = time.perf_counter(), time.process_time()
+    try:
+        entries = list(batched([_member(job) for job in jobs]))
+        if len(entries) != len(jobs):
+            raise PhysicsError(f"batched engine returned {len(entries)} runs for {len(jobs)}")
+    except Exception as exc:  # the call's error is every member's; the batch goes on
+        entries = [exc] * len(jobs)
+    wall = (time.perf_counter() - start) / len(jobs)
+    cpu = (time.process_time() - cpu) / len(jobs)
+    out = []
+    for job, index, entry in zip(jobs, indices, entries, strict=True):
+        try:
+            if isinstance(entry, BaseException):
+                raise entry
+            if not isinstance(entry, PhysicsRun):
+                raise PhysicsError(f"physics engine {job.engine!r} returned {type(entry).__name__}")
+            out.append(
+                RunOutcome(index, job, _reduce(entry, job), None, None, True, wall, worker, cpu)
+            )
+        except Exception as exc:  # this member's error
+            out.append(_failed(job, index, worker, exc, wall, cpu))
+    return out
+
+
+def run_jobs(
+    jobs: Sequence[PhysicsJob], indices: Sequence[int], worker: str = "local"
+) -> list[RunOutcome]:
+    """Run jobs here and now, in input order: those of a batched engine together, one call per
+    engine, the others one by one (:func:`run_job`); every exception becomes its run's error."""
+    out: dict[int, RunOutcome] = {}
+    groups: dict[str, list[int]] = {}
+    for n, job in enumerate(jobs):
+        try:
+            batched = batched_form(str(job.engine))
+        except PhysicsError:
+            batched = None  # run_job reports the unknown engine as that run's error
+        if batched is None:
+            out[n] = run_job(job, indices[n], worker)
+        else:
+            groups.setdefault(str(job.engine), []).append(n)
+    for engine, members in groups.items():
+        together = _run_together(
+            batched_form(engine), [jobs[n] for n in members], [indices[n] for n in members], worker
+        )
+        out.update(zip(members, together, strict=True))
+    return [out[n] for n in range(len(jobs))]

@@ -35,9 +35,11 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from ..errors import FoldoptWarning, PhysicsError
 from ..util import is_count, progress_bar
-from .jobs import PhysicsJob, RunOutcome, one_line, run_job
+from .jobs import PhysicsJob, RunOutcome, batched_form, one_line, run_job, run_jobs
 
 __all__ = ["CONNECT_TIMEOUT_S", "Runner", "local_cluster"]
 
@@ -151,15 +153,40 @@ def _checked(jobs) -> list[PhysicsJob]:
     return list(jobs)
 
 
-def _run_on_worker(job: PhysicsJob, index: int) -> RunOutcome:
-    """The task a Dask worker runs: :func:`run_job`, tagged with the worker's address."""
+#: Most members of a batched engine in one task (a bigger batch is split: its memory).
+BATCH_MAX = 256
+
+
+def _run_on_worker(jobs: list[PhysicsJob], indices: list[int]) -> list[RunOutcome]:
+    """The task a Dask worker runs: :func:`run_jobs`, tagged with the worker's address."""
     try:
         from distributed import get_worker
 
         where = get_worker().address
     except (ImportError, ValueError):
         where = "dask"
-    return run_job(job, index, where)
+    return run_jobs(jobs, indices, where)
+
+
+def tasks(jobs: Sequence[PhysicsJob], workers: int) -> list[list[int]]:
+    """The jobs' indices as tasks: a job alone, or, for a batched engine, its jobs in one task
+    per worker (at most :data:`BATCH_MAX` each), in input order."""
+    single: list[list[int]] = []
+    batched: dict[str, list[int]] = {}
+    for n, job in enumerate(jobs):
+        try:
+            together = batched_form(str(job.engine)) is not None
+        except PhysicsError:
+            together = False
+        if together:
+            batched.setdefault(str(job.engine), []).append(n)
+        else:
+            single.append([n])
+    out = single
+    for members in batched.values():
+        count = max(1, min(workers, len(members)), math.ceil(len(members) / BATCH_MAX))
+        out += [part.tolist() for part in np.array_split(np.asarray(members), count)]
+    return sorted(out)
 
 
 def _check_versions(client) -> None:
@@ -250,15 +277,16 @@ def _run_serial(jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list
         if on_outcome is not None:
             on_outcome(out[0])
         return out
-    out = []
+    done: list[RunOutcome | None] = [None] * len(jobs)
     with progress_bar(len(jobs), "physics runs", progress) as bar:
-        for k, job in enumerate(jobs):
-            out.append(run_job(job, k))
-            if on_outcome is not None:
-                on_outcome(out[-1])
-            if bar is not None:
-                bar.update(1)
-    return out
+        for task in tasks(jobs, 1):
+            for outcome in run_jobs([jobs[k] for k in task], task):
+                done[outcome.index] = outcome
+                if on_outcome is not None:
+                    on_outcome(outcome)
+                if bar is not None:
+                    bar.update(1)
+    return done  # type: ignore[return-value]
 
 
 def _run_on(client, jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list[RunOutcome]:
@@ -267,39 +295,47 @@ def _run_on(client, jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> 
 
     _check_versions(client)
     batch = uuid.uuid4().hex[:8]
+    workers = max(1, len(client.scheduler_info().get("workers", {})))
+    parts = tasks(jobs, workers)
     futures = [
-        client.submit(_run_on_worker, job, k, key=f"foldopt-physics-{batch}-{k}", pure=False)
-        for k, job in enumerate(jobs)
+        client.submit(
+            _run_on_worker,
+            [jobs[k] for k in part],
+            part,
+            key=f"foldopt-physics-{batch}-{part[0]}",
+            pure=False,
+        )
+        for part in parts
     ]
-    where = {f.key: k for k, f in enumerate(futures)}
+    where = {f.key: part for f, part in zip(futures, parts, strict=True)}
     out: list[RunOutcome | None] = [None] * len(jobs)
     try:
         with progress_bar(len(jobs), "physics runs", progress) as bar:
             for fut in as_completed(futures):
-                k = where[fut.key]
-                if fut.status == "finished":
-                    out[k] = replace(fut.result(), job=jobs[k])
-                else:  # the task itself never raises: a lost worker, or a result that cannot travel
-                    try:
-                        exc = fut.exception()
-                    except Exception as lost:  # noqa: BLE001 - e.g. cancelled
-                        exc = lost
-                    out[k] = RunOutcome(
-                        k,
-                        jobs[k],
-                        None,
-                        type(exc).__name__,
-                        one_line(exc),
-                        False,
-                        math.nan,
-                        "dask",
-                    )
+                for outcome in _task_outcomes(fut, where[fut.key], jobs):
+                    out[outcome.index] = outcome
+                    if on_outcome is not None:
+                        on_outcome(outcome)
+                    if bar is not None:
+                        bar.update(1)
                 fut.release()
-                if on_outcome is not None:
-                    on_outcome(out[k])
-                if bar is not None:
-                    bar.update(1)
     finally:
         for fut in futures:
             fut.release()
     return out  # type: ignore[return-value]
+
+
+def _task_outcomes(fut, part: list[int], jobs: list[PhysicsJob]) -> list[RunOutcome]:
+    """A finished task's outcomes (their jobs restored: a job travels once, not twice), or,
+    for a task that failed as a whole (a lost worker, a result that cannot travel), its error
+    as each of its runs' outcome."""
+    if fut.status == "finished":
+        return [replace(o, job=jobs[o.index]) for o in fut.result()]
+    try:
+        exc = fut.exception()
+    except Exception as lost:  # noqa: BLE001 - e.g. cancelled
+        exc = lost
+    return [
+        RunOutcome(k, jobs[k], None, type(exc).__name__, one_line(exc), False, math.nan, "dask")
+        for k in part
+    ]
