@@ -198,3 +198,30 @@ def test_physics_keys_refuse_what_physics_settings_refuses():
             PhysicsSettings(**{spec.attr or key: bad})
         with pytest.raises(ProblemError, match=rf"p\.toml: \[physics\] {key}: must be"):
             problem_from_string(BASE + f"[physics]\n{key} = {toml}\n", where="p.toml")
+
+
+def test_the_perturbation_set_is_the_problem_s():
+    """``[perturb]`` sets each factor's range; the draws are the same unit stream scaled to the
+    ranges, and a bad range names its key."""
+    from foldopt.foldsearch import sample_perturbations
+    from foldopt.foldsearch.perturb import RANGES
+
+    base = "[cloth]\nrows = 4\ncols = 4\nlink = 0.05\n[motion]\nduration = 0.2\n"
+    default = problem_from_string(base)
+    assert default.perturb.ranges == RANGES
+    narrow = problem_from_string(base + "[perturb]\nmass = [1.0, 1.1]\nlate = [0.0, 0.0]\n")
+    assert narrow.perturb.mass == (1.0, 1.1) and narrow.perturb.membrane == RANGES["membrane"]
+    a = sample_perturbations(50, 3, ranges=default.perturb.ranges)
+    b = sample_perturbations(50, 3, ranges=narrow.perturb.ranges)
+    for p, q in zip(a, b, strict=True):
+        u = (p.mass - 0.8) / 0.4  # the same unit draw, in either range
+        assert q.mass == pytest.approx(1.0 + 0.1 * u, abs=1e-12)
+        assert 1.0 <= q.mass <= 1.1 and q.late_s == 0.0 and q.membrane == p.membrane
+    for body, message in (
+        ("mass = [1.2, 0.8]", r"\[perturb\] mass: must be \[lower, upper\] with lower <= upper"),
+        ("drag = [0.0, 1.0]", r"\[perturb\] drag: lower must be > 0"),
+        ("late = [-0.001, 0.0]", r"\[perturb\] late: lower must be >= 0"),
+        ("wind = [0.0, 1.0]", r"\[perturb\] wind: unknown key"),
+    ):
+        with pytest.raises(ProblemError, match=message):
+            problem_from_string(base + "[perturb]\n" + body + "\n")

@@ -115,7 +115,7 @@ def _to_confirm(history: History, chosen: list[Evaluation], family, same: bool) 
 def _try(problem, executor, outcome, progress, runners) -> None:
     """The trials of ``outcome.best`` (those not recorded yet), into ``outcome``."""
     s, history, best = problem.search, outcome.history, outcome.best
-    perturbs = sample_perturbations(s.trials, s.seed + 104729)
+    perturbs = sample_perturbations(s.trials, s.seed + 104729, ranges=problem.perturb.ranges)
     traj = outcome.family.trajectory(outcome.best_params)
     todo, index = [], _next_index(history, "trial")
     for k, pert in enumerate(perturbs):

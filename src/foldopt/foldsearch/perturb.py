@@ -2,7 +2,8 @@
 
 A fold found on the nominal cloth is worth as much as it survives what differs between that
 cloth and the one a robot folds: the set below, each factor drawn uniformly and
-independently within its range for each trial:
+independently within its range for each trial (the problem's ``[perturb]`` section sets the
+ranges, :class:`~foldopt.problem.PerturbSettings`; the defaults are these):
 
 ==========  =========================================================  =================
 factor      what changes                                               range
@@ -36,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ProblemError
+from ..problem.perturb import PerturbSettings
 from ..trajectory import Trajectory
 
 __all__ = [
@@ -47,17 +49,11 @@ __all__ = [
     "success_rate",
 ]
 
+#: Default range of each factor (``[perturb]``'s defaults): multipliers for the material, s for
+#: ``late``, m for ``swing``.
+RANGES = PerturbSettings().ranges
 #: The perturbation factors, in the order of the table.
-FACTORS = ("mass", "membrane", "bending", "drag", "late", "swing")
-#: Range of each factor: multipliers for the material, s for ``late``, m for ``swing``.
-RANGES = {
-    "mass": (0.8, 1.2),
-    "membrane": (0.5, 1.5),
-    "bending": (0.5, 1.5),
-    "drag": (0.75, 1.25),
-    "late": (0.0, 2e-3),
-    "swing": (-0.01, 0.01),
-}
+FACTORS = tuple(RANGES)
 #: Duration (s) of the out-and-back slider excursion that sets the cloth swinging.
 SWING_TIME_S = 0.2
 
@@ -134,9 +130,14 @@ class Perturbation:
 
 
 def sample_perturbations(
-    n: int, seed: int, factors: tuple[str, ...] = FACTORS
+    n: int,
+    seed: int,
+    factors: tuple[str, ...] = FACTORS,
+    ranges: dict[str, tuple[float, float]] | None = None,
 ) -> list[Perturbation]:
-    """``n`` trials with ``factors`` drawn uniformly in :data:`RANGES` (the others nominal).
+    """``n`` trials with ``factors`` drawn uniformly in ``ranges`` (default :data:`RANGES`,
+    e.g. a problem's ``problem.perturb.ranges``), the others nominal. The draws are the same
+    stream whatever the ranges: the same seed gives the same unit draws, scaled to the ranges.
 
     Raises:
         ProblemError: An unknown factor, or ``n < 0``.
@@ -146,10 +147,11 @@ def sample_perturbations(
         raise ProblemError(f"unknown perturbation factor(s) {', '.join(unknown)}")
     if n < 0:
         raise ProblemError(f"number of trials must be >= 0, got {n}")
+    bounds = RANGES if ranges is None else ranges
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        draw = {f: float(rng.uniform(*RANGES[f])) for f in FACTORS}  # all drawn: same stream
+        draw = {f: float(rng.uniform(*bounds[f])) for f in FACTORS}  # all drawn: same stream
         hand = int(rng.integers(1, 3))
         kw: dict[str, Any] = {
             f: draw[f] for f in ("mass", "membrane", "bending", "drag") if f in factors

@@ -26,7 +26,7 @@
 from __future__ import annotations
 
 from .capture import capture
-from .perturb import FACTORS, RANGES
+from .perturb import FACTORS
 
 __all__ = ["fold_summary", "found_motion", "model_capture", "plan_record"]
 
@@ -95,7 +95,8 @@ def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> di
             {"perturbation": e.params, "status": e.status, "capture": e.capture, "error": e.error}
             for e in outcome.trials
         ]
-        robustness["perturbation_set"] = {f: list(RANGES[f]) for f in FACTORS}
+        ranges = problem.perturb.ranges
+        robustness["perturbation_set"] = {f: list(ranges[f]) for f in FACTORS}
     return {
         "goal": {
             "kind": "capture",

@@ -203,7 +203,11 @@ def fold_search(
     s = problem.search
     history = History() if history is None else history
     family, goal = family_of(problem), goal_of(problem)
-    perturbations = sample_perturbations(s.robust, s.seed + 7919) if s.robust else []
+    perturbations = (
+        sample_perturbations(s.robust, s.seed + 7919, ranges=problem.perturb.ranges)
+        if s.robust
+        else []
+    )
     _check_robust_budget(problem)
     x0 = start_point(problem, family) if x0 is None else _checked_x0(family, x0)
     outcome = SearchOutcome(family, goal, history, None, None, budget=budget)

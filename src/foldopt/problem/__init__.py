@@ -14,6 +14,7 @@ is a :class:`~foldopt.errors.ProblemError` whose one-line message names the file
 """
 
 from .loading import Problem, load_problem, problem_from_string
+from .perturb import PerturbSettings
 from .schema import REQUIRED, SCHEMA, Key, schema_text, validate
 from .settings import FoldSettings, Motion, SearchSettings, SolverSettings, section_settings
 
@@ -24,6 +25,7 @@ __all__ = [
     "Key",
     "Motion",
     "Problem",
+    "PerturbSettings",
     "SearchSettings",
     "SolverSettings",
     "load_problem",

@@ -12,6 +12,7 @@ from ..cloth import ClothModel
 from ..errors import PhysicsError, ProblemError
 from ..physics.settings import PhysicsSettings
 from ..robot import BUILTIN_MODELS, Limits, Robot, load_robot
+from .perturb import PerturbSettings
 from .schema import validate
 from .settings import FoldSettings, Motion, SearchSettings, SolverSettings, section_settings
 
@@ -34,6 +35,7 @@ class Problem:
         solver: ``[solver]`` settings.
         fold: ``[fold]`` settings.
         search: ``[search]`` settings (the fold search, :mod:`foldopt.foldsearch`).
+        perturb: ``[perturb]``, the perturbation set's ranges (a fold's robustness).
         physics: ``[physics]`` settings (the physics cloth that judges a plan).
         source: The file it came from ("<string>" when built in memory).
         lam_given: Whether the file set lambda (otherwise it follows Eq. 7).
@@ -47,6 +49,7 @@ class Problem:
     solver: SolverSettings
     fold: FoldSettings
     search: SearchSettings
+    perturb: PerturbSettings
     physics: PhysicsSettings
     source: str
     lam_given: bool
@@ -165,6 +168,7 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
         solver=section_settings("solver", values["solver"]),
         fold=fold,
         search=section_settings("search", values["search"]),
+        perturb=section_settings("perturb", values["perturb"]),
         physics=physics,
         source=where,
         lam_given=c["lam"] is not None,

@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import ProblemError
 from ..physics.settings import FIELD_RULES, NON_NEGATIVE, POSITIVE, PhysicsSettings
 from ..robot import DEFAULT_LIMITS
+from .perturb import PerturbSettings
 
 REQUIRED = object()
 
@@ -51,6 +52,42 @@ def _unit_interval(v):
 
 def _ordered_pair(v):
     return None if v[0] < v[1] else "must be [lower, upper] with lower < upper"
+
+
+def _range(low_rule: str, low_ok):
+    """A perturbation range ``[lower, upper]``, lower <= upper, lower ``low_rule``."""
+
+    def check(v):
+        if v[0] > v[1]:
+            return "must be [lower, upper] with lower <= upper"
+        return None if low_ok(v[0]) else f"lower must be {low_rule}"
+
+    return check
+
+
+#: The ``[perturb]`` keys' meanings; their defaults are ``PerturbSettings``' (one definition).
+_PERTURB_DOCS = {
+    "mass": ("multiplier of [physics] mass", "> 0", lambda x: x > 0),
+    "membrane": ("multiplier of [physics] membrane_stiffness", "> 0", lambda x: x > 0),
+    "bending": ("multiplier of [physics] bending_stiffness", "> 0", lambda x: x > 0),
+    "drag": ("multiplier of [physics] drag_normal and drag_tangential", "> 0", lambda x: x > 0),
+    "late": ("delay (s) of one hand, 1 or 2 at random", ">= 0", lambda x: x >= 0),
+    "swing": ("sliders' excursion (m) before the motion", "any", lambda x: True),
+}
+
+
+def _perturb_keys() -> dict[str, Key]:
+    default = PerturbSettings()
+    return {
+        key: Key(
+            "pair",
+            list(getattr(default, key)),
+            f"perturbation set: range [lower, upper] of the {doc}, drawn uniformly in each "
+            "trial and robust cloth",
+            _range(rule, ok),
+        )
+        for key, (doc, rule, ok) in _PERTURB_DOCS.items()
+    }
 
 
 def _limit_keys(kind: str, unit: str) -> dict[str, Key]:
@@ -322,6 +359,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "outline",
         ),
     },
+    "perturb": _perturb_keys(),
     "physics": _physics_keys(),
 }
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..physics.settings import PhysicsSettings
+from .perturb import PerturbSettings
 from .schema import SCHEMA
 
 
@@ -71,6 +72,7 @@ def section_settings(section: str, values: dict[str, Any] | None = None, **extra
         "solver": SolverSettings,
         "fold": FoldSettings,
         "search": SearchSettings,
+        "perturb": PerturbSettings,
         "physics": PhysicsSettings,
     }[section]
     keys = SCHEMA[section]
