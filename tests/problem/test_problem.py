@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -225,3 +227,24 @@ def test_the_perturbation_set_is_the_problem_s():
     ):
         with pytest.raises(ProblemError, match=message):
             problem_from_string(base + "[perturb]\n" + body + "\n")
+
+
+def test_a_fold_search_with_a_free_duration_needs_no_lambda():
+    """lambda only sets a fold search's model prediction: without one the model follows Eq. 7
+    at the duration found; a planning problem with a free duration still needs it."""
+    from foldopt import Trajectory
+    from foldopt.foldsearch.report import model_problem
+
+    root = Path(__file__).parents[2] / "problems" / "fold.toml"
+    text = "\n".join(line for line in root.read_text().splitlines() if not line.startswith("lam"))
+    problem = problem_from_string(text)
+    assert not problem.lam_given
+    t = np.arange(172) / 1000.0  # a motion of T = 0.171 s, as the shipped fold's
+    model = model_problem(problem, Trajectory(t, np.zeros((t.size, 4))))
+    c = problem.cloth
+    assert model.cloth.lam_s_per_m == pytest.approx(0.171 / ((c.rows - 1) * c.link_m), rel=1e-12)
+    given = problem_from_string(root.read_text())
+    assert model_problem(given, Trajectory(t, np.zeros((t.size, 4)))) is given
+    plan_text = '[cloth]\nrows = 4\ncols = 4\nlink = 0.05\n[motion]\nduration = "free"\n'
+    with pytest.raises(ProblemError, match='lam: required when duration = "free"'):
+        problem_from_string(plan_text + "min = 0.2\nmax = 0.4\n")

@@ -56,12 +56,22 @@ def found_motion(problem, trajectory, where: str) -> tuple[dict, object]:
     return model, limits
 
 
+def model_problem(problem, trajectory):
+    """The problem whose model predicts ``trajectory``'s fold: lambda as the file gives it, or
+    else by Eq. 7 at the trajectory's duration, ``lambda = T / ((N - 1) l)``."""
+    if problem.lam_given:
+        return problem
+    c = problem.cloth
+    return problem.with_lam(float(trajectory.t[-1]) / ((c.rows - 1) * c.link_m))
+
+
 def model_capture(problem, trajectory, goal) -> dict:
-    """The model's fold phase for ``trajectory`` (:func:`foldopt.simulate`), scored like the
-    physics (:func:`~foldopt.foldsearch.capture.capture`)."""
+    """The model's fold phase for ``trajectory`` (:func:`foldopt.simulate`, lambda from
+    :func:`model_problem`), scored like the physics
+    (:func:`~foldopt.foldsearch.capture.capture`)."""
     from ..simulate import simulate
 
-    sim = simulate(problem, trajectory, warn_limits=False)
+    sim = simulate(model_problem(problem, trajectory), trajectory, warn_limits=False)
     t, cloth, hands = sim.timeline()
     k = sim.stop_index
     return capture(t[k:], cloth[k:], hands[k:], goal, source="model").as_dict()
@@ -143,7 +153,7 @@ def plan_record(outcome, problem, trajectory, limits) -> dict:
         "worst_accel_joint": limits.worst_accel_joint,
         "samples": int(t.size),
         "sample_rate_hz": problem.motion.sample_rate_hz,
-        "lam": problem.cloth.lam_s_per_m,
+        "lam": model_problem(problem, trajectory).cloth.lam_s_per_m,
         "params": best.params if best is not None else None,
         "fold": best.capture if best is not None else None,
     }

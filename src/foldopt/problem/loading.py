@@ -138,19 +138,24 @@ def _build(values: dict, where: str, base_dir: Path, given: set[tuple[str, str]]
 
     c = values["cloth"]
     motion = _motion(values["motion"], where)
+    fold = section_settings("fold", values["fold"])
     link = c["link"]
     lam = c["lam"]
     if lam is None:
-        if motion.duration_s is None:
-            raise ProblemError(f'{where}: [cloth] lam: required when duration = "free"')
-        lam = motion.duration_s / ((c["rows"] - 1) * link)
+        if motion.duration_s is None and fold.goal != "capture":
+            raise ProblemError(
+                f'{where}: [cloth] lam: required when duration = "free" (except for a fold '
+                'search, [fold] goal = "capture", whose model follows Eq. 7 at the T found)'
+            )
+        # Eq. 7 at the duration (a fold search's free one: at its longest until a T is found;
+        # the model only predicts there, see foldopt.foldsearch.report.model_problem)
+        lam = motion.longest_s / ((c["rows"] - 1) * link)
     cloth = ClothModel(
         rows=c["rows"], cols=c["cols"], link_m=link, lam_s_per_m=lam, blend=c["blend"], sag=c["sag"]
     )
     robot = _robot(values["robot"], c, where, base_dir, given)
     target = target_from_values(values["target"], cloth, where)
     grasp = values["start"]["grasp"]
-    fold = section_settings("fold", values["fold"])
     if fold.goal == "capture" and grasp is None:
         raise ProblemError(
             f'{where}: [fold] goal = "capture" needs [start] grasp, where the hands start'
