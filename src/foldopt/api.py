@@ -467,3 +467,20 @@ def _write_fold(out: Path, problem, outcome, traj, record, summary, shown, shown
         plots.fold_search(outcome, stage / "search.png")
         plots.fold_robustness(outcome, stage / "robustness.png")
         keep_problem(stage, problem.source)
+
+
+#: What each export format holds (for the command's summary line).
+EXPORT_TEXT = {
+    "ros2": "a control_msgs/action/FollowJointTrajectory goal",
+    "bag": "a rosbag2 with one trajectory_msgs/msg/JointTrajectory",
+    "csv": "positions, velocities and accelerations per sample",
+}
+
+
+def export_folder(plan_dir, fmt: str, out: Path) -> Path:
+    """``foldopt export``: a plan folder's ``trajectory.csv`` for a robot's controller
+    (:func:`foldopt.export.export_trajectory`)."""
+    from .export import export_trajectory
+
+    plan_dir = plan_folder(plan_dir)
+    return export_trajectory(read_trajectory(plan_dir / "trajectory.csv"), fmt, out)

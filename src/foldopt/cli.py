@@ -191,6 +191,13 @@ def _cmd_fold(args) -> None:
     )
 
 
+def _cmd_export(args) -> None:
+    from . import api
+
+    path = api.export_folder(Path(args.plan), args.format, Path(args.out))
+    print(f"wrote {path} ({args.format}: {api.EXPORT_TEXT[args.format]})")
+
+
 def _cmd_schema(args) -> None:
     from .problem import schema_text
 
@@ -410,6 +417,22 @@ COMMANDS = (
                 help="start from an earlier fold's best motion (its folder or fold.json)",
             ),
             _QUIET,
+        ),
+    ),
+    (
+        "export",
+        "write a plan's trajectory for a robot's controller (ROS 2 goal, rosbag2, CSV)",
+        _cmd_export,
+        (
+            _arg("plan", help="plan folder (with trajectory.csv)"),
+            _arg(
+                "--format",
+                required=True,
+                choices=["ros2", "bag", "csv"],
+                help="ros2: a FollowJointTrajectory goal (YAML); bag: a rosbag2 folder with one "
+                "JointTrajectory; csv: positions, velocities, accelerations",
+            ),
+            _arg("-o", "--out", required=True, help="output file (a folder for bag)"),
         ),
     ),
     ("schema", "print the problem-file schema", _cmd_schema, ()),
