@@ -259,6 +259,7 @@ def refine_to_folder(
     progress: bool = False,
     surrogate=None,
     check: int | None = None,
+    ensemble: int = 1,
 ):
     """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
 
@@ -271,7 +272,9 @@ def refine_to_folder(
     cluster, one worker per CPU). With a physics executor, the refined plan is then re-run
     ``check`` times from perturbed settled states (:mod:`foldopt.refine.check`; default
     ``CHECK_RUNS``, 0: not). The defaults are those of :class:`~foldopt.refine.RefineSettings`;
-    the gain's floor ``min_gain`` is its default, or ``gain`` if that is smaller.
+    the gain's floor ``min_gain`` is its default, or ``gain`` if that is smaller. With
+    ``ensemble`` = K > 1 each execution on the default physics is an ensemble of K members from
+    perturbed settled states, and the loop measures, and chooses its best by, their mean.
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
@@ -288,7 +291,7 @@ def refine_to_folder(
     check = CHECK_RUNS if check is None else check
     if check and markers is None:
         check_runs(check)
-    executor = _default_executor(executor, markers)
+    executor = _default_executor(executor, markers, ensemble)
     with _surrogate_for(problem, settings.law, surrogate, progress) as (opened, surrogate):
         if markers is None:
             result, out_plan = refine_and_check(
@@ -353,13 +356,25 @@ def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
         yield opened, default_surrogate(problem, opened, progress)
 
 
-def _default_executor(executor, markers):
+def _default_executor(executor, markers, ensemble: int = 1):
     """``executor``; without it and without ``markers``, the physics with the problem's
-    ``[physics]``."""
+    ``[physics]`` (an ensemble of ``ensemble`` members an execution).
+
+    Raises:
+        SolverError: An ensemble with a recorded trial (one trial is one execution) or with a
+            given executor (its own ensemble is its own).
+    """
+    from .errors import SolverError
+    from .util import is_count
+
+    if not is_count(ensemble, 1):
+        raise SolverError(f"refine: --ensemble must be an integer >= 1, got {ensemble!r}")
+    if ensemble > 1 and (markers is not None or executor is not None):
+        raise SolverError("refine: an ensemble runs on the physics, not on a recorded trial")
     if executor is None and markers is None:
         from .execution import PhysicsExecutor
 
-        executor = PhysicsExecutor()
+        executor = PhysicsExecutor(ensemble=ensemble)
     return executor
 
 

@@ -142,6 +142,7 @@ def _cmd_refine(args) -> None:
         problem_path=args.problem,
         progress=not args.quiet,
         check=args.check,
+        ensemble=args.ensemble,
     )
     first, best = r.iterations[0], r.best
     if args.markers:
@@ -152,10 +153,16 @@ def _cmd_refine(args) -> None:
             f"{args.plan}/"
         )
         return
+    mean = ""
+    if best.measured.members > 1:
+        mean = (
+            f" (the mean of {best.measured.members} members, spread "
+            f"{1e3 * best.measured.spread_m:.1f} mm)"
+        )
     print(
-        f"refine ({r.law}): {1e3 * first.rms_m:.1f} -> {1e3 * best.rms_m:.1f} mm RMS at the stop "
-        f"in {len(r.iterations)} executions (best: {best.index}, {r.stop_reason}); limits met; "
-        f"wrote {args.plan}/"
+        f"refine ({r.law}): {1e3 * first.rms_m:.1f} -> {1e3 * best.rms_m:.1f} mm RMS at the stop"
+        f"{mean} in {len(r.iterations)} executions (best: {best.index}, {r.stop_reason}); "
+        f"limits met; wrote {args.plan}/"
     )
     if r.check is not None:
         print(r.check.line())
@@ -391,6 +398,15 @@ COMMANDS = (
                 metavar="N",
                 help="re-run the refined plan N times from perturbed starts, its figure's spread "
                 f"(default {CHECK_RUNS}; 0: no check; the physics only)",
+            ),
+            _arg(
+                "--ensemble",
+                type=_count,
+                default=1,
+                metavar="K",
+                help="each execution K runs from perturbed settled states "
+                f"({DEFAULT_PERTURB_M:g} m RMS): the loop measures their mean (default 1; "
+                "the physics only)",
             ),
             _arg("--problem", help="problem file (default: the one plan.json names)"),
             _QUIET,

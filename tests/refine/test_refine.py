@@ -13,7 +13,7 @@ from foldopt.errors import DataError, FoldoptWarning, PhysicsError, SolverError
 from foldopt.execution import ModelExecutor, PhysicsExecutor, Runner
 from foldopt.identify import write_markers
 from foldopt.planners import solve
-from foldopt.refine import correct_links, refine
+from foldopt.refine import correct_links, measure, refine
 
 from ..helpers import LINE_TOML, arc_problem
 
@@ -483,3 +483,72 @@ def test_a_failed_check_is_recorded_not_raised(small):
 def _diverging(*args, perturb_m=0.0, seed=0, **kwargs):
     """A physics engine whose every run diverges."""
     raise PhysicsError("stand-in: diverged at t = 0.1000 s")
+
+
+class _Noisy(ModelExecutor):
+    """'reality' with a random rigid offset of the whole cloth per member (sd ``sd_m`` per
+    coordinate), ``members`` of them an execution: the chaos of a stop as a stand-in."""
+
+    def __init__(self, overrides, members: int, sd_m: float, seed: int) -> None:
+        super().__init__(overrides)
+        self.members, self.sd_m = members, sd_m
+        self.rng = np.random.default_rng(seed)
+
+    def execute(self, problem, trajectory):
+        from dataclasses import replace
+
+        base = super().execute(problem, trajectory)
+        offsets = self.rng.normal(0.0, self.sd_m, (self.members, 3))
+        offsets[:, 1] = 0.0  # in the side view's plane
+        members = tuple(replace(base, cloth=base.cloth + off) for off in offsets)
+        return replace(members[0], members=members) if self.members > 1 else members[0]
+
+
+def test_an_ensemble_loop_learns_the_mean_where_single_executions_wander(small):
+    """Each execution's members scatter by sd 4 mm about the stand-in's cloth (a rigid offset
+    each). Measured one at a time, the loop chases each draw and keeps a lucky one; measured
+    as the mean of 16 (a quarter of the noise), it returns the plan the noiseless loop finds."""
+    problem, plan, reality = small
+    sd = 4e-3
+    overrides = {"lam": 0.9 * problem.cloth.lam_s_per_m, "sag": 0.2}
+    results = {}
+    for members in (1, 16):
+        noisy = _Noisy(overrides, members, sd, seed=11)
+        r = refine(problem, plan, noisy, iterations=6, tol_m=0.0, law="identify")
+        assert r.best.rms_m <= r.iterations[0].rms_m  # never worse in the mean than its start
+        assert all(it.plan.limits.ok for it in r.iterations)  # every plan within the limits
+        assert all(it.measured.members == members for it in r.iterations)
+        results[members] = r
+    spread = results[16].best.measured.spread_m
+    # a rigid offset moves every joint alike: a member's RMS distance from the mean is the
+    # norm of its offset's (x, z) part (median of a chi with 2 dof: 1.18 sd)
+    assert 0.6 * sd < spread < 2.0 * sd
+    assert results[1].best.measured.spread_m == 0.0
+    # each returned plan on 64 fresh members: their mean has noise sd sqrt(2) / 8 of its own
+    # (0.7 mm RMS); the ensemble loop's plan is within twice that of the target, the single
+    # loop's is not, and its own best figure was a lucky draw
+    fresh = _Noisy(overrides, 64, sd, seed=99)
+    mean_rms = {
+        m: measure(
+            problem, fresh.execute(problem, r.best.plan.trajectory), problem.target
+        ).hand1.rms_m
+        for m, r in results.items()
+    }
+    floor = 2 * sd * np.sqrt(2) / 8
+    assert mean_rms[16] < floor < mean_rms[1]
+    assert results[1].best.rms_m < mean_rms[1]
+
+
+def test_refine_folder_with_an_ensemble_records_the_mean_and_spread(tmp_path):
+    """``--ensemble K``: each execution K perturbed physics runs; refine.json's iterations give
+    the mean's error, the spread and the member count; an ensemble of a recorded trial is
+    refused."""
+    path = tmp_path / "small.toml"
+    path.write_text(LINE_TOML)
+    api.solve_to_folder(path, tmp_path / "plan")
+    r = api.refine_to_folder(tmp_path / "plan", iterations=1, law="ilc", check=0, ensemble=2)
+    (entry,) = json.loads((tmp_path / "plan" / "refine.json").read_text())["iterations"]
+    assert entry["members"] == 2 and entry["spread_rms_m"] > 0
+    assert entry["mean_profile_rms_m"] == pytest.approx(r.best.rms_m, abs=1e-15)
+    with pytest.raises(SolverError, match="ensemble runs on the physics"):
+        api.refine_to_folder(tmp_path / "plan", markers=path, ensemble=2, check=0)

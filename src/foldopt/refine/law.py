@@ -21,25 +21,38 @@ if TYPE_CHECKING:
 class Measured:
     """An execution measured at the stop against the target.
 
+    An ensemble's execution (``members``) is measured by its mean: the members' mean cloth at
+    the stop against the target, and the spread of the members about that mean.
+
     Attributes:
-        hand1: Hand 1's column, side view, against the target.
+        hand1: Hand 1's column, side view, against the target (of the members' mean).
         hand2: Hand 2's column likewise.
         profile: The measured profile the update uses, (N, 2) (m): the mean of the two.
         fold: The grasp timing read off the execution after the stop (None without samples
-            after the stop).
+            after the stop; an ensemble's: its first member's).
+        members: The executions measured (1 for a single one).
+        spread_m: The median over the members of each one's hand 1 column's RMS distance
+            (m) from the members' mean column at the stop (0 for a single execution).
     """
 
     hand1: ProfileError
     hand2: ProfileError
     profile: np.ndarray
     fold: FoldResult | None
+    members: int = 1
+    spread_m: float = 0.0
 
 
 def measure(problem: Problem, executed: Execution, target: np.ndarray) -> Measured:
-    """Both hand columns of ``executed`` at its stop against ``target`` (N, 2), and the fold."""
+    """Both hand columns of ``executed`` at its stop against ``target`` (N, 2), and the fold;
+    an ensemble's by the mean of its members (:class:`Measured`)."""
     k = int(executed.stop_index)
-    at_stop = np.asarray(executed.cloth[k], float)
+    members = executed.members or (executed,)
+    stops = np.stack([np.asarray(m.cloth[m.stop_index], float) for m in members])
+    at_stop = stops.mean(axis=0)
     hand1 = compare_profile(at_stop, target, 0)
+    columns = stops[:, :, 0][:, :, [0, 2]]  # (members, N, 2): hand 1's side-view column
+    each = np.sqrt(np.mean(np.sum((columns - columns.mean(axis=0)) ** 2, axis=-1), axis=-1))
     hand2 = compare_profile(at_stop, target, -1)
     fold = None
     if len(executed.t) > k + 1 and np.isfinite(executed.cloth[k:, -1]).all():
@@ -49,7 +62,8 @@ def measure(problem: Problem, executed: Execution, target: np.ndarray) -> Measur
             np.asarray(executed.hands[k:]),
             problem.fold.capture_radius_m,
         )
-    return Measured(hand1, hand2, 0.5 * (hand1.achieved + hand2.achieved), fold)
+    profile = 0.5 * (hand1.achieved + hand2.achieved)
+    return Measured(hand1, hand2, profile, fold, len(members), float(np.median(each)))
 
 
 def correct_links(points: np.ndarray, link_m: float) -> np.ndarray:

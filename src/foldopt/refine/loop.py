@@ -49,7 +49,8 @@ class Iteration:
 
     @property
     def rms_m(self) -> float:
-        """Executed hand 1 profile error at the stop (m RMS)."""
+        """Executed hand 1 profile error at the stop (m RMS); of the members' mean for an
+        ensemble, so that the best plan is the best in the mean."""
         return self.measured.hand1.rms_m
 
     @property
@@ -63,6 +64,9 @@ class Iteration:
         return {
             "iteration": self.index,
             "physics_profile_rms_m": self.measured.hand1.rms_m,
+            "mean_profile_rms_m": self.measured.hand1.rms_m,
+            "spread_rms_m": self.measured.spread_m,
+            "members": self.measured.members,
             "physics_profile_max_m": self.measured.hand1.max_m,
             "physics_profile_hand2_rms_m": self.measured.hand2.rms_m,
             "model_profile_rms_m": self.model_error.rms_m,
