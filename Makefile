@@ -16,6 +16,7 @@ install: $(STAMP)
 
 run: install
 	$(VENV)/bin/foldopt solve problems/paper_fold.toml -o out/paper_fold
+	$(VENV)/bin/foldopt verify out/paper_fold -q
 
 test: install
 	$(VENV)/bin/ruff check src tests benchmarks

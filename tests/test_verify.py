@@ -83,6 +83,14 @@ def test_verify_writes_the_comparison(small_plan):
     )
     # physics covers the fold horizon after the stop
     assert v.physics.t[-1] == pytest.approx(v.model.stop_time_s + 0.1, abs=1e-9)
+    # the terminal's side-by-side table holds the same figures
+    lines = v.table().splitlines()
+    assert lines[0].split() == ["model", "physics"]
+    profile = next(line for line in lines if line.startswith("profile at the stop"))
+    assert profile.endswith(f"{1e3 * v.physics_profile.rms_m:.1f} mm")
+    closest = next(line for line in lines if line.startswith("fold: closest"))
+    assert closest.endswith(f"{1e3 * v.physics_fold.min_distance_m:.1f} mm")
+    assert f"{1e3 * v.model.fold.min_distance_m:.1f} mm" in closest
 
 
 def test_exported_markers_feed_fit_lambda(small_plan, tmp_path):

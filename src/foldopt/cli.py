@@ -109,18 +109,10 @@ def _cmd_verify(args) -> None:
         ensemble=args.ensemble,
         runner=_runner(args),
     )
-    prof = (
-        ""
-        if v.physics_profile is None
-        else (
-            f"physics profile at the stop {v.physics_profile.rms_m * 1e3:.1f} mm RMS from the "
-            "target; "
-        )
-    )
+    print(v.table())
     print(
-        f"{prof}model vs physics {v.model_vs_physics_motion_rms_m * 1e3:.1f} mm RMS over the "
-        f"motion, {v.model_vs_physics_stop_rms_m * 1e3:.1f} mm at the stop; physics "
-        f"{v.physics.wall_time_s:.1f} s; wrote {args.plan}/verify.json, verify.png"
+        f"physics {v.physics.wall_time_s:.1f} s ({v.physics.engine}); wrote "
+        f"{args.plan}/verify.json, verify.png"
         + (f", {args.export_markers}" if args.export_markers else "")
     )
     if args.ensemble:  # the ensemble section just written

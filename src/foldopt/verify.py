@@ -59,6 +59,40 @@ class Verification:
     model_time_s: float
     target: np.ndarray | None = field(default=None, repr=False)
 
+    def table(self) -> str:
+        """The model's and the physics' figures side by side, as lines for a terminal: the
+        profile at the stop against the target, the fold's closest approach, its time and
+        the capture, and how far the two cloths part."""
+        rows = [("", "model", "physics")]
+        if self.target is not None:
+            stop = self.model.stop_index
+            model = compare_profile(self.model.cloth[stop], self.target)
+            physics = self.physics_profile
+            rows.append(
+                (
+                    "profile at the stop (RMS from the target)",
+                    f"{1e3 * model.rms_m:.1f} mm",
+                    "-" if physics is None else f"{1e3 * physics.rms_m:.1f} mm",
+                )
+            )
+        folds = (self.model.fold, self.physics_fold)
+        if folds[0] is not None:
+            rows += [
+                (
+                    "fold: closest approach to the hands",
+                    *(f"{1e3 * f.min_distance_m:.1f} mm" for f in folds),
+                ),
+                ("fold: at", *(f"{f.grasp_time_s:.3f} s" for f in folds)),
+                ("fold: captured", *("yes" if f.captured else "no" for f in folds)),
+            ]
+        width = max(len(r[0]) for r in rows)
+        lines = [f"{a:<{width}}  {b:>10}  {c:>10}" for a, b, c in rows]
+        lines.append(
+            f"model vs physics: {1e3 * self.model_vs_physics_motion_rms_m:.1f} mm RMS over the "
+            f"motion, {1e3 * self.model_vs_physics_stop_rms_m:.1f} mm at the stop (all joints)"
+        )
+        return "\n".join(lines)
+
     def summary(self) -> dict:
         """The JSON-ready content of ``verify.json``."""
         s = self.physics.settings
