@@ -219,3 +219,11 @@ def test_an_unexpected_error_is_that_run_s_error(monkeypatch):
     out = run_job(job(), index=4)
     assert out.index == 4 and not out.ok and not out.expected
     assert out.describe() == "ZeroDivisionError: a bug"
+
+
+def test_two_local_clusters_start_quietly(recwarn):
+    """A local cluster asks for no dashboard, and its HTTP server takes a free port: a second
+    cluster beside the first says nothing ("Port 8787 is already in use")."""
+    with local_cluster(1), local_cluster(1):
+        pass
+    assert not [w for w in recwarn if "already in use" in str(w.message)]

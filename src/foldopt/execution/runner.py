@@ -245,7 +245,8 @@ def local_cluster(workers: int | None = None) -> Iterator:
         n_workers=int(n),
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=None,  # no dashboard unless asked for
+        scheduler_kwargs={"dashboard_address": ":0"},  # its health server on a free port
         silence_logs=logging.ERROR,
     )
     try:
