@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench notebooks lint format clean
+.PHONY: install run test bench notebooks docs docs-ref lint format clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,12 @@ bench: install
 
 notebooks: install
 	$(PY) notebooks/run_all.py
+
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict -d out/site
+
+docs-ref: install
+	$(PY) docs/gen_reference.py
 
 lint: install
 	$(VENV)/bin/ruff check src tests benchmarks
