@@ -13,7 +13,6 @@ if a committed page differs from what this script generates (the test suite hold
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -29,25 +28,38 @@ def schema_block() -> str:
     return schema_text().rstrip()
 
 
+class _Formatter(argparse.HelpFormatter):
+    """argparse's help at a fixed width, each option's metavar after each of its flags (as
+    Python 3.10-3.12 print it; 3.13 prints ``-o, --out OUT``), so the page does not depend on
+    the terminal or the Python version."""
+
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, width=COLUMNS)
+
+    def _format_action_invocation(self, action: argparse.Action) -> str:
+        if not action.option_strings or action.nargs == 0:
+            return super()._format_action_invocation(action)
+        args = self._format_args(action, self._get_default_metavar_for_optional(action))
+        return ", ".join(f"{flag} {args}" for flag in action.option_strings)
+
+
+def _help(parser: argparse.ArgumentParser) -> str:
+    parser.formatter_class = _Formatter
+    if hasattr(parser, "color"):  # Python >= 3.14
+        parser.color = False
+    return parser.format_help().rstrip()
+
+
 def cli_block() -> str:
     """``foldopt --help`` and each subcommand's help, in the parser's order."""
     from foldopt.cli import _parser
 
-    before = os.environ.get("COLUMNS")
-    os.environ["COLUMNS"] = str(COLUMNS)
-    try:
-        parser = _parser()
-        parts = ["## `foldopt`", "", "```text", parser.format_help().rstrip(), "```"]
-        for action in parser._actions:
-            if isinstance(action, argparse._SubParsersAction):
-                for name, sub in action.choices.items():
-                    help_text = sub.format_help().rstrip()
-                    parts += ["", f"## `foldopt {name}`", "", "```text", help_text, "```"]
-    finally:
-        if before is None:
-            del os.environ["COLUMNS"]
-        else:
-            os.environ["COLUMNS"] = before
+    parser = _parser()
+    parts = ["## `foldopt`", "", "```text", _help(parser), "```"]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                parts += ["", f"## `foldopt {name}`", "", "```text", _help(sub), "```"]
     return "\n".join(parts)
 
 
