@@ -4,6 +4,7 @@ site_description: >-
 docs_dir: docs
 exclude_docs: |
   gen_reference.py
+  __pycache__/
 
 theme:
   name: material

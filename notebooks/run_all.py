@@ -1,8 +1,9 @@
 """Run every notebook in full mode (``make notebooks``): figures into ``docs/figures/``.
 
-The notebooks themselves stay stripped of outputs; the figures they save are what the README
-shows. ``FOLDOPT_NOTEBOOK_MODE=short`` runs the short mode the test suite uses. Arguments
-choose notebooks by the start of their names (``python notebooks/run_all.py 05 06``).
+The notebooks themselves stay stripped of outputs; the figures they save are what
+``docs/notebooks.md`` shows. ``FOLDOPT_NOTEBOOK_MODE=short`` runs the short mode the test suite
+uses. Arguments choose notebooks by the start of their names (``python notebooks/run_all.py 05
+06``).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import nbformat
 import pytest
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
-#: The figures each notebook states it writes (the README shows them).
+#: The figures each notebook states it writes (docs/notebooks.md shows them).
 FIGURES = {
     "01_paper_reproduction": {"01_paper_snapshots.png", "01_paper_vs_optimize.png"},
     "02_lambda_tuning": {"02_lambda_sensitivity.png"},

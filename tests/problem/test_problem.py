@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from foldopt import ProblemError, load_problem, problem_from_string
-from foldopt.problem import SCHEMA, schema_text
+from foldopt.problem import SCHEMA
 
 BASE = """
 [cloth]
@@ -141,15 +141,6 @@ def test_shipped_problems_load():
     assert files
     for f in files:
         load_problem(f)
-
-
-def test_readme_schema_table_is_the_schema():
-    from pathlib import Path
-
-    readme = (Path(__file__).parents[2] / "README.md").read_text()
-    start, end = "<!-- schema:start -->\n", "\n<!-- schema:end -->"
-    block = readme[readme.index(start) + len(start) : readme.index(end)]
-    assert block == schema_text().rstrip()
 
 
 def test_resampled_profile_starts_at_the_grasp_and_keeps_links():
