@@ -29,6 +29,7 @@ nav:
       - Refine: refine.md
       - Fold: fold.md
       - Calibrating on data: fit-physics.md
+  - To the robot: export.md
   - Physics: physics.md
   - Many physics runs: execution.md
   - Results: results.md
