@@ -2,7 +2,7 @@
 
 Every section and key foldopt knows is declared once, in :data:`SCHEMA`, with its type, default,
 range and meaning; :func:`validate` checks a parsed file against it and fills in the defaults,
-:func:`schema_text` prints it (``foldopt schema``, the README's table).
+:func:`schema_text` prints it (``foldopt schema``, the docs' problem-file reference).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 r"""Refinement: learn from the executed cloth until its physical shape at the stop is the target.
 
-A plan exact in the model misses its target on a physical cloth by centimetres (README,
-"Physics"); the paper traced its grasp failures to what the cloth really did and named feedback
+A plan exact in the model misses its target on a physical cloth by centimetres
+(docs/physics.md); the paper traced its grasp failures to what the cloth really did and named feedback
 from the executed cloth as the answer. For a motion that is repeated, the field's standard
 answer is iterative learning control: execute, measure, correct, execute again. ``refine`` is
 that loop, with the optimiser keeping every limit.
@@ -35,7 +35,7 @@ re-fitted to the best execution by ``fit-lambda``, so that the step corrects onl
 re-fitted model does not explain); ``surrogate`` (no optimiser: smooth steps of the joints,
 both hands alike, solved as a QP within every limit through the stop profile's sensitivity
 measured on a cheaper physics cloth and corrected by each execution;
-:mod:`foldopt.refine.surrogate`). Their measured behaviour is in the README ("Refinement").
+:mod:`foldopt.refine.surrogate`). Their measured behaviour is in docs/refine.md.
 
 **Settings.** The law (default ``surrogate``), the most executions, the tolerance and the
 gains are a :class:`RefineSettings` (:mod:`foldopt.refine.settings`), the defaults of

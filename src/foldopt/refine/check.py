@@ -3,7 +3,7 @@
 The loop returns the best of its executions, and an execution's stop profile can be chaotic:
 re-run from a settled state moved by 1e-6 m (a thousandth of a millimetre,
 :data:`foldopt.execution.DEFAULT_PERTURB_M`), the same trajectory gives a profile that differs
-by 1-3 mm RMS on ``paper_fold`` and by 6-45 mm on ``hook`` (README, "Refinement"). The best
+by 1-3 mm RMS on ``paper_fold`` and by 6-45 mm on ``hook`` (docs/refine.md). The best
 of ten such draws is then an optimistic figure. :func:`check_plan` runs the refined plan
 ``runs`` times more (member k perturbed with seed ``1 + k``, the loop's executions being
 unperturbed), measures each as the loop does (hand 1's column at the stop, RMS), and gives the

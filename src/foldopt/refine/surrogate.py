@@ -1,7 +1,7 @@
 r"""The ``surrogate`` law of :mod:`foldopt.refine`: a step through a cheaper physics cloth.
 
 The ``ilc`` law steps through the algebraic model's sensitivity of the stop profile; on the
-physics that sensitivity is 2-9 times too weak and points elsewhere (README, "Refinement"), so
+physics that sensitivity is 2-9 times too weak and points elsewhere (docs/refine.md), so
 its steps stall. This law takes the sensitivity from a *surrogate*: a cheaper physics cloth (by
 default the problem's ``[physics]`` on half the grid, at a 1 ms step, :func:`surrogate_cloth`),
 whose stop profile responds to a change of the motion much as the executed cloth's does, even

@@ -42,7 +42,7 @@ Method (:func:`fit_physics`):
      and the time-block cluster-robust sandwich of ``fit-lambda``
      (:func:`foldopt.identify.uncertainty.marker_variance`). It takes the physics as a smooth
      function of the parameters, which it is not:
-   - *chaos*: the cloth amplifies any difference of its state (README, "Error budget"), and a
+   - *chaos*: the cloth amplifies any difference of its state (docs/physics.md, "Error budget"), and a
      parameter changes the settled state, so the residuals carry a part that is not a smooth
      function of the parameters; the least-squares surface is rough on the scale of the fit's
      own precision, and the search stops somewhere on its floor (notebook 06: a sum of squares
