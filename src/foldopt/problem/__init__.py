@@ -1,9 +1,10 @@
 """Problem files: the one schema, its validation, and the :class:`Problem` they become.
 
 A problem file is TOML. Every section and key foldopt knows is declared once, in
-:data:`SCHEMA`, with its type, default, range and meaning; ``foldopt schema`` prints it, and the
-docs' problem-file reference is made from it. An unknown section or key, a wrong type, or a value out of range
-is a :class:`~foldopt.errors.ProblemError` whose one-line message names the file and the key.
+:data:`SCHEMA`, with its type, default, range and meaning; ``foldopt schema`` prints it, and
+the docs' problem-file reference is made from it. An unknown section or key, a wrong type, or a
+value out of range is a :class:`~foldopt.errors.ProblemError` whose one-line message names the
+file and the key.
 
 - :mod:`~foldopt.problem.schema`: :data:`SCHEMA` (:class:`Key`), :func:`validate`,
   :func:`schema_text`.

@@ -1,8 +1,8 @@
 r"""Refinement: learn from the executed cloth until its physical shape at the stop is the target.
 
 A plan exact in the model misses its target on a physical cloth by centimetres
-(docs/physics.md); the paper traced its grasp failures to what the cloth really did and named feedback
-from the executed cloth as the answer. For a motion that is repeated, the field's standard
+(docs/physics.md); the paper traced its grasp failures to what the cloth really did and named
+feedback from the executed cloth as the answer. For a motion that is repeated, the field's standard
 answer is iterative learning control: execute, measure, correct, execute again. ``refine`` is
 that loop, with the optimiser keeping every limit.
 

@@ -42,10 +42,11 @@ Method (:func:`fit_physics`):
      and the time-block cluster-robust sandwich of ``fit-lambda``
      (:func:`foldopt.identify.uncertainty.marker_variance`). It takes the physics as a smooth
      function of the parameters, which it is not:
-   - *chaos*: the cloth amplifies any difference of its state (docs/physics.md, "Error budget"), and a
-     parameter changes the settled state, so the residuals carry a part that is not a smooth
-     function of the parameters; the least-squares surface is rough on the scale of the fit's
-     own precision, and the search stops somewhere on its floor (notebook 06: a sum of squares
+   - *chaos*: the cloth amplifies any difference of its state (docs/physics.md, "Error
+     budget"), and a parameter changes the settled state, so the residuals carry a part that
+     is not a smooth function of the parameters; the least-squares surface is rough on the
+     scale of the fit's own precision, and the search stops somewhere on its floor (notebook
+     06: a sum of squares
      0.4 % above the truth's, 0.2-0.9 % from the true values, while the statistical sd is
      0.01-0.16 %; Gauss-Newton steps from there do not get nearer). So the trials are run again at
      the optimum from :data:`CHAOS_MEMBERS` settled states perturbed by
