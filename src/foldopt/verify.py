@@ -63,7 +63,7 @@ class Verification:
         """The model's and the physics' figures side by side, as lines for a terminal: the
         profile at the stop against the target, the fold's closest approach, its time and
         the capture, and how far the two cloths part."""
-        rows = [("", "model", "physics")]
+        rows: list[tuple[str, str, str]] = [("", "model", "physics")]
         if self.target is not None:
             stop = self.model.stop_index
             model = compare_profile(self.model.cloth[stop], self.target)
@@ -75,15 +75,24 @@ class Verification:
                     "-" if physics is None else f"{1e3 * physics.rms_m:.1f} mm",
                 )
             )
-        folds = (self.model.fold, self.physics_fold)
-        if folds[0] is not None:
+        model_fold, physics_fold = self.model.fold, self.physics_fold
+        if model_fold is not None:
             rows += [
                 (
                     "fold: closest approach to the hands",
-                    *(f"{1e3 * f.min_distance_m:.1f} mm" for f in folds),
+                    f"{1e3 * model_fold.min_distance_m:.1f} mm",
+                    f"{1e3 * physics_fold.min_distance_m:.1f} mm",
                 ),
-                ("fold: at", *(f"{f.grasp_time_s:.3f} s" for f in folds)),
-                ("fold: captured", *("yes" if f.captured else "no" for f in folds)),
+                (
+                    "fold: at",
+                    f"{model_fold.grasp_time_s:.3f} s",
+                    f"{physics_fold.grasp_time_s:.3f} s",
+                ),
+                (
+                    "fold: captured",
+                    "yes" if model_fold.captured else "no",
+                    "yes" if physics_fold.captured else "no",
+                ),
             ]
         width = max(len(r[0]) for r in rows)
         lines = [f"{a:<{width}}  {b:>10}  {c:>10}" for a, b, c in rows]
