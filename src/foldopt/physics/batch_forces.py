@@ -55,6 +55,7 @@ class ClothForces:
         gravity: Gravitational acceleration (m/s^2) along -z.
         air: (density, C_n, C_t) if the air is on, else None.
         wind: (3,) wind velocity (m/s).
+        grid: (G,) vertex ids of the grid joints, row by row.
     """
 
     law: MembraneLaw
@@ -66,6 +67,7 @@ class ClothForces:
     gravity: float
     air: tuple[float, float, float] | None
     wind: np.ndarray
+    grid: np.ndarray
 
     def arrays(self) -> dict[str, Any]:
         """The arrays the jitted forces take (float64 and int64), as a dict pytree."""
@@ -83,7 +85,9 @@ class ClothForces:
             "base": jnp.asarray(self.base, dtype=jnp.float64),
             "mass": jnp.asarray(self.mass, dtype=jnp.float64),
             "free": jnp.asarray(self.free, dtype=jnp.float64),
-            "gravity": jnp.asarray(self.gravity, dtype=jnp.float64),
+            "held": jnp.asarray(np.flatnonzero(~self.free), dtype=jnp.int64),
+            "grid": jnp.asarray(self.grid, dtype=jnp.int64),
+            "gravity": jnp.asarray([0.0, 0.0, -self.gravity], dtype=jnp.float64),
             "air": jnp.asarray(self.air if self.air else (0.0, 0.0, 0.0), dtype=jnp.float64),
             "wind": jnp.asarray(self.wind, dtype=jnp.float64),
         }
@@ -109,6 +113,7 @@ def cloth_forces(cloth: MujocoCloth) -> ClothForces:
         gravity=float(s.gravity),
         air=(s.air_density, s.drag_normal, s.drag_tangential) if s.air else None,
         wind=np.asarray(s.wind, float),
+        grid=np.asarray(cloth.mesh.grid, int).ravel(),
     )
 
 
@@ -119,7 +124,7 @@ def _scatter(p: dict, local):
     tri = p["triangles"]
     flat = local.reshape(local.shape[0], -1, 3)  # (M, 3 T, 3)
     moved = jax.numpy.moveaxis(flat, 1, 0)  # (3 T, M, 3)
-    summed = jax.ops.segment_sum(moved, tri.ravel(), num_segments=p["base"].shape[0])
+    summed = jax.ops.segment_sum(moved, tri.ravel(), num_segments=p["mass"].shape[0])
     return jax.numpy.moveaxis(summed, 0, 1)
 
 
@@ -173,7 +178,8 @@ def air(p: dict, x, v):
 
 
 def bending(p: dict, x, v):
-    """``-(B (x) I3)(q + c v)`` (N), (M, V, 3), q = x - base."""
+    """``-(B (x) I3)(q + c v)`` (N), (M, V, 3), q = x - base (base (V, 3) or, one rest mesh
+    per member, (M, V, 3))."""
     import jax.numpy as jnp
 
     q = x - p["base"] + p["bend_damping"] * v
@@ -183,9 +189,7 @@ def bending(p: dict, x, v):
 def total_force(p: dict, x, v, timestep):
     """All forces (N) on the vertices, (M, V, 3): membrane, bending, gravity, air; zero on the
     held corners."""
-    import jax.numpy as jnp
 
-    weight = jnp.zeros(3).at[2].set(-1.0) * p["gravity"]
     f = membrane(p, x, v, timestep) + bending(p, x, v) + air(p, x, v)
-    f = f + p["mass"][:, None] * weight
+    f = f + p["mass"][:, None] * p["gravity"]
     return f * p["free"][:, None]

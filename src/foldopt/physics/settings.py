@@ -191,8 +191,10 @@ class PhysicsSettings:
             result is interpolated bilinearly back onto the model's grid; the cells must stay
             square.
         engine: The cloth engine, one of :data:`ENGINE_NAMES`: ``"mujoco"`` (MuJoCo flex,
-            :mod:`~foldopt.physics.mujoco_engine`) or ``"springs"`` (numpy mass-spring
-            lattice, :mod:`~foldopt.physics.springs`).
+            :mod:`~foldopt.physics.mujoco_engine`), ``"springs"`` (numpy mass-spring
+            lattice, :mod:`~foldopt.physics.springs`) or ``"batch"`` (the MuJoCo cloth
+            integrated explicitly in JAX, many runs at once,
+            :mod:`~foldopt.physics.batch_engine`).
         bending_force: How the MuJoCo engine applies bending, one of :data:`BENDING_FORCES`:
             ``"explicit"`` (MuJoCo's own bending force, which is linear in the positions, as
             an applied force at the start of each step; 3-5 times cheaper a step) or
@@ -252,8 +254,8 @@ class PhysicsRun:
         cloth: (K, rows, cols, 3) positions (m) of all grid joints, ``cloth[k, i-1, j-1]``.
         hands: (K, 2, 3) commanded positions (m) of the two grasped corners.
         wall_time_s: Wall-clock time (s) of building the model and simulating.
-        engine: ``"mujoco"``.
-        version: ``mujoco.__version__``.
+        engine: The engine's name (``"mujoco"``, ``"springs"``, ``"batch"``).
+        version: The engine's version (``mujoco.__version__`` for MuJoCo).
         settings: The settings used.
         settle_reused: True if the settled hanging state came from the settle cache
             (:mod:`foldopt.physics.settle`) instead of being simulated in this call.

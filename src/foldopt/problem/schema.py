@@ -99,7 +99,8 @@ _PHYSICS_KEYS = {
     ),
     "engine": (
         "engine",
-        "cloth engine: mujoco (MuJoCo flex) or springs (numpy mass-spring lattice)",
+        "cloth engine: mujoco (MuJoCo flex), springs (numpy mass-spring lattice) or batch "
+        "(the MuJoCo cloth, explicit in JAX, many runs at once)",
     ),
     "bending_force": (
         "bending_force",

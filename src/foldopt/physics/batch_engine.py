@@ -1,0 +1,347 @@
+"""The batch engine: the MuJoCo engine's cloth, many runs at once, integrated explicitly in JAX.
+
+The cloth is :mod:`foldopt.physics.mujoco_engine`'s (the same mesh, masses, membrane law,
+bending matrix, air and held corners; forces in :mod:`foldopt.physics.batch_forces`), and so is
+the start: each member starts from the MuJoCo engine's settled state (the same settle cache,
+the MuJoCo engine's own settle), perturbed exactly as ``simulate_cloth`` perturbs it with the
+member's seed. Then, instead of MuJoCo's implicit step, every member is integrated at once
+(a leading member axis) by explicit substeps of **symplectic Euler** (velocity first, from the
+forces at the substep's start; then the position from the new velocity):
+
+    v += h f(x, v) / m,   x += h v.
+
+The held corners are set to the linear interpolation of their hand path at every substep's
+start and end, their velocity to the secant over the substep (so the membrane's damping sees the
+true corner motion, as in the MuJoCo engine); they get no force.
+
+Substeps: each sample interval is split into ``n`` equal substeps, ``n`` the same for every
+interval of a run (the shorter last interval gets shorter substeps), no longer than
+:data:`SUBSTEP_SAFETY` times the stability limit of the stiffest mode. That mode's ``w^2`` is the
+largest eigenvalue of ``M^-1/2 K M^-1/2`` (K: the membrane and bending stiffness at the rest
+mesh, the held corners fixed), found by :data:`POWER_ITERATIONS` power iterations (JAX
+Jacobian-vector products of the undamped force) and raised by 5 % (power iteration approaches it
+from below, and hanging tension stiffens the cloth a little); with the membrane's Rayleigh
+damping ``c`` symplectic Euler is stable for ``w^2 h^2 + 2 h c w^2 <= 4`` (as in
+:meth:`foldopt.physics.lattice.SpringLattice.stable_step`). The limit depends only on the cloth
+and settings, never on the members, so a member's run does not depend on its batch.
+The membrane's damping is MuJoCo's backward difference over the MuJoCo engine's step for that
+sample interval (its ``timestep``), so the forces are the MuJoCo engine's exactly.
+
+Float64 throughout (:func:`foldopt.physics.batch_forces.enable_float64`). The integration is
+one ``jax.lax.scan`` over the sample intervals of a ``scan`` over substeps, compiled once per
+shape (members, vertices, samples, substeps) and kept in JAX's persistent compilation cache
+(``$FOLDOPT_CACHE/jax``, default ``~/.cache/foldopt/jax``) unless that is already configured.
+
+A member that diverges (NaN, or a joint more than 10 m plus the cloth's size from the hands'
+midpoint at a sample) gets its own :class:`~foldopt.errors.PhysicsError`; the members do not
+interact, so the others are unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PhysicsError
+from . import batch_forces as bf
+from .mesh import simulated_grid, to_model_grid
+from .run import DIVERGE_M, check_inputs, checked_settings, hands_at, sample_times
+from .settings import PhysicsRun, PhysicsSettings, check_perturbation
+
+__all__ = ["Member", "simulate_batch", "simulate_batch_cloth", "stable_substep"]
+
+#: Substep as a fraction of the stability limit of the stiffest mode (module docstring).
+SUBSTEP_SAFETY = 0.4
+#: Power iterations for the stiffest mode.
+POWER_ITERATIONS = 300
+
+
+@dataclass(frozen=True)
+class Member:
+    """One run of a batch: its hand path and its perturbation.
+
+    Attributes:
+        hand_t: (K,) hand sample times (s), as ``simulate_cloth``'s.
+        hand_pos: (K, 2, 3) hand positions (m), as ``simulate_cloth``'s.
+        perturb_m: RMS perturbation (m) of the settled free vertices (0: none).
+        seed: Seed of the perturbation.
+    """
+
+    hand_t: np.ndarray
+    hand_pos: np.ndarray
+    perturb_m: float = 0.0
+    seed: int | None = None
+
+
+def _compile_cache() -> None:
+    """Turn JAX's persistent compilation cache on (unless already set up)."""
+    import jax
+
+    if getattr(jax.config, "jax_compilation_cache_dir", None) is None:
+        base = os.environ.get("FOLDOPT_CACHE") or Path.home() / ".cache" / "foldopt"
+        jax.config.update("jax_compilation_cache_dir", str(Path(base) / "jax"))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def stable_substep(forces: bf.ClothForces, p: dict) -> float:
+    """Largest stable symplectic Euler substep (s) of the cloth, times :data:`SUBSTEP_SAFETY`
+    (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+
+    base = jnp.asarray(forces.base, dtype=jnp.float64)[None]  # the rest mesh
+    p = p | {"base": base}
+    zero = jnp.zeros_like(base)
+    scale = p["free"][:, None] / jnp.sqrt(p["mass"])[:, None]  # M^-1/2, 0 on the held corners
+
+    def elastic(x):
+        return bf.membrane(p, x, zero, 1.0) + bf.bending(p, x, zero)
+
+    def apply(z):
+        _, df = jax.jvp(elastic, (base,), (z * scale,))
+        return -df * scale
+
+    def body(_, z):
+        y = apply(z)
+        return y / jnp.linalg.norm(y)
+
+    z0 = jax.random.normal(jax.random.PRNGKey(0), base.shape, dtype=jnp.float64)
+    z = jax.jit(lambda z: jax.lax.fori_loop(0, POWER_ITERATIONS, body, z))(z0 / jnp.linalg.norm(z0))
+    w2 = 1.05 * float(jnp.sum(z * apply(z)))
+    c = w2 * forces.law.damping_s
+    return SUBSTEP_SAFETY * 4.0 / (c + math.sqrt(c * c + 4.0 * w2))
+
+
+def _integrate(p, x0, v0, corners, h, mj_dt):
+    """Integrate every member: states (M, V, 3), corner paths (S, n + 1, M, C, 3) at the
+    substep times of each sample interval, substeps h (S,) and MuJoCo steps (S,) (s); the grid
+    joints (S, M, G, 3) at the end of each interval."""
+    import jax
+
+    held = p["held"]
+
+    def substep(state, ends, step, dt):
+        x, v = state
+        c0, c1 = ends
+        x = x.at[:, held].set(c0)
+        v = v.at[:, held].set((c1 - c0) / step)
+        v = v + step * bf.total_force(p, x, v, dt) / p["mass"][:, None]
+        x = (x + step * v).at[:, held].set(c1)
+        return (x, v), None
+
+    def interval(state, inputs):
+        path, step, dt = inputs
+        state, _ = jax.lax.scan(lambda s, e: substep(s, e, step, dt), state, (path[:-1], path[1:]))
+        return state, state[0][:, p["grid"]]
+
+    _, out = jax.lax.scan(interval, (x0, v0), (corners, h, mj_dt))
+    return out
+
+
+def _jitted():
+    import jax
+
+    global _RUN
+    if _RUN is None:
+        _RUN = jax.jit(_integrate)
+    return _RUN
+
+
+_RUN = None
+
+
+def run_states(forces, p, x0, v0, t, corners, dt_max):
+    """Integrate from states x0, v0 (M, V, 3) over the sample times t (K,) with the held corners
+    on ``corners(times)`` -> (len(times), M, C, 3); the grid joints (K, M, G, 3) and the
+    substep (s). ``dt_max``: the MuJoCo engine's step (s), for the membrane damping."""
+    import jax.numpy as jnp
+
+    gaps = np.diff(t)
+    n = max(1, math.ceil(gaps.max() / stable_substep(forces, p) - 1e-9))
+    h = gaps / n
+    times = t[:-1, None] + h[:, None] * np.arange(n + 1)
+    times[:, -1] = t[1:]
+    path = corners(times.ravel())
+    path = path.reshape((gaps.size, n + 1) + path.shape[1:])
+    mj_dt = gaps / np.maximum(1, np.ceil(gaps / dt_max - 1e-9))
+    f64 = jnp.float64
+    out = _jitted()(
+        p,
+        jnp.asarray(x0, f64),
+        jnp.asarray(v0, f64),
+        jnp.asarray(path, f64),
+        jnp.asarray(h, f64),
+        jnp.asarray(mj_dt, f64),
+    )
+    first = jnp.asarray(x0, f64)[None][:, :, p["grid"]]
+    return np.concatenate([np.asarray(first), np.asarray(out)]), float(h.max())
+
+
+def _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s):
+    """The members' checked (hand_t, hand_pos, perturb_m, seed) and the common end time (s).
+
+    Raises:
+        PhysicsError: No member, bad input, or members whose motions end at different times.
+    """
+    if not members:
+        raise PhysicsError("a batch needs at least one member")
+    out = []
+    for m in members:
+        if not isinstance(m, Member):
+            raise PhysicsError(f"batch members must be Member, got {type(m).__name__}")
+        hand_t, hand_pos = check_inputs(
+            rows, cols, link_m, m.hand_t, m.hand_pos, horizon_s, sample_dt_s
+        )
+        out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed))
+    ends = {float(hand_t[-1]) for hand_t, *_ in out}
+    if len(ends) != 1:
+        raise PhysicsError("batch members must share the sample times (their paths' end)")
+    return out, ends.pop() + float(horizon_s)
+
+
+def _starts(cloths, checked, settings, cache, cache_dir):
+    """Each member's settled, perturbed start (x, v) (M, V, 3), its cloth's rest vertices
+    (M, V, 3) and whether each settled state was reused. ``cloths(origin)``: the MuJoCo cloth
+    whose rest grid starts at ``origin`` (hand 1's start), as ``simulate_cloth`` builds it."""
+    from .mujoco_engine import _start_state
+
+    settle = replace(settings, engine="mujoco")  # the MuJoCo engine's settle cache key
+    xs, vs, bases, reused = [], [], [], []
+    for _, hand_pos, perturb_m, seed in checked:
+        cloth = cloths(hand_pos[0, 0])
+        reused.append(_start_state(cloth, hand_pos[0], settle, cache, cache_dir, perturb_m, seed))
+        xs.append(cloth.vert_base + cloth.data.qpos[cloth.vert_adr])
+        vs.append(cloth.data.qvel[cloth.vert_adr].copy())
+        bases.append(cloth.vert_base)
+    return np.stack(xs), np.stack(vs), np.stack(bases), reused
+
+
+def _diverged(x, hands, reach) -> int | None:
+    """The first sample index at which grid joints x (K, G, 3) are NaN or farther than
+    ``reach`` (m) from the hands' (K, 2, 3) midpoint; None if none."""
+    far = np.linalg.norm(x - 0.5 * (hands[:, None, 0] + hands[:, None, 1]), axis=-1).max(axis=1)
+    bad = ~(np.isfinite(far) & (far <= reach))
+    return int(np.argmax(bad)) if bad.any() else None
+
+
+def simulate_batch(
+    rows: int,
+    cols: int,
+    link_m: float,
+    members: list[Member],
+    settings: PhysicsSettings | None = None,
+    horizon_s: float = 0.0,
+    sample_dt_s: float = 0.001,
+    *,
+    cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+) -> list[PhysicsRun | PhysicsError]:
+    """Simulate many runs of one cloth at once: ``simulate_cloth`` for each member.
+
+    The members share the grid, settings, horizon and sample times (their hand paths end at the
+    same time); each has its own hand path and perturbation. Arguments as ``simulate_cloth``'s.
+
+    Returns:
+        One :class:`PhysicsRun` (``engine="batch"``; ``wall_time_s`` the whole batch's) per
+        member, in order, or that member's :class:`PhysicsError` if it diverged.
+
+    Raises:
+        PhysicsError: On invalid input (for the whole batch).
+    """
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    from .mujoco_engine import _Cloth
+
+    start = time.perf_counter()
+    settings = checked_settings(settings)
+    checked, t_end = _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s)
+    bf.enable_float64()
+    _compile_cache()
+    t = sample_times(t_end, float(sample_dt_s))
+    sim_rows, sim_cols, sim_link = simulated_grid(rows, cols, float(link_m), settings)
+    built: dict[tuple[float, ...], _Cloth] = {}
+
+    def cloths(origin):
+        key = tuple(map(float, origin))
+        if key not in built:
+            built[key] = _Cloth(sim_rows, sim_cols, sim_link, origin, settings)
+        return built[key]
+
+    x0, v0, bases, reused = _starts(cloths, checked, settings, cache, cache_dir)
+    forces = bf.cloth_forces(cloths(checked[0][1][0, 0]))
+    p = forces.arrays() | {"base": jnp.asarray(bases, dtype=jnp.float64)}  # (M, V, 3)
+
+    def corners(times):
+        return np.stack([hands_at(times, ht, hp) for ht, hp, *_ in checked], axis=1)
+
+    grid, _ = run_states(forces, p, x0, v0, t, corners, settings.timestep_s)
+    wall = time.perf_counter() - start
+    version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
+    out: list[PhysicsRun | PhysicsError] = []
+    for m, (hand_t, hand_pos, *_) in enumerate(checked):
+        hands = hands_at(t, hand_t, hand_pos)
+        x = grid[:, m]
+        bad = _diverged(x, hands, DIVERGE_M + (rows + cols) * float(link_m))
+        if bad is not None:
+            message = f"batch cloth simulation diverged at t = {t[bad]:.4f} s (member {m})"
+            out.append(PhysicsError(message))
+            continue
+        run = PhysicsRun(
+            t=t,
+            cloth=to_model_grid(x.reshape(t.size, sim_rows, sim_cols, 3), rows, cols),
+            hands=hands,
+            wall_time_s=wall,
+            engine="batch",
+            version=version,
+            settings=settings,
+            settle_reused=reused[m],
+        )
+        out.append(run)
+    return out
+
+
+def simulate_batch_cloth(
+    rows: int,
+    cols: int,
+    link_m: float,
+    hand_t: np.ndarray,
+    hand_pos: np.ndarray,
+    settings: PhysicsSettings | None = None,
+    horizon_s: float = 0.0,
+    sample_dt_s: float = 0.001,
+    progress: bool = False,
+    *,
+    cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+    perturb_m: float = 0.0,
+    seed: int | None = None,
+) -> PhysicsRun:
+    """``simulate_cloth`` (same signature and result) by the batch engine, one member.
+
+    ``progress`` is accepted and ignored (the run is one compiled call).
+
+    Raises:
+        PhysicsError: On invalid input or divergence.
+    """
+    member = Member(hand_t, hand_pos, perturb_m, seed)
+    (run,) = simulate_batch(
+        rows,
+        cols,
+        link_m,
+        [member],
+        settings,
+        horizon_s,
+        sample_dt_s,
+        cache=cache,
+        cache_dir=cache_dir,
+    )
+    if isinstance(run, PhysicsError):
+        raise run
+    return run

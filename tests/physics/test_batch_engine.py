@@ -1,0 +1,171 @@
+"""Tests of foldopt.physics.batch_engine: the MuJoCo cloth, explicit in JAX, many runs at once.
+
+All on a 6 x 6 cloth (5 cm links): a 0.2 s min-jerk swing and 0.1 s at rest, sampled at 10 ms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from foldopt.errors import PhysicsError
+from foldopt.physics import PhysicsSettings, resolve_engine, simulate_cloth
+from foldopt.physics import batch_forces as bf
+from foldopt.physics.batch_engine import (
+    Member,
+    run_states,
+    simulate_batch,
+    simulate_batch_cloth,
+)
+from foldopt.physics.mujoco_model import MujocoCloth
+
+from ..helpers import START, min_jerk_hands
+
+N, LINK = 6, 0.05
+WIDTH = (N - 1) * LINK
+T_MOVE, HORIZON, DT = 0.2, 0.1, 0.01
+MOVE = [-0.1, 0.0, 0.1]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Settled states and compiled code go to a temporary folder, not the user's cache."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FOLDOPT_CACHE", str(tmp_path_factory.mktemp("cache")))
+        yield
+
+
+def swing(move=MOVE, squeeze=0.0):
+    return min_jerk_hands(N, LINK, T_MOVE, move, squeeze=squeeze)
+
+
+def batch(members, settings=None, **kw):
+    kw = dict(horizon_s=HORIZON, sample_dt_s=DT) | kw
+    return simulate_batch(N, N, LINK, members, settings, **kw)
+
+
+@pytest.fixture(scope="module")
+def members():
+    """Four members: the symmetric swing, a squeezed sideways swing perturbed, the swing
+    perturbed, the swing from another start; and their batch run."""
+    t, pos = swing()
+    t2, pos2 = swing([0.05, 0.02, 0.1], squeeze=0.02)
+    ms = [Member(t, pos), Member(t2, pos2, 1e-6, 3), Member(t, pos, 1e-6, 5)]
+    ms.append(Member(t, pos + [0.05, -0.02, 0.1]))
+    return ms, batch(ms)
+
+
+def _mirror(x, centre_y):
+    m = x[..., ::-1, :].copy()
+    m[..., 1] = 2 * centre_y - m[..., 1]
+    return m
+
+
+def test_corners_follow_the_hand_path_exactly_and_float64(members):
+    ms, runs = members
+    for run in runs:
+        assert run.engine == "batch" and run.cloth.dtype == np.float64
+        assert run.cloth.shape == (run.t.size, N, N, 3)
+        np.testing.assert_allclose(run.cloth[:, 0, [0, -1]], run.hands, rtol=0, atol=1e-12)
+    # uneven samples (7 ms does not divide the 0.2 s swing): the corners are still exact
+    t, pos = swing()
+    run = simulate_batch_cloth(N, N, LINK, t, pos, horizon_s=0.0, sample_dt_s=0.007)
+    assert np.isclose(run.t[-1], T_MOVE) and run.t.size == 30
+    np.testing.assert_allclose(run.cloth[:, 0, [0, -1]], run.hands, rtol=0, atol=1e-12)
+    import jax.numpy as jnp
+
+    assert jnp.zeros(1).dtype == jnp.float64
+
+
+def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(members):
+    # The isotropic mesh and the symmetric settled state (the MuJoCo engine's) are mirror
+    # symmetric; only rounding separates the halves (4e-13 m measured after 0.3 s).
+    run = members[1][0]
+    gap = np.linalg.norm(run.cloth - _mirror(run.cloth, START[1] + WIDTH / 2), axis=-1).max()
+    assert gap < 1e-9
+
+
+def test_a_batch_gives_each_member_its_run_alone(members):
+    ms, runs = members
+    for m, run in zip(ms, runs, strict=True):
+        (alone,) = batch([m])
+        np.testing.assert_allclose(run.cloth, alone.cloth, rtol=0, atol=1e-12)
+    # the perturbation moves the cloth; the shifted start gives the shifted run
+    assert np.abs(runs[2].cloth - runs[0].cloth).max() > 1e-7
+    shifted = runs[3].cloth - [0.05, -0.02, 0.1]
+    np.testing.assert_allclose(shifted, runs[0].cloth, rtol=0, atol=1e-9)
+
+
+def test_a_diverging_member_is_its_own_error(members):
+    ms, runs = members
+    t = np.array([0.0, 0.1, T_MOVE])
+    hand = np.repeat(np.stack([START, START + [0, WIDTH, 0]])[None], 3, axis=0)
+    hand[1:] += [1000.0, 0, 0]  # a 1 km jump in 0.1 s
+    out = batch([ms[0], Member(t, hand), ms[1]])
+    assert isinstance(out[1], PhysicsError) and "diverged" in str(out[1])
+    for got, want in zip((out[0], out[2]), runs[:2], strict=True):
+        np.testing.assert_allclose(got.cloth, want.cloth, rtol=0, atol=1e-12)
+    with pytest.raises(PhysicsError, match="diverged"):
+        simulate_batch_cloth(N, N, LINK, t, hand, horizon_s=0.0, sample_dt_s=DT)
+
+
+def test_members_must_share_the_sample_times():
+    t, pos = swing()
+    with pytest.raises(PhysicsError, match="share"):
+        batch([Member(t, pos), Member(t[:-10], pos[:-10])])
+    with pytest.raises(PhysicsError, match="at least one"):
+        batch([])
+
+
+def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():
+    # No held corners; gravity along the cloth's normal (x). v_t = sqrt(2 m g / (rho C_n A)).
+    s = PhysicsSettings(bending_stiffness=0.0)
+    cloth = MujocoCloth(N, N, 0.4 / (N - 1), np.zeros(3), s, held=False)
+    forces = bf.cloth_forces(cloth)
+    p = forces.arrays()
+    p["gravity"] = p["gravity"][np.array([2, 1, 0])]  # -g along x
+    t = np.array([0.0, 0.4, 0.79, 0.8])
+    x0 = cloth.vert_base[None]
+    grid, _ = run_states(
+        forces, p, x0, np.zeros_like(x0), t, lambda times: np.zeros((times.size, 1, 0, 3)), 5e-4
+    )
+    v = (grid[3] - grid[2]).mean(axis=(0, 1)) / 0.01
+    v_t = math.sqrt(2 * s.mass_kg * s.gravity / (s.air_density * s.drag_normal * 0.4**2))
+    assert abs(-v[0] - v_t) < 0.01 * v_t  # tanh(g t / v_t) = 0.9999 at 0.8 s
+    assert np.abs(v[1:]).max() < 1e-9
+
+
+def test_agrees_with_the_mujoco_engine_within_its_step_halving():
+    # The batch engine integrates the MuJoCo engine's forces with ~40 times smaller substeps
+    # (its own substep halving moves a joint by 0.2 mm, the centre of mass by 9 um), so it is
+    # within the MuJoCo engine's discretisation error of it. That error is about e / (1 - r),
+    # e the MuJoCo engine's difference to its run at half the step and r the ratio of
+    # successive such differences: r = 0.5 for a first-order method; measured 0.68 for the
+    # centre of mass (2.2 mm at 0.5 -> 0.25 ms, 1.5 mm at 0.25 -> 0.125 ms), so 3.1 e. And
+    # the MuJoCo engine approaches the batch engine as its step shrinks (centre of mass 3.7,
+    # 2.2 and 0.9 mm apart at 0.5, 0.25 and 0.125 ms; measured, not asserted: too slow).
+    # Asserted: the joints within 2 e (measured 0.53 e: 10 mm against 19 mm, the cloth's
+    # wrinkles), the centre of mass within 3 e (measured 1.7 e).
+    t, pos = swing()
+    kw = dict(horizon_s=HORIZON, sample_dt_s=DT)
+    s = PhysicsSettings()
+    mj = simulate_cloth(N, N, LINK, t, pos, s, **kw).cloth
+    half = simulate_cloth(N, N, LINK, t, pos, replace(s, timestep_s=0.00025), **kw).cloth
+    ours = simulate_batch_cloth(N, N, LINK, t, pos, replace(s, engine="batch"), **kw).cloth
+
+    def gaps(a, b):
+        com = np.linalg.norm(a.mean(axis=(1, 2)) - b.mean(axis=(1, 2)), axis=-1).max()
+        return np.linalg.norm(a - b, axis=-1).max(), com
+
+    joints, com = gaps(ours, mj)
+    joints_halving, com_halving = gaps(mj, half)
+    assert joints < 2.0 * joints_halving
+    assert com < 3.0 * com_halving
+
+
+def test_registered_as_batch():
+    assert resolve_engine("batch") is simulate_batch_cloth
+    assert PhysicsSettings(engine="batch").engine == "batch"
