@@ -169,3 +169,16 @@ def test_agrees_with_the_mujoco_engine_within_its_step_halving():
 def test_registered_as_batch():
     assert resolve_engine("batch") is simulate_batch_cloth
     assert PhysicsSettings(engine="batch").engine == "batch"
+
+
+def test_a_coarser_simulated_grid_is_mapped_back():
+    # settings.grid: simulated on 4 x 4, output on the 6 x 6 model grid (as simulate_cloth).
+    t, pos = min_jerk_hands(N, LINK, 0.05, MOVE)
+    s = PhysicsSettings(grid=(4, 4), settle_s=0.1)
+    run = simulate_batch_cloth(N, N, LINK, t, pos, s, horizon_s=0.0, sample_dt_s=DT)
+    assert run.cloth.shape == (run.t.size, N, N, 3)
+    np.testing.assert_allclose(run.cloth[:, 0, [0, -1]], run.hands, rtol=0, atol=1e-12)
+    # the MuJoCo engine's settled state: it reuses the batch's settle and starts identically
+    mj = simulate_cloth(N, N, LINK, t, pos, s, horizon_s=0.0, sample_dt_s=DT)
+    assert mj.settle_reused and not run.settle_reused
+    np.testing.assert_allclose(run.cloth[0], mj.cloth[0], rtol=0, atol=1e-12)
