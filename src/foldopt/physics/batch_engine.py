@@ -28,9 +28,16 @@ The membrane's damping is MuJoCo's backward difference over the MuJoCo engine's 
 sample interval (its ``timestep``), so the forces are the MuJoCo engine's exactly.
 
 Float64 throughout (:func:`foldopt.physics.batch_forces.enable_float64`). The integration is
-one ``jax.lax.scan`` over the sample intervals of a ``scan`` over substeps, compiled once per
-shape (members, vertices, samples, substeps) and kept in JAX's persistent compilation cache
+one ``jax.lax.scan`` over the sample intervals of a ``scan`` over substeps, in the layout
+(vertices, 3, members) of :mod:`foldopt.physics.batch_forces`, compiled once per shape
+(members, vertices, samples, substeps) and kept in JAX's persistent compilation cache
 (``$FOLDOPT_CACHE/jax``, default ``~/.cache/foldopt/jax``) unless that is already configured.
+
+A member's run does not depend on its batch, to the last bit: the substep and the force
+constants come from the cloth at the origin (the members' own cloths, at their hands' start,
+give only their settled states and rest meshes), the forces do the same operations for any
+number of members (no reductions over the member axis, none whose compilation depends on it),
+and a single member is padded to :data:`MIN_MEMBERS` (XLA compiles size-1 arrays otherwise).
 
 A member that diverges (NaN, or a joint more than 10 m plus the cloth's size from the hands'
 midpoint at a sample) gets its own :class:`~foldopt.errors.PhysicsError`; the members do not
@@ -59,6 +66,9 @@ __all__ = ["Member", "simulate_batch", "simulate_batch_cloth", "stable_substep"]
 SUBSTEP_SAFETY = 0.4
 #: Power iterations for the stiffest mode.
 POWER_ITERATIONS = 300
+#: A batch is padded to at least this many members (copies of the last), because XLA
+#: compiles a single member's arrays differently, which changes the rounding.
+MIN_MEMBERS = 2
 
 
 @dataclass(frozen=True)
@@ -118,9 +128,10 @@ def stable_substep(forces: bf.ClothForces, p: dict) -> float:
 
 
 def _integrate(p, x0, v0, corners, h, mj_dt):
-    """Integrate every member: states (M, V, 3), corner paths (S, n + 1, M, C, 3) at the
+    """Integrate every member: states (V, 3, M), corner paths (S, n + 1, C, 3, M) at the
     substep times of each sample interval, substeps h (S,) and MuJoCo steps (S,) (s); the grid
-    joints (S, M, G, 3) at the end of each interval."""
+    joints (S, G, 3, M) at the end of each interval. The layout of
+    :func:`foldopt.physics.batch_forces.total_force_cm`."""
     import jax
 
     held = p["held"]
@@ -128,16 +139,16 @@ def _integrate(p, x0, v0, corners, h, mj_dt):
     def substep(state, ends, step, dt):
         x, v = state
         c0, c1 = ends
-        x = x.at[:, held].set(c0)
-        v = v.at[:, held].set((c1 - c0) / step)
-        v = v + step * bf.total_force(p, x, v, dt) / p["mass"][:, None]
-        x = (x + step * v).at[:, held].set(c1)
+        x = x.at[held].set(c0)
+        v = v.at[held].set((c1 - c0) / step)
+        v = v + step * bf.total_force_cm(p, x, v, dt) / p["mass"][:, None, None]
+        x = (x + step * v).at[held].set(c1)
         return (x, v), None
 
     def interval(state, inputs):
         path, step, dt = inputs
         state, _ = jax.lax.scan(lambda s, e: substep(s, e, step, dt), state, (path[:-1], path[1:]))
-        return state, state[0][:, p["grid"]]
+        return state, state[0][p["grid"]]
 
     _, out = jax.lax.scan(interval, (x0, v0), (corners, h, mj_dt))
     return out
@@ -170,16 +181,27 @@ def run_states(forces, p, x0, v0, t, corners, dt_max):
     path = path.reshape((gaps.size, n + 1) + path.shape[1:])
     mj_dt = gaps / np.maximum(1, np.ceil(gaps / dt_max - 1e-9))
     f64 = jnp.float64
+    members = len(x0)
+    if members < MIN_MEMBERS:  # pad with copies of the last member
+        extra = MIN_MEMBERS - members
+        x0, v0, path = (
+            np.concatenate([a] + [a[..., -1:, :, :]] * extra, axis=-3) for a in (x0, v0, path)
+        )
+        if p["base"].ndim == 3:
+            p = p | {"base": jnp.concatenate([p["base"]] + [p["base"][-1:]] * extra)}
+    if p["base"].ndim == 3:
+        p = p | {"base": bf.to_cm(p["base"])}
     out = _jitted()(
         p,
-        jnp.asarray(x0, f64),
-        jnp.asarray(v0, f64),
-        jnp.asarray(path, f64),
+        bf.to_cm(jnp.asarray(x0, f64)),
+        bf.to_cm(jnp.asarray(v0, f64)),
+        jnp.asarray(np.moveaxis(path, -3, -1), f64),  # (S, n + 1, C, 3, M)
         jnp.asarray(h, f64),
         jnp.asarray(mj_dt, f64),
     )
-    first = jnp.asarray(x0, f64)[None][:, :, p["grid"]]
-    return np.concatenate([np.asarray(first), np.asarray(out)]), float(h.max())
+    first = np.asarray(x0)[None][:, :, forces.grid]  # (1, M, G, 3)
+    grid = np.concatenate([first, np.transpose(np.asarray(out), (0, 3, 1, 2))])
+    return grid[:, :members], float(h.max())
 
 
 def _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s):
@@ -275,7 +297,9 @@ def simulate_batch(
         return built[key]
 
     x0, v0, bases, reused = _starts(cloths, checked, settings, cache, cache_dir)
-    forces = bf.cloth_forces(cloths(checked[0][1][0, 0]))
+    # the forces' constants from the cloth at the origin: the same for every batch (the
+    # members' own cloths differ from it by rounding only, and give their rest meshes)
+    forces = bf.cloth_forces(_Cloth(sim_rows, sim_cols, sim_link, np.zeros(3), settings))
     p = forces.arrays() | {"base": jnp.asarray(bases, dtype=jnp.float64)}  # (M, V, 3)
 
     def corners(times):

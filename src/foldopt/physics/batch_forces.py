@@ -2,7 +2,9 @@
 
 The forces of :mod:`foldopt.physics.mujoco_engine`'s cloth, each the port of its numpy or
 MuJoCo original, for states of shape (M, V, 3) (M members, V mesh vertices in
-:mod:`foldopt.physics.mesh`'s order):
+:mod:`foldopt.physics.mesh`'s order); the engine uses their forms in the layout (V, 3, M)
+(``*_cm``: the member axis last, so that every operation vectorises along it; twice as fast as
+(M, V, 3) for 64 members on a CPU):
 
 - the membrane: MuJoCo's ``elastic2d="stretch"`` law, :func:`foldopt.physics.membrane.
   membrane_force`, with its constants from :func:`~foldopt.physics.membrane.membrane_law`; the
@@ -117,79 +119,135 @@ def cloth_forces(cloth: MujocoCloth) -> ClothForces:
     )
 
 
+# The forces work in the component-major layout (V, 3, M) (the ``*_cm`` functions): the
+# gathers and the scatter move whole (3, M) blocks and every elementwise operation runs along
+# the member axis, which vectorises. The public forces take and give (M, V, 3).
+
+
 def _scatter(p: dict, local):
-    """Sum per-triangle-vertex values (M, T, 3, 3) onto the vertices: (M, V, 3)."""
+    """Sum per-triangle-vertex values (T, 3, 3, M) onto the vertices: (V, 3, M)."""
     import jax
 
+    flat = local.reshape((-1,) + local.shape[2:])  # (3 T, 3, M), row t * 3 + i: tri[t, i]
+    return jax.ops.segment_sum(flat, p["triangles"].ravel(), num_segments=p["mass"].shape[0])
+
+
+def _dot3(a, b):
+    """The sum over the component axis 1 of ``a * b``, written out: the same operations, in the
+    same order, for every number of members (a reduction or ``einsum`` is compiled differently
+    for different batch sizes, which changes the rounding)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _base_cm(p: dict):
+    """The rest vertices, (V, 3, 1) or, one rest mesh per member, (V, 3, M)."""
+    base = p["base"]
+    return base[:, :, None] if base.ndim == 2 else base
+
+
+def membrane_cm(p: dict, x, v, timestep):
+    """:func:`membrane` in the layout (V, 3, M)."""
+    import jax.numpy as jnp
+
     tri = p["triangles"]
-    flat = local.reshape(local.shape[0], -1, 3)  # (M, 3 T, 3)
-    moved = jax.numpy.moveaxis(flat, 1, 0)  # (3 T, M, 3)
-    summed = jax.ops.segment_sum(moved, tri.ravel(), num_segments=p["mass"].shape[0])
-    return jax.numpy.moveaxis(summed, 0, 1)
+    corner = x[tri]  # (T, 3 vertices, 3, M)
+    d = corner[:, EDGES[:, 0]] - corner[:, EDGES[:, 1]]  # (T, 3 edges, 3, M)
+    d_, w_ = jnp.swapaxes(d, 1, 2), None  # (T, 3 components, 3 edges, M)
+    length_sq = _dot3(d_, d_)  # (T, 3, M)
+    s = length_sq - p["rest_sq"][..., None]
+    w = v[tri]
+    w_ = jnp.swapaxes(w[:, EDGES[:, 0]] - w[:, EDGES[:, 1]], 1, 2)
+    length = jnp.sqrt(length_sq)
+    step = _dot3(d_, w_) / length * timestep
+    s = s + (p["mem_damping"] / timestep) * step * (2.0 * length - step)
+    tension = _dot3(s[:, :, None], p["metric"][..., None])  # K symmetric: sum_a s_a K_ab
+    pull = tension[:, :, None] * d
+    return _scatter(p, pull[:, [1, 2, 0]] - pull[:, [2, 0, 1]])
+
+
+def air_cm(p: dict, x, v):
+    """:func:`air` in the layout (V, 3, M)."""
+    import jax.numpy as jnp
+
+    tri = p["triangles"]
+    xa, xb, xc = x[tri[:, 0]], x[tri[:, 1]], x[tri[:, 2]]  # (T, 3, M)
+    ab, ac = xb - xa, xc - xa
+    cross = jnp.stack(
+        [
+            ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1],
+            ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2],
+            ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0],
+        ],
+        axis=1,
+    )
+    twice_area = jnp.sqrt(_dot3(cross, cross))  # (T, M)
+    normal = cross / jnp.maximum(twice_area, 1e-300)[:, None]
+    area = 0.5 * twice_area
+    rel = (v[tri[:, 0]] + v[tri[:, 1]] + v[tri[:, 2]]) / 3.0 - p["wind"][:, None]
+    vn = _dot3(rel, normal)
+    vt = rel - vn[:, None] * normal
+    speed_t = jnp.sqrt(_dot3(vt, vt))
+    density, c_n, c_t = p["air"][0], p["air"][1], p["air"][2]
+    normal_part = (c_n * area * jnp.abs(vn) * vn)[:, None] * normal
+    f = -0.5 * density * (normal_part + (c_t * area * speed_t)[:, None] * vt)  # (T, 3, M)
+    return _scatter(p, jnp.repeat((f / 3.0)[:, None], 3, axis=1))
+
+
+def bending_cm(p: dict, x, v):
+    """:func:`bending` in the layout (V, 3, M)."""
+    import jax.numpy as jnp
+
+    q = x - _base_cm(p) + p["bend_damping"] * v
+    return -jnp.einsum("uw,wkm->ukm", p["bending"], q)
+
+
+def total_force_cm(p: dict, x, v, timestep):
+    """:func:`total_force` in the layout (V, 3, M)."""
+    f = membrane_cm(p, x, v, timestep) + bending_cm(p, x, v) + air_cm(p, x, v)
+    f = f + p["mass"][:, None, None] * p["gravity"][:, None]
+    return f * p["free"][:, None, None]
+
+
+def to_cm(a):
+    """(M, V, 3) -> (V, 3, M)."""
+    import jax.numpy as jnp
+
+    return jnp.transpose(jnp.asarray(a), (1, 2, 0))
+
+
+def from_cm(a):
+    """(V, 3, M) -> (M, V, 3)."""
+    import jax.numpy as jnp
+
+    return jnp.transpose(a, (2, 0, 1))
+
+
+def _member_major(fn, p: dict, x, v, *args):
+    """``fn(p, x, v, *args)`` of a (V, 3, M) force on (M, V, 3) states (and base)."""
+    if p["base"].ndim == 3:
+        p = p | {"base": to_cm(p["base"])}
+    return from_cm(fn(p, to_cm(x), to_cm(v), *args))
 
 
 def membrane(p: dict, x, v, timestep):
     """MuJoCo's membrane force (N), (M, V, 3), at positions x and velocities v (M, V, 3), its
     damping's backward difference over ``timestep`` (s)."""
-    import jax.numpy as jnp
-
-    tri = p["triangles"]
-    corner = x[:, tri]  # (M, T, 3, 3)
-    d = corner[:, :, EDGES[:, 0]] - corner[:, :, EDGES[:, 1]]
-    length_sq = jnp.sum(d * d, axis=-1)
-    s = length_sq - p["rest_sq"]
-    w = v[:, tri]
-    w = w[:, :, EDGES[:, 0]] - w[:, :, EDGES[:, 1]]
-    length = jnp.sqrt(length_sq)
-    step = jnp.sum(d * w, axis=-1) / length * timestep
-    s = s + (p["mem_damping"] / timestep) * step * (2.0 * length - step)
-    tension = jnp.einsum("mta,tab->mtb", s, p["metric"])
-    pull = tension[..., None] * d
-    local = pull[:, :, [1, 2, 0]] - pull[:, :, [2, 0, 1]]  # (M, T, 3 vertices, 3)
-    return _scatter(p, local)
+    return _member_major(membrane_cm, p, x, v, timestep)
 
 
 def air(p: dict, x, v):
     """The aerodynamic force (N), (M, V, 3): :func:`foldopt.physics.air.aero_forces` (zero
     when the air is off: its coefficients are then zero)."""
-    import jax.numpy as jnp
-
-    tri = p["triangles"]
-    xa, xb, xc = x[:, tri[:, 0]], x[:, tri[:, 1]], x[:, tri[:, 2]]
-    cross = jnp.cross(xb - xa, xc - xa)
-    twice_area = jnp.sqrt(jnp.sum(cross * cross, axis=-1))
-    normal = cross / jnp.maximum(twice_area, 1e-300)[..., None]
-    area = 0.5 * twice_area
-    rel = (v[:, tri[:, 0]] + v[:, tri[:, 1]] + v[:, tri[:, 2]]) / 3.0 - p["wind"]
-    vn = jnp.sum(rel * normal, axis=-1)
-    vt = rel - vn[..., None] * normal
-    speed_t = jnp.sqrt(jnp.sum(vt * vt, axis=-1))
-    density, c_n, c_t = p["air"][0], p["air"][1], p["air"][2]
-    f = (
-        -0.5
-        * density
-        * (
-            (c_n * area * jnp.abs(vn) * vn)[..., None] * normal
-            + (c_t * area * speed_t)[..., None] * vt
-        )
-    )  # (M, T, 3)
-    share = jnp.broadcast_to((f / 3.0)[:, :, None, :], f.shape[:2] + (3, 3))
-    return _scatter(p, share)
+    return _member_major(air_cm, p, x, v)
 
 
 def bending(p: dict, x, v):
     """``-(B (x) I3)(q + c v)`` (N), (M, V, 3), q = x - base (base (V, 3) or, one rest mesh
     per member, (M, V, 3))."""
-    import jax.numpy as jnp
-
-    q = x - p["base"] + p["bend_damping"] * v
-    return -jnp.einsum("uw,mwk->muk", p["bending"], q)
+    return _member_major(bending_cm, p, x, v)
 
 
 def total_force(p: dict, x, v, timestep):
     """All forces (N) on the vertices, (M, V, 3): membrane, bending, gravity, air; zero on the
     held corners."""
-
-    f = membrane(p, x, v, timestep) + bending(p, x, v) + air(p, x, v)
-    f = f + p["mass"][:, None] * p["gravity"]
-    return f * p["free"][:, None]
+    return _member_major(total_force_cm, p, x, v, timestep)
