@@ -376,7 +376,7 @@ def test_a_heavy_settle_drag_only_slows_the_cloth():
 
 
 def test_engines_registry_and_dispatch():
-    assert tuple(ENGINES) == ENGINE_NAMES == ("mujoco", "springs")
+    assert tuple(ENGINES) == ENGINE_NAMES == ("mujoco", "springs", "batch")
     assert resolve_engine("springs") is simulate_springs
     with pytest.raises(PhysicsError, match=r"PhysicsSettings.engine must be one of .*'bullet'"):
         PhysicsSettings(engine="bullet")
