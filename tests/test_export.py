@@ -122,3 +122,17 @@ def test_bad_exports_are_one_line_errors(tmp_path, capsys):
     assert "no such plan folder" in capsys.readouterr().err
     assert main(["export", str(plan), "--format", "bag", "-o", str(tmp_path / "b")]) == 0
     assert "JointTrajectory" in capsys.readouterr().out
+
+
+def test_an_unknown_format_on_the_command_line_is_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "g.yaml"
+    argv = ["export", str(tmp_path), "--format", "ros1", "-o", str(out)]
+    res = subprocess.run(
+        [sys.executable, "-m", "foldopt.cli", *argv], capture_output=True, text=True
+    )
+    assert res.returncode == 2
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and "invalid choice: 'ros1'" in err[0] and not out.exists()

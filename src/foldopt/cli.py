@@ -447,9 +447,16 @@ COMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, its errors one line (the command, the problem, where to read on) and exit 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     """The ``foldopt`` parser: its subcommands from :data:`COMMANDS`."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="foldopt",
         description="Trajectory optimisation for dynamic"
         " cloth folding with two high-speed hands on two sliders.",
