@@ -39,6 +39,7 @@ __all__ = [
     "PhysicsJob",
     "RunOutcome",
     "batched_form",
+    "batched_groups",
     "one_line",
     "run_job",
     "run_jobs",
@@ -336,25 +337,34 @@ def _run_together(batched, jobs, indices, worker: str) -> list[RunOutcome]:
     return out
 
 
+def batched_groups(jobs: Sequence[PhysicsJob]) -> tuple[list[int], dict[str, tuple]]:
+    """Which jobs run alone and which together: the positions of those run one by one, and per
+    batched engine ``(its batched form, the positions of its jobs)``, in input order. A job of
+    an unknown engine runs alone (:func:`run_job` reports the engine as its error)."""
+    alone: list[int] = []
+    groups: dict[str, tuple] = {}
+    for n, job in enumerate(jobs):
+        try:
+            batched = batched_form(str(job.engine))
+        except PhysicsError:
+            batched = None
+        if batched is None:
+            alone.append(n)
+        else:
+            groups.setdefault(str(job.engine), (batched, []))[1].append(n)
+    return alone, groups
+
+
 def run_jobs(
     jobs: Sequence[PhysicsJob], indices: Sequence[int], worker: str = "local"
 ) -> list[RunOutcome]:
     """Run jobs here and now, in input order: those of a batched engine together, one call per
     engine, the others one by one (:func:`run_job`); every exception becomes its run's error."""
-    out: dict[int, RunOutcome] = {}
-    groups: dict[str, list[int]] = {}
-    for n, job in enumerate(jobs):
-        try:
-            batched = batched_form(str(job.engine))
-        except PhysicsError:
-            batched = None  # run_job reports the unknown engine as that run's error
-        if batched is None:
-            out[n] = run_job(job, indices[n], worker)
-        else:
-            groups.setdefault(str(job.engine), []).append(n)
-    for engine, members in groups.items():
+    alone, groups = batched_groups(jobs)
+    out = {n: run_job(jobs[n], indices[n], worker) for n in alone}
+    for batched, members in groups.values():
         together = _run_together(
-            batched_form(engine), [jobs[n] for n in members], [indices[n] for n in members], worker
+            batched, [jobs[n] for n in members], [indices[n] for n in members], worker
         )
         out.update(zip(members, together, strict=True))
     return [out[n] for n in range(len(jobs))]

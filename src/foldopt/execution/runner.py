@@ -39,7 +39,7 @@ import numpy as np
 
 from ..errors import FoldoptWarning, PhysicsError
 from ..util import is_count, progress_bar
-from .jobs import PhysicsJob, RunOutcome, batched_form, one_line, run_job, run_jobs
+from .jobs import PhysicsJob, RunOutcome, batched_groups, one_line, run_job, run_jobs
 
 __all__ = ["CONNECT_TIMEOUT_S", "Runner", "local_cluster"]
 
@@ -171,19 +171,9 @@ def _run_on_worker(jobs: list[PhysicsJob], indices: list[int]) -> list[RunOutcom
 def tasks(jobs: Sequence[PhysicsJob], workers: int) -> list[list[int]]:
     """The jobs' indices as tasks: a job alone, or, for a batched engine, its jobs in one task
     per worker (at most :data:`BATCH_MAX` each), in input order."""
-    single: list[list[int]] = []
-    batched: dict[str, list[int]] = {}
-    for n, job in enumerate(jobs):
-        try:
-            together = batched_form(str(job.engine)) is not None
-        except PhysicsError:
-            together = False
-        if together:
-            batched.setdefault(str(job.engine), []).append(n)
-        else:
-            single.append([n])
-    out = single
-    for members in batched.values():
+    alone, groups = batched_groups(jobs)
+    out = [[n] for n in alone]
+    for _, members in groups.values():
         count = max(1, min(workers, len(members)), math.ceil(len(members) / BATCH_MAX))
         out += [part.tolist() for part in np.array_split(np.asarray(members), count)]
     return sorted(out)
