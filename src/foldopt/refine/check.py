@@ -24,7 +24,7 @@ from ..physics.settings import check_perturbation
 from ..plan import Plan
 from ..problem import Problem
 from ..util import is_count
-from .law import measure
+from .law import measure, spread_about_mean
 
 #: Re-runs of the refined plan by default (``foldopt refine --check``).
 CHECK_RUNS = 4
@@ -131,9 +131,7 @@ def check_plan(
     except FoldoptError as exc:
         return Check(seeds, np.zeros(0), np.zeros(0), perturb_m, str(exc))
     hand1 = [measure(problem, m, problem.target_profile).hand1 for m in executed.members]
-    profiles = np.stack([h.achieved for h in hand1])
-    mean = profiles.mean(axis=0)
-    spread_m = np.sqrt(np.mean(np.sum((profiles - mean) ** 2, axis=-1), axis=-1))
+    spread_m = spread_about_mean(np.stack([h.achieved for h in hand1]))
     return Check(seeds, np.array([h.rms_m for h in hand1]), spread_m, perturb_m)
 
 

@@ -43,6 +43,12 @@ class Measured:
     spread_m: float = 0.0
 
 
+def spread_about_mean(profiles: np.ndarray) -> np.ndarray:
+    """Each profile's RMS distance (m) from the profiles' mean: ``profiles`` (members, N, 2),
+    the result (members,)."""
+    return np.sqrt(np.mean(np.sum((profiles - profiles.mean(axis=0)) ** 2, axis=-1), axis=-1))
+
+
 def measure(problem: Problem, executed: Execution, target: np.ndarray) -> Measured:
     """Both hand columns of ``executed`` at its stop against ``target`` (N, 2), and the fold;
     an ensemble's by the mean of its members (:class:`Measured`)."""
@@ -51,8 +57,7 @@ def measure(problem: Problem, executed: Execution, target: np.ndarray) -> Measur
     stops = np.stack([np.asarray(m.cloth[m.stop_index], float) for m in members])
     at_stop = stops.mean(axis=0)
     hand1 = compare_profile(at_stop, target, 0)
-    columns = stops[:, :, 0][:, :, [0, 2]]  # (members, N, 2): hand 1's side-view column
-    each = np.sqrt(np.mean(np.sum((columns - columns.mean(axis=0)) ** 2, axis=-1), axis=-1))
+    each = spread_about_mean(stops[:, :, 0][:, :, [0, 2]])  # hand 1's side-view column
     hand2 = compare_profile(at_stop, target, -1)
     fold = None
     if len(executed.t) > k + 1 and np.isfinite(executed.cloth[k:, -1]).all():
