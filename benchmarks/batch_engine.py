@@ -59,9 +59,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 64])
     parser.add_argument("--mujoco-runs", type=int, default=8)
+    parser.add_argument("--precision", choices=("float64", "float32"), default="float64")
     args = parser.parse_args()
     settings = PhysicsSettings()
-    batch_settings = replace(settings, engine="batch")
+    batch_settings = replace(settings, engine="batch", precision=args.precision)
     members = [member(k) for k in range(max(args.sizes))]
     mujoco_runs(members[:1], settings)  # settle (cached)
     t0 = time.perf_counter()

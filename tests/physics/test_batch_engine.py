@@ -112,12 +112,49 @@ def test_a_diverging_member_is_its_own_error(members):
         simulate_batch_cloth(N, N, LINK, t, hand, horizon_s=0.0, sample_dt_s=DT)
 
 
-def test_members_must_share_the_sample_times():
+def test_members_of_other_durations_run_together_each_as_alone(members):
+    # a shorter motion in the batch: its samples end at its own end plus the horizon, and
+    # every member's run is still bit for bit the one it gets alone
+    ms, runs = members
+    t, pos = min_jerk_hands(N, LINK, 0.13, MOVE, dt=DT, start=START)
+    out = batch([ms[0], Member(t, pos, 1e-6, 7)])
+    assert out[1].t[-1] == pytest.approx(0.13 + HORIZON) and out[0].t[-1] == runs[0].t[-1]
+    np.testing.assert_allclose(out[0].cloth, runs[0].cloth, rtol=0, atol=1e-12)
+    (alone,) = batch([Member(t, pos, 1e-6, 7)])
+    np.testing.assert_allclose(out[1].cloth, alone.cloth, rtol=0, atol=1e-12)
+
+
+def test_bad_members_are_one_line_errors_naming_the_member():
     t, pos = swing()
-    with pytest.raises(PhysicsError, match="share"):
-        batch([Member(t, pos), Member(t[:-10], pos[:-10])])
+    bad = pos.copy()
+    bad[5, 0, 2] = np.nan
+    with pytest.raises(PhysicsError, match=r"^batch member 1: hand_pos contains NaN") as err:
+        batch([Member(t, pos), Member(t, bad)])
+    assert "\n" not in str(err.value)
+    with pytest.raises(PhysicsError, match=r"^batch member 0: hand_pos must have shape"):
+        batch([Member(t, pos[:, :1])])
     with pytest.raises(PhysicsError, match="at least one"):
         batch([])
+    with pytest.raises(PhysicsError, match="must be Member"):
+        batch([(t, pos)])
+
+
+def test_float32_runs_the_same_cloth_to_its_rounding(members):
+    # float32 rounds each operation at 6e-8 relative. Measured on this swing: 4 um at the stop
+    # (0.2 s), 0.1 mm at 0.3 s, where the cloth's own sensitivity has grown a 1 um
+    # perturbation of the start to 0.24 mm (and a substep halving moves it 0.12 mm): float32
+    # is one more perturbation, smaller than the one every ensemble member gets.
+    ms, runs = members
+    out = batch(ms[:1], PhysicsSettings(precision="float32"))[0]
+    assert out.cloth.dtype == np.float64 and out.settings.precision == "float32"
+    stop = int(round(T_MOVE / DT))
+
+    def gap(a, b, k):
+        return np.linalg.norm(a.cloth[k] - b.cloth[k], axis=-1).max()
+
+    assert 0 < gap(out, runs[0], stop) < 5e-5
+    assert gap(out, runs[0], -1) < gap(runs[2], runs[0], -1)
+    np.testing.assert_allclose(out.cloth[:, 0, [0, -1]], out.hands, rtol=0, atol=1e-6)
 
 
 def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():
@@ -129,10 +166,10 @@ def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():
     p["gravity"] = p["gravity"][np.array([2, 1, 0])]  # -g along x
     t = np.array([0.0, 0.4, 0.79, 0.8])
     x0 = cloth.vert_base[None]
-    grid, _ = run_states(
-        forces, p, x0, np.zeros_like(x0), t, lambda times: np.zeros((times.size, 1, 0, 3)), 5e-4
+    (grid,), _ = run_states(
+        forces, p, x0, np.zeros_like(x0), [t], lambda m, when: np.zeros((when.size, 0, 3)), 5e-4
     )
-    v = (grid[3] - grid[2]).mean(axis=(0, 1)) / 0.01
+    v = (grid[3] - grid[2]).mean(axis=0) / 0.01
     v_t = math.sqrt(2 * s.mass_kg * s.gravity / (s.air_density * s.drag_normal * 0.4**2))
     assert abs(-v[0] - v_t) < 0.01 * v_t  # tanh(g t / v_t) = 0.9999 at 0.8 s
     assert np.abs(v[1:]).max() < 1e-9
@@ -187,8 +224,8 @@ def test_a_coarser_simulated_grid_is_mapped_back():
 def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, monkeypatch):
     """Through a PhysicsExecutor on ``engine = "batch"``: the trajectories' jobs reach the
     engine in one call here (its batched form), in one call per worker on a Dask cluster, and
-    every member's run is the one the engine gives it alone; a member of another end time runs
-    in its own call."""
+    every member's run is the one the engine gives it alone, a member of another end time
+    among them."""
     from foldopt.execution import PhysicsJob, Runner, local_cluster
     from foldopt.physics import batch_engine
 
@@ -209,7 +246,7 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
 
     monkeypatch.setattr(batch_engine, "simulate_batch", counted)
     serial = Runner.serial().run(jobs, progress=False)
-    assert sorted(calls) == [1, len(ms)]
+    assert calls == [len(jobs)]
     monkeypatch.setattr(batch_engine, "simulate_batch", real)
     with local_cluster(2) as client:
         parallel = Runner(client=client).run(jobs, progress=False)

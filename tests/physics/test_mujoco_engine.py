@@ -579,6 +579,7 @@ def test_settle_key_covers_every_input():
         self_collision=True,
         engine="springs",
         bending_force="implicit",
+        precision="float32",
     )
     for f in fields(PhysicsSettings):
         value = getattr(base, f.name)

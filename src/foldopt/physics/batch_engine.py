@@ -27,11 +27,19 @@ and settings, never on the members, so a member's run does not depend on its bat
 The membrane's damping is MuJoCo's backward difference over the MuJoCo engine's step for that
 sample interval (its ``timestep``), so the forces are the MuJoCo engine's exactly.
 
-Float64 throughout (:func:`foldopt.physics.batch_forces.enable_float64`). The integration is
-one ``jax.lax.scan`` over the sample intervals of a ``scan`` over substeps, in the layout
-(vertices, 3, members) of :mod:`foldopt.physics.batch_forces`, compiled once per shape
-(members, vertices, samples, substeps) and kept in JAX's persistent compilation cache
-(``$FOLDOPT_CACHE/jax``, default ``~/.cache/foldopt/jax``) unless that is already configured.
+Each member keeps its own time line: its samples end at its own motion's end plus the horizon,
+its intervals get its own substeps and MuJoCo steps; a batch is padded to a few shapes (members
+to a power of two up to 16, then a multiple of 16; intervals to a power of two up to 64, then a
+multiple of 64; padded intervals have zero length and padded members copy the last), so that
+few shapes are compiled, and a batch too big for :data:`CHUNK_BYTES` of inputs and outputs runs
+in chunks (:func:`chunk_size`), never all at once.
+
+Arithmetic in float64 (:func:`foldopt.physics.batch_forces.enable_float64`), or float32 with
+``PhysicsSettings.precision = "float32"`` (twice as fast on a CPU). The integration is one
+``jax.lax.scan`` over the sample intervals of a ``scan`` over substeps, in the layout
+(vertices, 3, members) of :mod:`foldopt.physics.batch_forces`, compiled once per shape and kept
+in JAX's persistent compilation cache (``$FOLDOPT_CACHE/jax``, default
+``~/.cache/foldopt/jax``) unless that is already configured.
 
 A member's run does not depend on its batch, to the last bit: the substep and the force
 constants come from the cloth at the origin (the members' own cloths, at their hands' start,
@@ -69,6 +77,10 @@ POWER_ITERATIONS = 300
 #: A batch is padded to at least this many members (copies of the last), because XLA
 #: compiles a single member's arrays differently, which changes the rounding.
 MIN_MEMBERS = 2
+#: Most members in one compiled call, and the memory (bytes) a call's inputs and outputs may
+#: take (:func:`chunk_size`): a bigger batch runs in chunks, one after the other.
+MAX_CHUNK = 256
+CHUNK_BYTES = 768 * 2**20
 
 
 @dataclass(frozen=True)
@@ -129,10 +141,12 @@ def stable_substep(forces: bf.ClothForces, p: dict) -> float:
 
 def _integrate(p, x0, v0, corners, h, mj_dt):
     """Integrate every member: states (V, 3, M), corner paths (S, n + 1, C, 3, M) at the
-    substep times of each sample interval, substeps h (S,) and MuJoCo steps (S,) (s); the grid
-    joints (S, G, 3, M) at the end of each interval. The layout of
+    substep times of each sample interval, each member's substeps h (S, M) and MuJoCo steps
+    (S, M) (s); the grid joints (S, G, 3, M) at the end of each interval. An interval past a
+    member's end has h = 0 (nothing moves). The layout of
     :func:`foldopt.physics.batch_forces.total_force_cm`."""
     import jax
+    import jax.numpy as jnp
 
     held = p["held"]
 
@@ -140,7 +154,7 @@ def _integrate(p, x0, v0, corners, h, mj_dt):
         x, v = state
         c0, c1 = ends
         x = x.at[held].set(c0)
-        v = v.at[held].set((c1 - c0) / step)
+        v = v.at[held].set((c1 - c0) / jnp.where(step > 0, step, 1.0))
         v = v + step * bf.total_force_cm(p, x, v, dt) / p["mass"][:, None, None]
         x = (x + step * v).at[held].set(c1)
         return (x, v), None
@@ -166,64 +180,105 @@ def _jitted():
 _RUN = None
 
 
-def run_states(forces, p, x0, v0, t, corners, dt_max):
-    """Integrate from states x0, v0 (M, V, 3) over the sample times t (K,) with the held corners
-    on ``corners(times)`` -> (len(times), M, C, 3); the grid joints (K, M, G, 3) and the
-    substep (s). ``dt_max``: the MuJoCo engine's step (s), for the membrane damping."""
+def _bucket(n: int, step: int) -> int:
+    """``n`` rounded up to a power of two below ``step``, else to a multiple of ``step``
+    (fewer distinct shapes to compile)."""
+    if n <= step:
+        return 1 << max(0, (n - 1).bit_length())
+    return step * math.ceil(n / step)
+
+
+def chunk_size(vertices: int, grid_joints: int, intervals: int, substeps: int) -> int:
+    """Members per compiled call: as many as fit :data:`CHUNK_BYTES` of inputs and outputs
+    (the corner paths and the grid joints of every interval, float64), at most
+    :data:`MAX_CHUNK`, at least :data:`MIN_MEMBERS`."""
+    per_member = 8 * intervals * (3 * grid_joints + 6 * (substeps + 1) + 2) + 8 * 9 * vertices
+    return max(MIN_MEMBERS, min(MAX_CHUNK, CHUNK_BYTES // (3 * per_member)))
+
+
+def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", limit=None):
+    """Integrate from states x0, v0 (M, V, 3), member m over its sample times ``times[m]``
+    (K_m,) with its held corners on ``corners(m, t)`` -> (len(t), C, 3); the grid joints, one
+    (K_m, G, 3) array per member, and the largest substep (s). ``dt_max``: the MuJoCo engine's
+    step (s), for the membrane damping; ``dtype``: the arithmetic's ("float64" or "float32");
+    ``limit``: :func:`stable_substep` (s) if known.
+
+    Every member is integrated exactly as it would be alone: its own substeps (each of its
+    sample intervals split into n equal ones, n from its longest interval and the stability
+    limit), its own MuJoCo steps; the members are padded (intervals of zero length, copies of
+    the last member) to shapes from :func:`_bucket`, and run in chunks of
+    :func:`chunk_size` members."""
     import jax.numpy as jnp
 
-    gaps = np.diff(t)
-    n = max(1, math.ceil(gaps.max() / stable_substep(forces, p) - 1e-9))
-    h = gaps / n
-    times = t[:-1, None] + h[:, None] * np.arange(n + 1)
-    times[:, -1] = t[1:]
-    path = corners(times.ravel())
-    path = path.reshape((gaps.size, n + 1) + path.shape[1:])
-    mj_dt = gaps / np.maximum(1, np.ceil(gaps / dt_max - 1e-9))
-    f64 = jnp.float64
-    members = len(x0)
-    if members < MIN_MEMBERS:  # pad with copies of the last member
-        extra = MIN_MEMBERS - members
-        x0, v0, path = (
-            np.concatenate([a] + [a[..., -1:, :, :]] * extra, axis=-3) for a in (x0, v0, path)
-        )
-        if p["base"].ndim == 3:
-            p = p | {"base": jnp.concatenate([p["base"]] + [p["base"][-1:]] * extra)}
-    if p["base"].ndim == 3:
-        p = p | {"base": bf.to_cm(p["base"])}
-    out = _jitted()(
-        p,
-        bf.to_cm(jnp.asarray(x0, f64)),
-        bf.to_cm(jnp.asarray(v0, f64)),
-        jnp.asarray(np.moveaxis(path, -3, -1), f64),  # (S, n + 1, C, 3, M)
-        jnp.asarray(h, f64),
-        jnp.asarray(mj_dt, f64),
-    )
-    first = np.asarray(x0)[None][:, :, forces.grid]  # (1, M, G, 3)
-    grid = np.concatenate([first, np.transpose(np.asarray(out), (0, 3, 1, 2))])
-    return grid[:, :members], float(h.max())
+    limit = stable_substep(forces, p) if limit is None else limit
+    gaps = [np.diff(t) for t in times]
+    substeps = [max(1, math.ceil(g.max() / limit - 1e-9)) if g.size else 1 for g in gaps]
+    base = p["base"]
+    out: list[np.ndarray | None] = [None] * len(times)
+    h_max = 0.0
+    for n in sorted(set(substeps)):
+        mine = [m for m, k in enumerate(substeps) if k == n]
+        intervals = _bucket(max(1, max(gaps[m].size for m in mine)), 64)
+        size = chunk_size(len(forces.base), forces.grid.size, intervals, n)
+        for lo in range(0, len(mine), size):
+            chunk = mine[lo : lo + size]
+            width = max(MIN_MEMBERS, _bucket(len(chunk), 16))
+            chunk_in = chunk + [chunk[-1]] * (width - len(chunk))
+            h = np.zeros((intervals, width))
+            mj_dt = np.ones((intervals, width))
+            path = np.empty((intervals, n + 1, len(forces.free) - int(forces.free.sum()), 3, width))
+            for k, m in enumerate(chunk_in):
+                g, t = gaps[m], times[m]
+                h[: g.size, k] = g / n
+                mj_dt[: g.size, k] = g / np.maximum(1, np.ceil(g / dt_max - 1e-9))
+                sub = t[:-1, None] + (g / n)[:, None] * np.arange(n + 1)
+                sub[:, -1] = t[1:]
+                where = corners(m, np.append(sub.ravel(), t[-1]))
+                path[: g.size, :, :, :, k] = where[:-1].reshape(g.size, n + 1, -1, 3)
+                path[g.size :, :, :, :, k] = where[-1]
+            f = jnp.float64 if dtype == "float64" else jnp.float32
+            q = {
+                key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a)
+                for key, a in p.items()
+            }
+            if base.ndim == 3:
+                q["base"] = bf.to_cm(jnp.asarray(np.asarray(base)[chunk_in], f))
+            grid = _jitted()(
+                q,
+                bf.to_cm(jnp.asarray(x0[chunk_in], f)),
+                bf.to_cm(jnp.asarray(v0[chunk_in], f)),
+                jnp.asarray(path, f),
+                jnp.asarray(h, f),
+                jnp.asarray(mj_dt, f),
+            )
+            grid = np.asarray(grid, dtype=float)  # (S, G, 3, width)
+            for k, m in enumerate(chunk):
+                first = np.asarray(x0[m], float)[forces.grid][None]
+                out[m] = np.concatenate([first, grid[: gaps[m].size, ..., k]])
+            h_max = max(h_max, float(h.max()))
+    return out, h_max
 
 
 def _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s):
-    """The members' checked (hand_t, hand_pos, perturb_m, seed) and the common end time (s).
+    """The members' checked (hand_t, hand_pos, perturb_m, seed).
 
     Raises:
-        PhysicsError: No member, bad input, or members whose motions end at different times.
+        PhysicsError: No member, or bad input (naming the member).
     """
     if not members:
         raise PhysicsError("a batch needs at least one member")
     out = []
-    for m in members:
+    for n, m in enumerate(members):
         if not isinstance(m, Member):
             raise PhysicsError(f"batch members must be Member, got {type(m).__name__}")
-        hand_t, hand_pos = check_inputs(
-            rows, cols, link_m, m.hand_t, m.hand_pos, horizon_s, sample_dt_s
-        )
-        out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed))
-    ends = {float(hand_t[-1]) for hand_t, *_ in out}
-    if len(ends) != 1:
-        raise PhysicsError("batch members must share the sample times (their paths' end)")
-    return out, ends.pop() + float(horizon_s)
+        try:
+            hand_t, hand_pos = check_inputs(
+                rows, cols, link_m, m.hand_t, m.hand_pos, horizon_s, sample_dt_s
+            )
+            out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed))
+        except PhysicsError as exc:
+            raise PhysicsError(f"batch member {n}: {exc}") from None
+    return out
 
 
 def _starts(cloths, checked, settings, cache, cache_dir):
@@ -232,7 +287,7 @@ def _starts(cloths, checked, settings, cache, cache_dir):
     whose rest grid starts at ``origin`` (hand 1's start), as ``simulate_cloth`` builds it."""
     from .mujoco_engine import _start_state
 
-    settle = replace(settings, engine="mujoco")  # the MuJoCo engine's settle cache key
+    settle = replace(settings, engine="mujoco", precision="float64")  # its settle cache key
     xs, vs, bases, reused = [], [], [], []
     for _, hand_pos, perturb_m, seed in checked:
         cloth = cloths(hand_pos[0, 0])
@@ -265,8 +320,9 @@ def simulate_batch(
 ) -> list[PhysicsRun | PhysicsError]:
     """Simulate many runs of one cloth at once: ``simulate_cloth`` for each member.
 
-    The members share the grid, settings, horizon and sample times (their hand paths end at the
-    same time); each has its own hand path and perturbation. Arguments as ``simulate_cloth``'s.
+    The members share the grid, settings, horizon and sample step; each has its own hand path
+    (of any duration: its samples end at its own end plus the horizon) and perturbation.
+    Arguments as ``simulate_cloth``'s.
 
     Returns:
         One :class:`PhysicsRun` (``engine="batch"``; ``wall_time_s`` the whole batch's) per
@@ -283,10 +339,12 @@ def simulate_batch(
 
     start = time.perf_counter()
     settings = checked_settings(settings)
-    checked, t_end = _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s)
+    checked = _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s)
     bf.enable_float64()
     _compile_cache()
-    t = sample_times(t_end, float(sample_dt_s))
+    times = [
+        sample_times(float(ht[-1]) + float(horizon_s), float(sample_dt_s)) for ht, *_ in checked
+    ]
     sim_rows, sim_cols, sim_link = simulated_grid(rows, cols, float(link_m), settings)
     built: dict[tuple[float, ...], _Cloth] = {}
 
@@ -302,33 +360,35 @@ def simulate_batch(
     forces = bf.cloth_forces(_Cloth(sim_rows, sim_cols, sim_link, np.zeros(3), settings))
     p = forces.arrays() | {"base": jnp.asarray(bases, dtype=jnp.float64)}  # (M, V, 3)
 
-    def corners(times):
-        return np.stack([hands_at(times, ht, hp) for ht, hp, *_ in checked], axis=1)
+    def corners(m, when):
+        return hands_at(when, checked[m][0], checked[m][1])
 
-    grid, _ = run_states(forces, p, x0, v0, t, corners, settings.timestep_s)
+    key = (sim_rows, sim_cols, sim_link, replace(settings, precision="float64"))
+    if key not in _LIMITS:
+        _LIMITS[key] = stable_substep(forces, p)
+    grid, _ = run_states(
+        forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, _LIMITS[key]
+    )
     wall = time.perf_counter() - start
     version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
     out: list[PhysicsRun | PhysicsError] = []
     for m, (hand_t, hand_pos, *_) in enumerate(checked):
+        t = times[m]
         hands = hands_at(t, hand_t, hand_pos)
-        x = grid[:, m]
-        bad = _diverged(x, hands, DIVERGE_M + (rows + cols) * float(link_m))
+        bad = _diverged(grid[m], hands, DIVERGE_M + (rows + cols) * float(link_m))
         if bad is not None:
             message = f"batch cloth simulation diverged at t = {t[bad]:.4f} s (member {m})"
             out.append(PhysicsError(message))
             continue
-        run = PhysicsRun(
-            t=t,
-            cloth=to_model_grid(x.reshape(t.size, sim_rows, sim_cols, 3), rows, cols),
-            hands=hands,
-            wall_time_s=wall,
-            engine="batch",
-            version=version,
-            settings=settings,
-            settle_reused=reused[m],
+        cloth = to_model_grid(grid[m].reshape(t.size, sim_rows, sim_cols, 3), rows, cols)
+        out.append(
+            PhysicsRun(t, cloth, hands, wall, "batch", version, settings, settle_reused=reused[m])
         )
-        out.append(run)
     return out
+
+
+#: The stability-limited substep (s) of each simulated cloth (grid, link, settings).
+_LIMITS: dict[tuple, float] = {}
 
 
 def simulate_batch_cloth(
@@ -373,7 +433,6 @@ def simulate_batch_cloth(
 
 def _group_key(member: dict) -> tuple:
     """What the members of one ``simulate_batch`` call share."""
-    t = np.asarray(member["hand_t"], float)
     return (
         int(member["rows"]),
         int(member["cols"]),
@@ -381,22 +440,21 @@ def _group_key(member: dict) -> tuple:
         member.get("settings") or PhysicsSettings(),
         float(member.get("horizon_s", 0.0)),
         float(member.get("sample_dt_s", 0.001)),
-        float(t[-1]),
     )
 
 
 def simulate_members(members: list[dict]) -> list[PhysicsRun | Exception]:
     """The batched form of the engine (:func:`foldopt.execution.jobs.run_jobs` calls it with
     every job of this engine): ``members`` are dicts of :func:`simulate_batch_cloth`'s keyword
-    arguments; those that share the grid, settings, horizon, sample step and end time run in
-    one :func:`simulate_batch` call. One entry per member, in order: its run, or the error
-    that ended it (a whole call's error for each member of that call)."""
+    arguments; those that share the grid, settings, horizon and sample step run in one
+    :func:`simulate_batch` call (of any durations). One entry per member, in order: its run,
+    or the error that ended it (a whole call's error for each member of that call)."""
     groups: dict[tuple, list[int]] = {}
     for n, m in enumerate(members):
         groups.setdefault(_group_key(m), []).append(n)
     out: list[PhysicsRun | Exception | None] = [None] * len(members)
     for key, indices in groups.items():
-        rows, cols, link_m, settings, horizon_s, sample_dt_s, _ = key
+        rows, cols, link_m, settings, horizon_s, sample_dt_s = key
         batch = [
             Member(
                 members[n]["hand_t"],

@@ -15,6 +15,8 @@ from .mesh import MESHES
 
 #: How the MuJoCo engine applies the bending force (``PhysicsSettings.bending_force``).
 BENDING_FORCES = ("explicit", "implicit")
+#: The batch engine's arithmetic (``PhysicsSettings.precision``).
+PRECISIONS = ("float64", "float32")
 #: Gravitational acceleration g (m/s^2), of the physics cloth and of the model (``foldopt.cloth``).
 GRAVITY = 9.81
 
@@ -149,6 +151,7 @@ FIELD_RULES: dict[str, _Rule] = {
     "grid": Grid(),
     "bending_force": Choice(BENDING_FORCES),
     "engine": Choice(ENGINE_NAMES),
+    "precision": Choice(PRECISIONS),
 }
 
 
@@ -200,6 +203,10 @@ class PhysicsSettings:
             an applied force at the start of each step; 3-5 times cheaper a step) or
             ``"implicit"`` (inside MuJoCo's implicit step).
             See :mod:`~foldopt.physics.mujoco_engine`.
+        precision: The batch engine's arithmetic, one of :data:`PRECISIONS`: ``"float64"``
+            (its forces equal MuJoCo's to rounding) or ``"float32"`` (about twice as fast on a
+            CPU; a rounding of 1e-7 relative, far below the 1 um perturbations that the fold
+            phase's ensembles start from). The other engines compute in float64.
     """
 
     mass_kg: float = 0.03
@@ -222,6 +229,7 @@ class PhysicsSettings:
     grid: tuple[int, int] | None = None
     engine: str = "mujoco"
     bending_force: str = "explicit"
+    precision: str = "float64"
 
     def __post_init__(self) -> None:
         for name, rule in FIELD_RULES.items():

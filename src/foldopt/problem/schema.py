@@ -144,6 +144,11 @@ _PHYSICS_KEYS = {
         "MuJoCo engine: explicit (MuJoCo's linear bending force applied at the start of "
         "each step; faster) or implicit (inside MuJoCo's implicit step)",
     ),
+    "precision": (
+        "precision",
+        "batch engine's arithmetic: float64 (MuJoCo's forces to rounding) or float32 (about "
+        "twice as fast on a CPU)",
+    ),
 }
 
 
