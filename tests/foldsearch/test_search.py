@@ -475,7 +475,7 @@ def test_trials_of_scores_each_perturbed_run(fold_problem):
 
 def test_the_robust_stage_scores_the_mean_over_perturbed_runs():
     text = SEARCH.replace("budget = 150", "budget = 24").replace(
-        "trials = 0", "trials = 0\nrobust = 3\nrobust_budget = 64"
+        "trials = 0", "trials = 0\nrobust = 3\nrobust_fresh = false\nrobust_budget = 64"
     )
     problem = problem_from_string(text)
     ex = StandIn()
@@ -506,7 +506,7 @@ def test_the_robust_stage_scores_the_mean_over_perturbed_runs():
 def _screened(robust_budget: int = 64) -> str:
     return SEARCH.replace("budget = 150", "budget = 24").replace(
         "trials = 0",
-        f"trials = 0\nrobust = 3\nrobust_budget = {robust_budget}\nrobust_screen = 2.0\n"
+        f"trials = 0\nrobust = 3\nrobust_fresh = false\nrobust_budget = {robust_budget}\nrobust_screen = 2.0\n"
         "robust_sigma = 0.3",
     )
 
@@ -596,7 +596,9 @@ def test_a_screened_robust_stage_keeps_its_budget(robust_budget):
 
 def test_a_budget_below_one_generation_is_refused():
     problem = problem_from_string(
-        SEARCH.replace("trials = 0", "trials = 0\nrobust = 3\nrobust_budget = 20")
+        SEARCH.replace(
+            "trials = 0", "trials = 0\nrobust = 3\nrobust_fresh = false\nrobust_budget = 20"
+        )
     )
     with pytest.raises(ProblemError, match="less than one generation"):
         fold_search(problem, StandIn(), StandIn(), progress=False)
@@ -727,3 +729,139 @@ def test_the_search_cloth_is_what_search_grid_and_timestep_change():
     assert PhysicsExecutor(search_cloth(both)).settings_for(both).timestep_s == 0.001
     with pytest.raises(ProblemError, match=r"p.toml: \[search\] timestep: must be positive"):
         problem_from_string(SEARCH + "timestep = -0.001\n", "p.toml")
+
+
+# ---------------------------------------------------------------------- robust on fresh draws
+class FragileStandIn(StandIn):
+    """Two folds: a fragile one at slider end -0.1 m (5 mm from the grasp line on the nominal
+    cloth, but 0.5 m farther per unit of mass change: caught only when the mass is within 5 %
+    of nominal, a quarter of the perturbation set's draws), and a robust one at slider end
+    +0.1 m (15 mm on every cloth); both wide (0.3 m per m of slider end, 0.03 m per rad of
+    wrist end from -0.8 rad). The nominal search finds the fragile one (its score 1/6 against
+    1/2); the expected success prefers the robust one (100 % against 25 %)."""
+
+    FRAGILE, ROBUST = -0.1, 0.1
+
+    def execute(self, problem, traj) -> Execution:
+        self.calls += 1
+        self.trajectories.append(traj)
+        s_end, w_end = traj.q[-1, 0], traj.q[-1, 1]
+        mass = problem.physics.mass_kg / 0.03
+        wrist = 0.03 * abs(w_end - self.OPT[1])
+        fragile = 0.005 + 0.3 * abs(s_end - self.FRAGILE) + wrist + 0.5 * abs(mass - 1.0)
+        robust = 0.015 + 0.3 * abs(s_end - self.ROBUST) + wrist
+        miss = min(fragile, robust)
+        T = traj.duration_s
+        t = np.r_[traj.t, T + np.arange(1, 301) * 1e-3]
+        z = np.maximum(miss, 0.15 - 0.5 * np.clip(t - T, 0, None))
+        cloth, hands = edge_cloth(np.column_stack([0 * t, 0 * t, z]))
+        return Execution(t, cloth, hands, traj.t.size - 1, "stand-in", "model", 0.0)
+
+
+FRESH = SEARCH.replace("budget = 150", "budget = 80").replace(
+    "trials = 0",
+    "trials = 40\nrobust = 4\nrobust_budget = 400\nrobust_sigma = 0.3\nrestarts = 2\n"
+    "confirm_draws = 12",
+)
+
+
+def test_the_robust_search_on_fresh_draws_finds_the_robust_fold():
+    problem = problem_from_string(FRESH)
+    ex = FragileStandIn()
+    out = fold_search(problem, ex, ex, progress=False)
+    search_best = min(
+        (e for e in out.history.of_stage("search") if e.status == "ok"), key=lambda e: e.score
+    )
+    assert abs(search_best.params["slider_end_m"] - FragileStandIn.FRAGILE) < 0.05
+    # the result is the robust fold, and its success rate on fresh trials is that fold's
+    assert abs(out.best_params[0] - FragileStandIn.ROBUST) < 0.05
+    assert out.robustness["success_rate"] == 1.0 and out.robustness["trials"] == 40
+    assert out.robustness["engine"] == {"name": "FragileStandIn"}
+    robust = out.history.of_stage("robust")
+    assert sum(e.runs for e in robust) <= 400
+    # every generation of every restart had its own draws, recorded with its evaluations
+    seeds = {}
+    for e in robust:
+        seeds.setdefault((e.extra["restart"], e.generation), set()).add(e.extra["draws_seed"])
+    assert {r for r, _ in seeds} == {0, 1} and all(len(s) == 1 for s in seeds.values())
+    assert len({next(iter(s)) for s in seeds.values()}) == len(seeds) > 4
+    # the incumbent is run again in later generations: some motion is scored several times
+    units = [e.unit for e in robust if e.status == "ok"]
+    assert max(sum(np.allclose(u, v, atol=1e-9) for v in units) for u in units) >= 3
+    # the winner was chosen on new draws: the confirmations ran (none taken over)
+    conf = out.history.of_stage("confirm")
+    assert conf and all(e.runs == 1 + 12 and "taken_over_from" not in e.extra for e in conf)
+    lim = problem.robot.limits
+    assert all(check_limits(tr, lim).ok for tr in ex.trajectories)
+
+
+@pytest.mark.parametrize(
+    "line, key",
+    [
+        ("restarts = 0", "restarts"),
+        ("cross_check = -1", "cross_check"),
+        ("confirm_draws = 0", "confirm_draws"),
+        ("robust_fresh = 1", "robust_fresh"),
+    ],
+)
+def test_bad_robust_search_keys_are_one_line_errors_naming_the_key(line, key):
+    with pytest.raises(ProblemError, match=rf"\[search\] {key}") as err:
+        problem_from_string(SEARCH.replace("trials = 0", f"trials = 0\n{line}"))
+    assert "\n" not in str(err.value)
+
+
+def test_a_robust_search_on_fresh_draws_resumes_to_the_same_result(tmp_path):
+    problem = problem_from_string(FRESH.replace("robust_budget = 400", "robust_budget = 120"))
+    ex = FragileStandIn()
+    whole = fold_search(problem, ex, ex, progress=False)
+    path = tmp_path / "evaluations.jsonl"
+
+    class Interrupted(FragileStandIn):
+        def execute(self, problem, traj):
+            if self.calls >= 150:  # within the robust stage
+                raise KeyboardInterrupt
+            return super().execute(problem, traj)
+
+    first = Interrupted()
+    with pytest.raises(KeyboardInterrupt):
+        fold_search(problem, first, first, History(path), progress=False)
+    done = History.load(path)
+    # a candidate is recorded when all its cloths have run: at most one was cut short
+    recorded = done.runs
+    assert 150 - 5 < recorded <= 150
+    second = FragileStandIn()
+    resumed = fold_search(problem, second, second, done, progress=False)
+    assert second.calls == whole.history.runs - recorded  # nothing recorded is run again
+    np.testing.assert_array_equal(resumed.best_params, whole.best_params)
+    assert resumed.robustness == whole.robustness
+
+
+def test_the_cross_check_runs_the_first_trials_on_its_own_executor():
+    problem = problem_from_string(FRESH.replace("trials = 40", "trials = 10\ncross_check = 4"))
+    ex, other = FragileStandIn(), FragileStandIn()
+    out = fold_search(problem, ex, ex, progress=False, cross_executor=other)
+    assert other.calls == 4 and out.cross_check["trials"] == 4
+    trial = [e.params for e in out.trials[:4]]
+    assert [e.params for e in out.cross_trials] == trial  # the same draws
+    assert out.cross_check["success_rate"] == 1.0
+
+
+def test_the_dask_path_equals_the_serial_one_on_fresh_draws():
+    from foldopt.execution import local_cluster
+
+    text = TINY.replace(
+        "trials = 2", "trials = 2\nrobust = 1\nrobust_budget = 8\nconfirm_draws = 1"
+    )
+    problem = problem_from_string(text)
+
+    def search(runner):
+        coarse = PhysicsExecutor({"grid": (3, 3)}, runner=runner)
+        return fold_search(problem, coarse, PhysicsExecutor(runner=runner), progress=False)
+
+    a = search(Runner.serial())
+    with local_cluster(2) as client:
+        b = search(Runner(client=client))
+    key = sorted((e.stage, e.index, e.score, e.unit) for e in a.history.evaluations)
+    assert key == sorted((e.stage, e.index, e.score, e.unit) for e in b.history.evaluations)
+    assert any(e.stage == "robust" for e in a.history.evaluations)
+    assert a.robustness == b.robustness

@@ -9,8 +9,10 @@
   start``, the paper's motion in outline);
 - :mod:`~foldopt.foldsearch.runner`: candidates run on an executor, their evaluations recorded
   (the screened robust mode, the trial runner);
-- :mod:`~foldopt.foldsearch.search`: CMA-ES on a coarse cloth (the search and robust stages),
-  :func:`fold_search` (:func:`fold_search_on`: on the physics, where a runner says);
+- :mod:`~foldopt.foldsearch.cmaes`: one CMA-ES stage, generation by generation;
+- :mod:`~foldopt.foldsearch.robust`: the robust stage (fresh draws, restarts, pooled ranking);
+- :mod:`~foldopt.foldsearch.search`: the stages in order, :func:`fold_search`
+  (:func:`fold_search_on`: on the physics, where a runner says);
 - :mod:`~foldopt.foldsearch.confirm`: confirmation on the problem's cloth, trials under the
   perturbation set.
 """

@@ -51,11 +51,21 @@ def _distinct(ranked: list[Evaluation], n: int) -> list[Evaluation]:
 
 
 def confirm_and_try(
-    problem, executor, outcome, ranked, perturbations, progress, on_stage, runners, same=False
+    problem,
+    executor,
+    outcome,
+    ranked,
+    perturbations,
+    progress,
+    on_stage,
+    runners,
+    same=False,
+    cross_executor=None,
 ) -> None:
-    """The confirm and trial stages (module docstring), into ``outcome``; ``same``: the confirm
-    executor is the search's (its evaluations are taken over, not run again). Each runner made
-    is appended to ``runners``."""
+    """The confirm, trial and cross-check stages (module docstring), into ``outcome``;
+    ``same``: the confirm executor is the search's (its evaluations are taken over, not run
+    again); ``cross_executor``: the cross-check's (None: none). Each runner made is appended
+    to ``runners``."""
     s, history, family = problem.search, outcome.history, outcome.family
     if on_stage:
         on_stage("confirm")
@@ -81,6 +91,10 @@ def confirm_and_try(
     if on_stage:
         on_stage("trials")
     _try(problem, executor, outcome, progress, runners)
+    if cross_executor is not None and s.cross_check:
+        if on_stage:
+            on_stage("cross-check")
+        _try(problem, cross_executor, outcome, progress, runners, cross=True)
 
 
 def _to_confirm(history: History, chosen: list[Evaluation], family, same: bool) -> list:
@@ -112,27 +126,49 @@ def _to_confirm(history: History, chosen: list[Evaluation], family, same: bool) 
     return todo
 
 
-def _try(problem, executor, outcome, progress, runners) -> None:
-    """The trials of ``outcome.best`` (those not recorded yet), into ``outcome``."""
+def _try(problem, executor, outcome, progress, runners, cross: bool = False) -> None:
+    """The trials of ``outcome.best`` (those not recorded yet), into ``outcome.trials`` and
+    ``outcome.robustness``; ``cross``: the cross-check, the first ``[search] cross_check`` of
+    the same draws, into ``outcome.cross_trials`` and ``outcome.cross_check``."""
     s, history, best = problem.search, outcome.history, outcome.best
+    stage = "cross" if cross else "trial"
+    count = min(s.cross_check, s.trials) if cross else s.trials
     perturbs = sample_perturbations(s.trials, s.seed + 104729, ranges=problem.perturb.ranges)
+    perturbs = perturbs[:count]
     traj = outcome.family.trajectory(outcome.best_params)
-    todo, index = [], _next_index(history, "trial")
+    todo, index = [], _next_index(history, stage)
     for k, pert in enumerate(perturbs):
-        if _recorded(history, "trial", best.unit, generation=k) is None:
+        if _recorded(history, stage, best.unit, generation=k) is None:
             todo.append((index, k, np.array(best.unit), pert.as_dict(), pert))
             index += 1
-    trial_runner = TrialRunner(problem, executor, history, outcome.goal)
+    trial_runner = TrialRunner(problem, executor, history, outcome.goal, stage)
     runners.append(trial_runner)
-    with progress_bar(len(todo), "trials", progress) as bar:
+    with progress_bar(len(todo), "cross-check" if cross else "trials", progress) as bar:
         trial_runner.bar = bar
         trial_runner.run_trials(todo, traj)
-    outcome.trials = [_recorded(history, "trial", best.unit, generation=k) for k in range(s.trials)]
-    outcome.trials = [e for e in outcome.trials if e is not None]
-    ok = [e for e in outcome.trials if e.status == "ok"]
-    rate = success_rate(sum(e.graspable for e in outcome.trials), len(outcome.trials))
-    rate["failed_runs"] = len(outcome.trials) - len(ok)
-    outcome.robustness = rate
+    trials = [_recorded(history, stage, best.unit, generation=k) for k in range(count)]
+    trials = [e for e in trials if e is not None]
+    ok = [e for e in trials if e.status == "ok"]
+    rate = success_rate(sum(e.graspable for e in trials), len(trials))
+    rate["failed_runs"] = len(trials) - len(ok)
+    rate["engine"] = _engine_of(problem, executor)
+    if cross:
+        outcome.cross_trials, outcome.cross_check = trials, rate
+    else:
+        outcome.trials, outcome.robustness = trials, rate
+
+
+def _engine_of(problem, executor) -> dict:
+    """The engine a stage ran on: its name, time step (s), simulated grid and arithmetic."""
+    settings = getattr(executor, "settings_for", None)
+    if settings is None:
+        return {"name": type(executor).__name__}
+    p = settings(problem)
+    grid = list(p.grid) if p.grid else [problem.cloth.rows, problem.cloth.cols]
+    out = {"name": p.engine, "timestep_s": p.timestep_s, "grid": grid}
+    if p.engine == "batch":
+        out["precision"] = p.precision
+    return out
 
 
 def trials_of(

@@ -19,8 +19,12 @@
   ``sigma``, ``seed``, ``robust``;
 - ``history``: every evaluation (:meth:`~foldopt.foldsearch.history.Evaluation.as_dict`), all
   stages, in the order they finished;
-- ``robustness``: ``trials``, ``successes``, ``success_rate``, ``interval`` (95 % Wilson),
-  ``failed_runs``, and ``per_trial`` (each trial's perturbation and capture).
+- ``robustness``: the judge's (the problem's ``[physics]`` cloth) trials of the best motion:
+  ``engine`` (``name``, ``timestep_s``, ``grid``, and ``precision`` for the batch engine),
+  ``trials``, ``successes``, ``success_rate``, ``interval`` (95 % Wilson), ``failed_runs``,
+  ``per_trial`` (each trial's perturbation and capture) and ``perturbation_set`` (the ranges);
+- ``cross_check``: the same keys for the first ``[search] cross_check`` of those trials on
+  MuJoCo at its default step (the independent cross-check; empty when there is none).
 """
 
 from __future__ import annotations
@@ -97,16 +101,10 @@ def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> di
             best["graspable_share"] = outcome.best.extra.get("graspable_share")
     runs = {
         stage: sum(e.runs for e in history.of_stage(stage))
-        for stage in ("search", "robust", "confirm", "trial")
+        for stage in ("search", "robust", "confirm", "trial", "cross")
     }
-    robustness = dict(outcome.robustness)
-    if outcome.trials:
-        robustness["per_trial"] = [
-            {"perturbation": e.params, "status": e.status, "capture": e.capture, "error": e.error}
-            for e in outcome.trials
-        ]
-        ranges = problem.perturb.ranges
-        robustness["perturbation_set"] = {f: list(ranges[f]) for f in FACTORS}
+    robustness = _trials_record(outcome.robustness, outcome.trials, problem)
+    cross_check = _trials_record(outcome.cross_check, outcome.cross_trials, problem)
     return {
         "goal": {
             "kind": "capture",
@@ -131,10 +129,26 @@ def fold_summary(outcome, problem, model: dict | None, wall_time_s: float) -> di
             "sigma": s.sigma,
             "seed": s.seed,
             "robust": s.robust,
+            "robust_fresh": s.robust_fresh,
+            "restarts": s.restarts,
         },
         "history": [e.as_dict() for e in history.evaluations],
         "robustness": robustness,
+        "cross_check": cross_check,
     }
+
+
+def _trials_record(rate: dict, trials: list, problem) -> dict:
+    """A success rate with each trial's perturbation and capture, and the set's ranges."""
+    record = dict(rate)
+    if trials:
+        record["per_trial"] = [
+            {"perturbation": e.params, "status": e.status, "capture": e.capture, "error": e.error}
+            for e in trials
+        ]
+        ranges = problem.perturb.ranges
+        record["perturbation_set"] = {f: list(ranges[f]) for f in FACTORS}
+    return record
 
 
 def plan_record(outcome, problem, trajectory, limits) -> dict:

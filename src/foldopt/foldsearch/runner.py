@@ -93,6 +93,10 @@ class CandidateRunner:
         self.kept: dict[int, Execution] = {}  # index -> its nominal execution, if keep
         self.keep = False
         self.runs = 0  # runs made by this runner
+        # robust stage on fresh draws: fresh(generation) -> (that generation's perturbations,
+        # the tag its evaluations carry in extra); set by the stage, called by cma_stage
+        self.fresh: Callable[[int], tuple[list, dict]] | None = None
+        self.tag: dict = {}
 
     @property
     def screened(self) -> bool:
@@ -105,6 +109,8 @@ class CandidateRunner:
             self.bar.update(1)
 
     def _append(self, evaluation: Evaluation, stage: str) -> None:
+        if self.tag:
+            evaluation = replace(evaluation, extra={**evaluation.extra, **self.tag})
         self.history.append(evaluation)
         if self.bar is not None:
             best = min((e.score for e in self.history.of_stage(stage)), default=math.nan)
@@ -129,7 +135,7 @@ class CandidateRunner:
             try:
                 variants[n] = self.variants(item[4])
             except FoldoptError as exc:
-                self.history.append(failed(item, stage, 0, str(exc), 0.0))
+                self._append(failed(item, stage, 0, str(exc), 0.0), stage)
         return variants
 
     def _execute(
@@ -275,10 +281,10 @@ class CandidateRunner:
 
 
 class TrialRunner(CandidateRunner):
-    """Runs one motion under given perturbations (the trials stage)."""
+    """Runs one motion under given perturbations (the trials stage, or ``stage``)."""
 
-    def __init__(self, problem, executor, history, goal) -> None:
-        super().__init__(problem, executor, history, goal, [], None)
+    def __init__(self, problem, executor, history, goal, stage: str = "trial") -> None:
+        super().__init__(problem, executor, history, goal, [], None, stage)
 
     def run_trials(self, items, traj) -> None:
         """Evaluate ``(index, trial, unit, params, perturbation)`` items of the motion
@@ -290,7 +296,7 @@ class TrialRunner(CandidateRunner):
             try:
                 trajs.append(pert.trajectory(traj, limits))
             except FoldoptError as exc:
-                self.history.append(failed(item[:4] + (None,), "trial", 0, str(exc), 0.0))
+                self.history.append(failed(item[:4] + (None,), self.stage, 0, str(exc), 0.0))
                 continue
             problems.append(pert.problem(self.problem))
             kept.append(item)
@@ -299,7 +305,7 @@ class TrialRunner(CandidateRunner):
             index, gen, unit, params, _ = kept[n]
             self._ran()
             self.history.append(
-                self._evaluation((index, gen, unit, params, None), [entry], "trial")
+                self._evaluation((index, gen, unit, params, None), [entry], self.stage)
             )
 
         if trajs:

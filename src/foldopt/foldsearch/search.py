@@ -13,31 +13,34 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    growing with the excess); a run that fails (diverges) is recorded as failed, scored with a
    penalty, and the search goes on. The stage stops when the next
    generation would take it beyond ``[search] budget`` runs, or when CMA-ES stops.
-2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best with the
-   step ``robust_sigma`` (the search's best itself its first candidate), each candidate run on
-   the nominal cloth and on K perturbed ones (:mod:`~foldopt.foldsearch.perturb`; one fixed
-   set for all candidates, common random numbers), within ``robust_budget`` runs. Its score is
-   the mean over the K + 1 runs of ``max(score, ROBUST_FLOOR)`` (a run caught with a margin
-   counts as caught: the optimiser is not paid for trading one run's miss for another's
-   margin), and candidates rank by their share of graspable runs first, then that score.
-   With ``[search] robust_screen = S`` a generation runs every candidate on the nominal cloth
-   first, and only those whose nominal score is at most S (best first, as many as the budget
-   leaves room for) on the K perturbed ones: a candidate far from a fold costs one run, not
-   K + 1. A screened-out candidate is scored by its nominal run (above S; one near a fold but
-   cut for the budget, S at best), its unrun cloths counted as not graspable; a candidate run
-   on every cloth by its robust score capped at S
-   (the mean itself in ``extra["robust_mean"]``), so that one near a fold ranks above every
-   one far from it. The stage is then a nominal search until candidates near a fold appear,
-   and a robust one among them.
+2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best distinct
+   candidates (``[search] restarts`` runs, each with its share of ``robust_budget``), each
+   candidate run on the nominal cloth and K perturbed ones: by default K **fresh draws** of the
+   perturbation set for every generation, the incumbent re-run on each, candidates ranked by
+   their pooled success (:mod:`~foldopt.foldsearch.robust`, which has the rules; with
+   ``robust_fresh = false``, K fixed cloths). Its score is the mean over the K + 1 runs of
+   ``max(score, ROBUST_FLOOR)`` (a run caught with a margin counts as caught: the optimiser is
+   not paid for trading one run's miss for another's margin). With ``[search] robust_screen =
+   S`` a generation runs every candidate on the nominal cloth first, and only those whose
+   nominal score is at most S (best first, as many as the budget leaves room for) on the K
+   perturbed ones: a candidate far from a fold costs one run, not K + 1. A screened-out
+   candidate is scored by its nominal run (above S; one near a fold but cut for the budget, S
+   at best), its unrun cloths counted as not graspable; a candidate run on every cloth by its
+   robust score capped at S (the mean itself in ``extra["robust_mean"]``), so that one near a
+   fold ranks above every one far from it.
 3. **confirm**: the ``[search] confirm`` best distinct candidates (of the robust stage if it
    ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
-   K perturbations too); the best of them is the result. When the confirm executor *is* the
+   K fixed cloths too, or, after fresh draws, ``[search] confirm_draws`` new ones that no
+   candidate was scored on); the best of them is the result. When the confirm executor *is* the
    search executor (the search ran on the problem's cloth), the physics is deterministic and
    a confirmation would repeat the search's runs: they are taken over without running, with
    their uncapped robust score (a screened-out candidate, run on the nominal cloth only, is run
    on all).
 4. **trials**: the result under ``[search] trials`` fresh draws of the perturbation set (not
    the robust stage's), on the confirm executor: the success rate with its 95 % interval.
+5. **cross-check** (``[search] cross_check = N``): the first N of those draws again on MuJoCo
+   at its default step (:func:`cross_check_cloth`), the independent check of a judge that is
+   another engine or step.
 
 Resume: CMA-ES is deterministic for its seed (its samples come from a private generator, never
 NumPy's global one), so a search asked again with the same problem, settings and seed asks for
@@ -49,23 +52,23 @@ with a larger budget that finds a better candidate confirms and tries that one.
 
 from __future__ import annotations
 
-import math
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError, ProblemError
+from ..errors import ProblemError
 from ..execution.executor import Execution
 from ..util import progress_bar
 from .capture import CaptureGoal, goal_of
+from .cmaes import INFEASIBLE_SCORE, cma_stage, new_cma
 from .confirm import confirm_and_try, trials_of
-from .family import InfeasibleMotionError, MotionFamily, family_of
+from .family import MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import sample_perturbations
-from .runner import FAILED_SCORE, CandidateRunner, evaluation_of, rank_key, same_unit
+from .robust import robust_stage
+from .runner import FAILED_SCORE, CandidateRunner, rank_key
 from .start import default_start, start_from, start_of, start_point
 
 # goal_of, trials_of, FAILED_SCORE and the start points are defined in capture, confirm, runner
@@ -78,16 +81,13 @@ __all__ = [
     "fold_search",
     "fold_search_on",
     "goal_of",
+    "cross_check_cloth",
     "search_cloth",
     "start_from",
     "start_of",
     "start_point",
     "trials_of",
 ]
-
-#: The base score of a candidate whose motion does not fit the duration (above every real
-#: score, as :data:`~foldopt.foldsearch.runner.FAILED_SCORE`).
-INFEASIBLE_SCORE = 1e3
 
 
 def search_cloth(problem) -> dict:
@@ -115,7 +115,10 @@ class SearchOutcome:
         best_params: Its parameters (None likewise).
         trials: The trial evaluations of the best motion.
         robustness: Success rate and interval over the trials (:func:`success_rate`), with the
-            perturbation of each trial.
+            engine they ran on.
+        cross_trials: The cross-check's trials (the first ``[search] cross_check`` draws of the
+            trials, on the cross-check engine).
+        cross_check: Their success rate and interval, with their engine.
         wall_time_s: Wall time (s) of this call (a resumed search counts only its own part).
         stop_reason: Why the search stage ended.
         best_execution: The best's confirmation run, if this call made it (not on a resume
@@ -131,6 +134,8 @@ class SearchOutcome:
     best_params: np.ndarray | None
     trials: list[Evaluation] = field(default_factory=list)
     robustness: dict = field(default_factory=dict)
+    cross_trials: list[Evaluation] = field(default_factory=list)
+    cross_check: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
     stop_reason: str = ""
     best_execution: Execution | None = None
@@ -147,29 +152,6 @@ class SearchOutcome:
         return self.history.of_stage("search")
 
 
-def _check_recorded(ev: Evaluation, unit: np.ndarray, where: str) -> None:
-    if not same_unit(ev.unit, unit):
-        raise DataError(
-            f"{where}: search evaluation {ev.index} of the history is not the candidate this "
-            "search asks for (another problem, seed or settings): start afresh without resume"
-        )
-
-
-def _cma(x0: np.ndarray, s, sigma: float, seed: int):
-    """CMA-ES on the unit cube from ``x0``, its samples from a private generator."""
-    import cma
-
-    rng = np.random.default_rng(seed)
-    opts = {
-        "bounds": [0, 1],
-        "popsize": s.population,
-        "seed": math.nan,  # never reseed NumPy's global generator
-        "randn": lambda *shape: rng.standard_normal(shape),
-        "verbose": -9,
-    }
-    return cma.CMAEvolutionStrategy(x0.tolist(), sigma, opts)
-
-
 def fold_search(
     problem,
     search_executor,
@@ -179,6 +161,7 @@ def fold_search(
     x0: np.ndarray | None = None,
     progress: bool = True,
     on_stage: Callable[[str], None] | None = None,
+    cross_executor=None,
 ) -> SearchOutcome:
     """Search the problem's motion family for a graspable fold (module docstring).
 
@@ -192,6 +175,8 @@ def fold_search(
             start``, else :func:`default_start`).
         progress: A tqdm progress bar per stage.
         on_stage: Called with each stage's name as it begins.
+        cross_executor: Runs the cross-check (``[search] cross_check`` of the trials on
+            another engine); None: no cross-check.
 
     Raises:
         ProblemError: The problem asks for no capture, has no start grasp, or a budget below
@@ -203,9 +188,9 @@ def fold_search(
     s = problem.search
     history = History() if history is None else history
     family, goal = family_of(problem), goal_of(problem)
-    perturbations = (
+    perturbations = (  # the fixed cloths of a robust stage without fresh draws
         sample_perturbations(s.robust, s.seed + 7919, ranges=problem.perturb.ranges)
-        if s.robust
+        if s.robust and not s.robust_fresh
         else []
     )
     _check_robust_budget(problem)
@@ -213,23 +198,30 @@ def fold_search(
     outcome = SearchOutcome(family, goal, history, None, None, budget=budget)
     runners: list[CandidateRunner] = []
     ranked = _search_stage(problem, search_executor, outcome, x0, progress, on_stage, runners)
+    confirm_draws = perturbations
     if ranked and s.robust:
-        robust = _robust_stage(
-            problem, search_executor, outcome, ranked[0], perturbations, progress, on_stage, runners
+        runner, robust = robust_stage(
+            problem, search_executor, outcome, ranked, perturbations, progress, on_stage
         )
+        runners.append(runner)
         ranked = robust or ranked
+        if s.robust_fresh:  # the winner chosen on draws no candidate was scored on
+            count = s.robust if s.confirm_draws is None else s.confirm_draws
+            seed = s.seed + 31337
+            confirm_draws = sample_perturbations(count, seed, ranges=problem.perturb.ranges)
     if ranked:
-        same = confirm_executor is search_executor
+        same = confirm_executor is search_executor and not (s.robust and s.robust_fresh)
         confirm_and_try(
             problem,
             confirm_executor,
             outcome,
             ranked,
-            perturbations,
+            confirm_draws,
             progress,
             on_stage,
             runners,
             same,
+            cross_executor,
         )
     outcome.runs_this_call = sum(r.runs for r in runners)
     outcome.wall_time_s = time.perf_counter() - started
@@ -255,8 +247,16 @@ def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress
         coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
             full if not searcher else PhysicsExecutor(searcher, runner=opened)
         )
+        cross = cross_check_cloth(problem)
         outcome = fold_search(
-            problem, coarse, full, history, budget=budget, x0=x0, progress=progress
+            problem,
+            coarse,
+            full,
+            history,
+            budget=budget,
+            x0=x0,
+            progress=progress,
+            cross_executor=None if cross is None else PhysicsExecutor(cross, runner=opened),
         )
         if outcome.best is None:
             return outcome, None, None
@@ -265,6 +265,20 @@ def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress
         if shown is None:  # confirmed in an earlier, resumed call: run it again
             shown = full.execute(problem, traj)
     return outcome, traj, shown
+
+
+def cross_check_cloth(problem) -> dict | None:
+    """The ``[physics]`` settings the cross-check changes: MuJoCo at its default step, in
+    float64 (None when the judge is that already, or ``[search] cross_check`` is 0)."""
+    from ..physics import PhysicsSettings
+
+    if not problem.search.cross_check:
+        return None
+    default = PhysicsSettings()
+    p = problem.physics
+    if p.engine == "mujoco" and p.timestep_s == default.timestep_s:
+        return None
+    return {"engine": "mujoco", "timestep_s": default.timestep_s, "precision": "float64"}
 
 
 def require_capture(problem) -> None:
@@ -324,99 +338,7 @@ def _search_stage(problem, executor, outcome, x0, progress, on_stage, runners) -
         runners.append(runner)
         if bar is not None:
             bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
-        es = _cma(x0, s, s.sigma, s.seed)
-        outcome.stop_reason = _search(runner, es, x0, outcome.family, budget, _where(history))
+        es = new_cma(x0, s, s.sigma, s.seed)
+        where = str(history.path or "history")
+        outcome.stop_reason = cma_stage(runner, es, x0, outcome.family, budget, where)
     return sorted((e for e in history.of_stage("search") if e.status == "ok"), key=rank_key)
-
-
-def _robust_stage(problem, executor, outcome, best, perturbations, progress, on_stage, runners):
-    """The robust stage (module docstring), from the search's ``best``, within ``[search]
-    robust_budget`` runs; its stop reason added to ``outcome``'s. Returns the stage's
-    evaluations that ran, best first."""
-    s, history = problem.search, outcome.history
-    if on_stage:
-        on_stage("robust")
-    with progress_bar(s.robust_budget, "robust stage", progress) as bar:
-        screen = s.robust_screen
-        runner = CandidateRunner(
-            problem, executor, history, outcome.goal, perturbations, bar, "robust", screen
-        )
-        runners.append(runner)
-        if bar is not None:
-            bar.update(min(s.robust_budget, sum(e.runs for e in history.of_stage("robust"))))
-        start = np.array(best.unit)  # the search's best
-        es = _cma(start, s, s.robust_sigma, s.seed + 1)
-        reason = _search(runner, es, start, outcome.family, s.robust_budget, _where(history))
-        outcome.stop_reason += f"; robust stage: {reason}"
-    robust = [e for e in history.of_stage("robust") if e.status == "ok"]
-    return sorted(robust, key=rank_key)
-
-
-def _where(history: History) -> str:
-    """The history as an error message names it."""
-    return str(history.path or "history")
-
-
-def _search(
-    runner: CandidateRunner, es, first: np.ndarray, family: MotionFamily, budget: int, where: str
-) -> str:
-    """A CMA-ES stage from ``es`` (centred on ``first``); returns why it stopped. ``first``
-    itself is the stage's first candidate, injected and then set exactly (CMA-ES's boundary
-    handling moves an injected point near a bound), so that the stage never ends worse than it
-    started."""
-    import cma
-
-    es.inject([first], force=True)
-    history = runner.history
-    per_candidate = 1 + len(runner.perturbations)
-    used, index, gen = 0, 0, 0
-    while True:
-        if es.stop():
-            return "CMA-ES stopped: " + ", ".join(str(k) for k in es.stop())
-        X = np.array(es.ask())
-        if gen == 0:
-            X[0] = first
-        items, infeasible, recorded = [], [], 0
-        for n, u in enumerate(X):
-            ev = history.find(runner.stage, index + n)
-            if ev is not None:
-                _check_recorded(ev, u, where)
-                recorded += ev.runs
-                continue
-            params = family.from_unit(u)
-            try:
-                traj = family.trajectory(params)
-            except InfeasibleMotionError as exc:
-                item = (index + n, gen, u, family.describe(params), None)
-                infeasible.append(
-                    evaluation_of(
-                        item,
-                        runner.stage,
-                        status="infeasible",
-                        score=INFEASIBLE_SCORE * (1.0 + exc.excess),
-                        runs=0,
-                        error=str(exc),
-                    )
-                )
-                continue
-            items.append((index + n, gen, u, family.describe(params), traj))
-        # a screened generation needs its nominal runs; its perturbed ones fit what is left
-        needed = len(items) if runner.screened else per_candidate * len(items)
-        if used + recorded + needed > budget:
-            return f"budget of {budget} runs reached ({used} used)"
-        for ev in infeasible:  # only for a generation CMA-ES is told of
-            history.append(ev)
-        runner.run(items, runner.stage, budget - used - recorded)
-        scores = []
-        for n in range(len(X)):
-            ev = history.find(runner.stage, index + n)
-            scores.append(ev.score)
-            used += ev.runs
-        with warnings.catch_warnings():
-            # the first candidate is the exact start, not CMA-ES's boundary-handled copy of
-            # it: CMA-ES calls the injected point orphaned (at once, or some generations
-            # later), harmlessly
-            warnings.simplefilter("ignore", cma.evolution_strategy.InjectionWarning)
-            es.tell(list(X), scores)
-        index += len(X)
-        gen += 1

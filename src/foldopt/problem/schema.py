@@ -345,6 +345,34 @@ SCHEMA: dict[str, dict[str, Key]] = {
             _non_negative,
         ),
         "robust_budget": Key("int", 96, "fold search: physics runs of the robust stage", _positive),
+        "robust_fresh": Key(
+            "bool",
+            True,
+            "fold search: robust stage on fresh draws: each generation's candidates run on K new "
+            "draws of the perturbation set, the incumbent re-run on each, candidates ranked by "
+            "their pooled success (false: the same K cloths for every candidate)",
+        ),
+        "restarts": Key(
+            "int",
+            1,
+            "fold search: CMA-ES runs of the robust stage, each with its share of robust_budget, "
+            "from the search's best distinct candidates",
+            _positive,
+        ),
+        "confirm_draws": Key(
+            "int",
+            None,
+            "fold search: after a robust stage on fresh draws, the best candidates are confirmed "
+            "on this many new draws (and the nominal cloth); default robust",
+            _positive,
+        ),
+        "cross_check": Key(
+            "int",
+            0,
+            "fold search: the first N trials again on MuJoCo at its default step (the "
+            "independent cross-check, in fold.json's cross_check); 0: none",
+            _non_negative,
+        ),
         "robust_sigma": Key(
             "float", 0.08, "fold search: CMA-ES initial step of the robust stage", _positive
         ),

@@ -53,6 +53,10 @@ class SearchSettings:
     start: tuple[tuple[str, float], ...] | None = None  # (name, value) pairs, as in the file
     timestep_s: float | None = None  # None: the [physics] timestep
     robust_screen: float | None = None  # None: every robust candidate on every cloth
+    robust_fresh: bool = True
+    restarts: int = 1
+    confirm_draws: int | None = None  # None: robust
+    cross_check: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))
