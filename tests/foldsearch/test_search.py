@@ -506,7 +506,8 @@ def test_the_robust_stage_scores_the_mean_over_perturbed_runs():
 def _screened(robust_budget: int = 64) -> str:
     return SEARCH.replace("budget = 150", "budget = 24").replace(
         "trials = 0",
-        f"trials = 0\nrobust = 3\nrobust_fresh = false\nrobust_budget = {robust_budget}\nrobust_screen = 2.0\n"
+        f"trials = 0\nrobust = 3\nrobust_fresh = false\nrobust_budget = {robust_budget}\n"
+        "robust_screen = 2.0\n"
         "robust_sigma = 0.3",
     )
 
