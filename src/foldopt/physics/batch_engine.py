@@ -28,11 +28,11 @@ The membrane's damping is MuJoCo's backward difference over the MuJoCo engine's 
 sample interval (its ``timestep``), so the forces are the MuJoCo engine's exactly.
 
 Each member keeps its own time line: its samples end at its own motion's end plus the horizon,
-its intervals get its own substeps and MuJoCo steps; a batch is padded to a few shapes (members
-to a power of two up to 16, then a multiple of 16; intervals to a power of two up to 64, then a
-multiple of 64; padded intervals have zero length and padded members copy the last), so that
-few shapes are compiled, and a batch too big for :data:`CHUNK_BYTES` of inputs and outputs runs
-in chunks (:func:`chunk_size`), never all at once.
+its intervals get its own substeps and MuJoCo steps. A batch runs in chunks within
+:data:`CHUNK_BYTES` of inputs and outputs (:func:`chunk_size`, never all at once), each padded
+to a power of two members (copies of the last) and integrated :data:`SEGMENT` sample intervals
+per compiled call (the last segment padded with intervals of zero length), so that the compiled
+shapes depend only on the number of members (rounded up) and substeps.
 
 Arithmetic in float64 (:func:`foldopt.physics.batch_forces.enable_float64`), or float32 with
 ``PhysicsSettings.precision = "float32"`` (twice as fast on a CPU). The integration is one
@@ -81,6 +81,8 @@ MIN_MEMBERS = 2
 #: take (:func:`chunk_size`): a bigger batch runs in chunks, one after the other.
 MAX_CHUNK = 256
 CHUNK_BYTES = 768 * 2**20
+#: Sample intervals per compiled call (a run is integrated segment by segment).
+SEGMENT = 32
 
 
 @dataclass(frozen=True)
@@ -140,11 +142,11 @@ def stable_substep(forces: bf.ClothForces, p: dict) -> float:
 
 
 def _integrate(p, x0, v0, corners, h, mj_dt):
-    """Integrate every member: states (V, 3, M), corner paths (S, n + 1, C, 3, M) at the
-    substep times of each sample interval, each member's substeps h (S, M) and MuJoCo steps
-    (S, M) (s); the grid joints (S, G, 3, M) at the end of each interval. An interval past a
-    member's end has h = 0 (nothing moves). The layout of
-    :func:`foldopt.physics.batch_forces.total_force_cm`."""
+    """Integrate every member over one segment of sample intervals: states (V, 3, M), corner
+    paths (S, n + 1, C, 3, M) at the substep times of each interval, each member's substeps
+    h (S, M) and MuJoCo steps (S, M) (s); the states at the end and the grid joints
+    (S, G, 3, M) at the end of each interval. An interval past a member's end has h = 0
+    (nothing moves). The layout of :func:`foldopt.physics.batch_forces.total_force_cm`."""
     import jax
     import jax.numpy as jnp
 
@@ -164,8 +166,8 @@ def _integrate(p, x0, v0, corners, h, mj_dt):
         state, _ = jax.lax.scan(lambda s, e: substep(s, e, step, dt), state, (path[:-1], path[1:]))
         return state, state[0][p["grid"]]
 
-    _, out = jax.lax.scan(interval, (x0, v0), (corners, h, mj_dt))
-    return out
+    (x, v), out = jax.lax.scan(interval, (x0, v0), (corners, h, mj_dt))
+    return x, v, out
 
 
 def _jitted():
@@ -180,12 +182,10 @@ def _jitted():
 _RUN = None
 
 
-def _bucket(n: int, step: int) -> int:
-    """``n`` rounded up to a power of two below ``step``, else to a multiple of ``step``
-    (fewer distinct shapes to compile)."""
-    if n <= step:
-        return 1 << max(0, (n - 1).bit_length())
-    return step * math.ceil(n / step)
+def _bucket(n: int) -> int:
+    """``n`` members rounded up to a power of two, at least :data:`MIN_MEMBERS` (few distinct
+    shapes to compile)."""
+    return max(MIN_MEMBERS, 1 << max(0, (n - 1).bit_length()))
 
 
 def chunk_size(vertices: int, grid_joints: int, intervals: int, substeps: int) -> int:
@@ -194,6 +194,51 @@ def chunk_size(vertices: int, grid_joints: int, intervals: int, substeps: int) -
     :data:`MAX_CHUNK`, at least :data:`MIN_MEMBERS`."""
     per_member = 8 * intervals * (3 * grid_joints + 6 * (substeps + 1) + 2) + 8 * 9 * vertices
     return max(MIN_MEMBERS, min(MAX_CHUNK, CHUNK_BYTES // (3 * per_member)))
+
+
+def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, n):
+    """:func:`run_states` for the members ``chunk`` (n substeps an interval): the largest
+    substep (s) and the grid joints (S, G, 3, width) (float64; S a multiple of
+    :data:`SEGMENT`, width :func:`_bucket`)."""
+    import jax.numpy as jnp
+
+    gaps = [np.diff(times[m]) for m in chunk]
+    intervals = SEGMENT * math.ceil(max(1, max(g.size for g in gaps)) / SEGMENT)
+    width = _bucket(len(chunk))
+    chunk_in = chunk + [chunk[-1]] * (width - len(chunk))
+    gaps += [gaps[-1]] * (width - len(chunk))
+    held = len(forces.free) - int(forces.free.sum())
+    h = np.zeros((intervals, width))
+    mj_dt = np.ones((intervals, width))
+    path = np.empty((intervals, n + 1, held, 3, width))
+    for k, (m, g) in enumerate(zip(chunk_in, gaps, strict=True)):
+        t = times[m]
+        h[: g.size, k] = g / n
+        mj_dt[: g.size, k] = g / np.maximum(1, np.ceil(g / dt_max - 1e-9))
+        sub = t[:-1, None] + (g / n)[:, None] * np.arange(n + 1)
+        sub[:, -1] = t[1:]
+        where = corners(m, np.append(sub.ravel(), t[-1]))
+        path[: g.size, :, :, :, k] = where[:-1].reshape(g.size, n + 1, held, 3)
+        path[g.size :, :, :, :, k] = where[-1]
+    f = jnp.float64 if dtype == "float64" else jnp.float32
+    q = {key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a) for key, a in p.items()}
+    if p["base"].ndim == 3:
+        q["base"] = bf.to_cm(jnp.asarray(np.asarray(p["base"])[chunk_in], f))
+    x = bf.to_cm(jnp.asarray(x0[chunk_in], f))
+    v = bf.to_cm(jnp.asarray(v0[chunk_in], f))
+    out = []
+    for lo in range(0, intervals, SEGMENT):
+        part = slice(lo, lo + SEGMENT)
+        x, v, grid = _jitted()(
+            q,
+            x,
+            v,
+            jnp.asarray(path[part], f),
+            jnp.asarray(h[part], f),
+            jnp.asarray(mj_dt[part], f),
+        )
+        out.append(grid)
+    return float(h.max()), np.concatenate([np.asarray(g, dtype=float) for g in out])
 
 
 def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", limit=None):
@@ -205,57 +250,26 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", limit
 
     Every member is integrated exactly as it would be alone: its own substeps (each of its
     sample intervals split into n equal ones, n from its longest interval and the stability
-    limit), its own MuJoCo steps; the members are padded (intervals of zero length, copies of
-    the last member) to shapes from :func:`_bucket`, and run in chunks of
-    :func:`chunk_size` members."""
-    import jax.numpy as jnp
-
+    limit), its own MuJoCo steps. The members run in chunks of :func:`chunk_size`, padded to
+    :func:`_bucket` members (copies of the last), and each chunk in segments of
+    :data:`SEGMENT` intervals (the last padded with intervals of zero length), so that the
+    compiled shapes depend on neither the batch's size nor its runs' length."""
     limit = stable_substep(forces, p) if limit is None else limit
     gaps = [np.diff(t) for t in times]
     substeps = [max(1, math.ceil(g.max() / limit - 1e-9)) if g.size else 1 for g in gaps]
-    base = p["base"]
     out: list[np.ndarray | None] = [None] * len(times)
     h_max = 0.0
     for n in sorted(set(substeps)):
         mine = [m for m, k in enumerate(substeps) if k == n]
-        intervals = _bucket(max(1, max(gaps[m].size for m in mine)), 64)
+        intervals = SEGMENT * math.ceil(max(1, max(gaps[m].size for m in mine)) / SEGMENT)
         size = chunk_size(len(forces.base), forces.grid.size, intervals, n)
         for lo in range(0, len(mine), size):
             chunk = mine[lo : lo + size]
-            width = max(MIN_MEMBERS, _bucket(len(chunk), 16))
-            chunk_in = chunk + [chunk[-1]] * (width - len(chunk))
-            h = np.zeros((intervals, width))
-            mj_dt = np.ones((intervals, width))
-            path = np.empty((intervals, n + 1, len(forces.free) - int(forces.free.sum()), 3, width))
-            for k, m in enumerate(chunk_in):
-                g, t = gaps[m], times[m]
-                h[: g.size, k] = g / n
-                mj_dt[: g.size, k] = g / np.maximum(1, np.ceil(g / dt_max - 1e-9))
-                sub = t[:-1, None] + (g / n)[:, None] * np.arange(n + 1)
-                sub[:, -1] = t[1:]
-                where = corners(m, np.append(sub.ravel(), t[-1]))
-                path[: g.size, :, :, :, k] = where[:-1].reshape(g.size, n + 1, -1, 3)
-                path[g.size :, :, :, :, k] = where[-1]
-            f = jnp.float64 if dtype == "float64" else jnp.float32
-            q = {
-                key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a)
-                for key, a in p.items()
-            }
-            if base.ndim == 3:
-                q["base"] = bf.to_cm(jnp.asarray(np.asarray(base)[chunk_in], f))
-            grid = _jitted()(
-                q,
-                bf.to_cm(jnp.asarray(x0[chunk_in], f)),
-                bf.to_cm(jnp.asarray(v0[chunk_in], f)),
-                jnp.asarray(path, f),
-                jnp.asarray(h, f),
-                jnp.asarray(mj_dt, f),
-            )
-            grid = np.asarray(grid, dtype=float)  # (S, G, 3, width)
+            h, grid = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, n)
             for k, m in enumerate(chunk):
                 first = np.asarray(x0[m], float)[forces.grid][None]
                 out[m] = np.concatenate([first, grid[: gaps[m].size, ..., k]])
-            h_max = max(h_max, float(h.max()))
+            h_max = max(h_max, h)
     return out, h_max
 
 
