@@ -361,6 +361,100 @@ def _fold(results: dict) -> None:
     results["fold_parallel_speedup"] = serial_s / parallel_s
 
 
+def _fold_candidates(count: int, seed: int = 0) -> tuple:
+    """``problems/fold.toml`` and ``count`` feasible candidates of its family, drawn like a
+    first generation."""
+    from foldopt.foldsearch import family_of
+    from foldopt.problem import load_problem
+
+    problem = load_problem(Path(__file__).resolve().parents[1] / "problems" / "fold.toml")
+    fam = family_of(problem)
+    rng = np.random.default_rng(seed)
+    trajs = []
+    while len(trajs) < count:
+        try:
+            trajs.append(fam.trajectory(fam.from_unit(rng.uniform(0.2, 0.8, fam.dimension))))
+        except FoldoptError:
+            continue
+    return problem, trajs
+
+
+def _batch_rate(problem, trajs, settings: dict, repeat: int = 1) -> tuple[float, float]:
+    """Runs per second of the batch engine on the candidates (one in-process call, after a
+    first one that compiles), and the first call's extra time (s): the compile."""
+    from foldopt.execution import PhysicsExecutor, Runner
+
+    ex = PhysicsExecutor({"engine": "batch", **settings}, runner=Runner.serial())
+    t0 = time.perf_counter()
+    ex.execute_many(problem, trajs)
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        ex.execute_many(problem, trajs)
+        times.append(time.perf_counter() - t0)
+    best = statistics.median(times)
+    return len(trajs) / best, first - best
+
+
+_PEAK = """
+import resource, sys
+from foldopt.execution import PhysicsExecutor, Runner
+sys.path.insert(0, {here!r})
+from bench import _fold_candidates
+problem, trajs = _fold_candidates(8)
+ex = PhysicsExecutor({{"engine": "batch", "precision": "float32"}}, runner=Runner.serial())
+ex.execute_many(problem, trajs[:2])
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+ex.execute_many(problem, [trajs[k % 8] for k in range({members})])
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(before / 1024, peak / 1024)
+"""
+
+
+@bench("batch")
+def _batch(results: dict) -> None:
+    """The batch engine against the MuJoCo engine on fold.toml's candidates (10 x 10 judge
+    cloth, motion + 0.3 s fold, settled state reused), side by side in one run: the batch
+    engine in this process (XLA on both cores), MuJoCo on 2 local workers."""
+    import subprocess
+    import sys
+
+    from foldopt.execution import PhysicsExecutor, Runner, local_cluster
+
+    problem, trajs = _fold_candidates(64)
+    mujoco_n = 16
+    with local_cluster(2) as client:
+        ex = PhysicsExecutor(runner=Runner(client=client))
+        ex.execute_many(problem, trajs[:2])  # workers import, settle cached
+        t0 = time.perf_counter()
+        ex.execute_many(problem, trajs[:mujoco_n])
+        mujoco_rate = mujoco_n / (time.perf_counter() - t0)
+    rate32, compile32 = _batch_rate(problem, trajs, {"precision": "float32"})
+    rate64, _ = _batch_rate(problem, trajs, {"precision": "float64"})
+    full = {"precision": "float32", "grid": None}
+    rate_full, _ = _batch_rate(problem, trajs[:16], full)
+    mujoco_full = PhysicsExecutor({"grid": None}, runner=Runner.serial())
+    mujoco_full.execute(problem, trajs[0])
+    t0 = time.perf_counter()
+    mujoco_full.execute_many(problem, trajs[:2])
+    mujoco_full_rate = 2 / (time.perf_counter() - t0)
+    results["batch_runs_per_s"] = rate32
+    results["batch_runs_per_s_float64"] = rate64
+    results["batch_compile_s"] = compile32
+    results["batch_runs_per_s_20x20"] = rate_full
+    results["mujoco_runs_per_s_2_workers"] = mujoco_rate
+    results["batch_over_mujoco"] = rate32 / mujoco_rate
+    results["batch_over_mujoco_20x20"] = rate_full / mujoco_full_rate
+    script = _PEAK.format(here=str(Path(__file__).resolve().parent), members=1024)
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    )
+    before, peak = map(float, done.stdout.split()[-2:])
+    results["batch_peak_mb"] = peak
+    results["batch_peak_over_start_mb"] = peak - before
+
+
 class _FreshSettleCache:
     """Context: an empty temporary settle cache (disk and memory), so that runs start cold."""
 
@@ -501,6 +595,17 @@ DESCRIPTIONS = {
     "cloth, motion + its [fold] horizon) per minute, one after another",
     "fold_evaluations_per_min_2_workers": "the same on a warm local cluster of 2 workers",
     "fold_parallel_speedup": "ratio, same run (interleaved rounds)",
+    "batch_runs_per_s": "batch engine, float32: fold.toml's candidates (10 x 10 judge, motion + "
+    "0.3 s fold), 64 in one call in this process",
+    "batch_runs_per_s_float64": "the same in float64",
+    "batch_compile_s": "the first call's extra time (compiling; JAX's persistent cache then "
+    "keeps it)",
+    "batch_runs_per_s_20x20": "batch engine, float32, 16 of them on the 20 x 20 cloth itself",
+    "mujoco_runs_per_s_2_workers": "MuJoCo engine, 16 of them on 2 local workers (10 x 10)",
+    "batch_over_mujoco": "batch (both cores) / MuJoCo (2 workers), same candidates, same run",
+    "batch_over_mujoco_20x20": "the same on 20 x 20 (MuJoCo one process)",
+    "batch_peak_mb": "peak resident memory (MB) of a process running 1024 members (10 x 10)",
+    "batch_peak_over_start_mb": "that peak less the process's peak before the 1024",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }

@@ -166,7 +166,7 @@ def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():
     p["gravity"] = p["gravity"][np.array([2, 1, 0])]  # -g along x
     t = np.array([0.0, 0.4, 0.79, 0.8])
     x0 = cloth.vert_base[None]
-    (grid,), _ = run_states(
+    (grid,) = run_states(
         forces, p, x0, np.zeros_like(x0), [t], lambda m, when: np.zeros((when.size, 0, 3)), 5e-4
     )
     v = (grid[3] - grid[2]).mean(axis=0) / 0.01
@@ -255,3 +255,49 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
         alone = simulate_batch_cloth(N, N, LINK, job.hand_t, job.hand_pos, settings, HORIZON, DT)
         assert np.array_equal(a.run.cloth, alone.cloth)
         assert np.array_equal(b.run.cloth, alone.cloth)
+
+
+MATERIAL = dict(
+    mass_kg=0.036,
+    membrane_stiffness=1000.0,
+    bending_stiffness=1.5e-5,
+    drag_normal=0.9,
+    drag_tangential=0.025,
+)
+
+
+def test_a_members_material_is_the_constants_scaled_as_its_own_cloth_has_them():
+    # The batch runs every member on the material-free cloth's constants times the member's
+    # ratios; the member's own MuJoCo cloth must have exactly those forces (linearity of the
+    # masses, metric, bending matrix and drag in the material), to rounding.
+    from foldopt.physics.batch_engine import _ratios, material_free
+    from foldopt.physics.mujoco_engine import _Cloth
+
+    own = PhysicsSettings(**MATERIAL)
+    cloth = _Cloth(N, N, LINK, np.zeros(3), own)
+    exact = bf.cloth_forces(cloth).arrays()
+    scaled = bf.cloth_forces(_Cloth(N, N, LINK, np.zeros(3), material_free(own))).arrays()
+    ratios = _ratios([(None, None, 0.0, None, own)])[0]
+    scaled |= {key: np.array([r]) for key, r in zip(bf.RATIOS.values(), ratios, strict=True)}
+    rng = np.random.default_rng(4)
+    x = cloth.vert_base[None] + 0.01 * rng.standard_normal((3, len(cloth.vert_base), 3))
+    v = rng.standard_normal(x.shape)
+    want = np.asarray(bf.total_force(exact, x, v, 5e-4))
+    got = np.asarray(bf.total_force(scaled, x, v, 5e-4))
+    assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max()
+
+
+def test_members_of_other_materials_run_together_each_as_alone(members):
+    ms, runs = members
+    other = Member(ms[0].hand_t, ms[0].hand_pos, 1e-6, 11, PhysicsSettings(**MATERIAL))
+    out = batch([ms[0], other, ms[1]])
+    np.testing.assert_allclose(out[0].cloth, runs[0].cloth, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[2].cloth, runs[1].cloth, rtol=0, atol=1e-12)
+    (alone,) = batch([other])
+    np.testing.assert_allclose(out[1].cloth, alone.cloth, rtol=0, atol=1e-12)
+    assert out[1].settings.mass_kg == 0.036
+    # a heavier, softer cloth hangs and swings otherwise
+    assert np.abs(out[1].cloth - out[0].cloth).max() > 1e-4
+    bad = Member(ms[0].hand_t, ms[0].hand_pos, settings=PhysicsSettings(timestep_s=1e-4))
+    with pytest.raises(PhysicsError, match=r"^batch member 1: its settings differ .* material"):
+        batch([ms[0], bad])

@@ -14,25 +14,34 @@ The held corners are set to the linear interpolation of their hand path at every
 start and end, their velocity to the secant over the substep (so the membrane's damping sees the
 true corner motion, as in the MuJoCo engine); they get no force.
 
-Substeps: each sample interval is split into ``n`` equal substeps, ``n`` the same for every
-interval of a run (the shorter last interval gets shorter substeps), no longer than
-:data:`SUBSTEP_SAFETY` times the stability limit of the stiffest mode. That mode's ``w^2`` is the
-largest eigenvalue of ``M^-1/2 K M^-1/2`` (K: the membrane and bending stiffness at the rest
-mesh, the held corners fixed), found by :data:`POWER_ITERATIONS` power iterations (JAX
-Jacobian-vector products of the undamped force) and raised by 5 % (power iteration approaches it
-from below, and hanging tension stiffens the cloth a little); with the membrane's Rayleigh
-damping ``c`` symplectic Euler is stable for ``w^2 h^2 + 2 h c w^2 <= 4`` (as in
-:meth:`foldopt.physics.lattice.SpringLattice.stable_step`). The limit depends only on the cloth
-and settings, never on the members, so a member's run does not depend on its batch.
-The membrane's damping is MuJoCo's backward difference over the MuJoCo engine's step for that
-sample interval (its ``timestep``), so the forces are the MuJoCo engine's exactly.
+Materials: a batch's members may differ in their material (mass, membrane and bending
+stiffness, drag coefficients: :data:`~foldopt.physics.batch_forces.RATIOS`), as the draws of a
+perturbation set do. The masses, the membrane metric, the bending matrix and the drag are
+linear in them, so every member's forces are the constants of one cloth
+(:func:`material_free`: the member's settings with the default material) scaled by its ratios
+(the tests check this against each member's own MuJoCo cloth); each member still settles as
+its own cloth (MuJoCo's settle, cached per material).
+
+Substeps: each of a member's sample intervals is split into ``n`` equal substeps, ``n`` the same
+for every interval of its run (the shorter last interval gets shorter substeps), no longer than
+:data:`SUBSTEP_SAFETY` times the stability limit of its stiffest mode. That mode's ``w^2`` is
+bounded by the sum of the membrane's and the bending's stiffest modes, each the largest
+eigenvalue of ``M^-1/2 K M^-1/2`` (K: the part's stiffness at the rest mesh, the held corners
+fixed), found by :data:`POWER_ITERATIONS` power iterations (JAX Jacobian-vector products of the
+undamped force) and raised by 5 % (power iteration approaches it from below, and hanging tension
+stiffens the cloth a little), scaled by the member's ratios (:func:`stable_substeps`); with the
+membrane's Rayleigh damping ``c`` symplectic Euler is stable for ``w^2 h^2 + 2 h c w^2 <= 4``
+(as in :meth:`foldopt.physics.lattice.SpringLattice.stable_step`). The membrane's damping is
+MuJoCo's backward difference over the MuJoCo engine's step for that sample interval (its
+``timestep``), so the forces are the MuJoCo engine's exactly.
 
 Each member keeps its own time line: its samples end at its own motion's end plus the horizon,
 its intervals get its own substeps and MuJoCo steps. A batch runs in chunks within
 :data:`CHUNK_BYTES` of inputs and outputs (:func:`chunk_size`, never all at once), each padded
-to a power of two members (copies of the last) and integrated :data:`SEGMENT` sample intervals
-per compiled call (the last segment padded with intervals of zero length), so that the compiled
-shapes depend only on the number of members (rounded up) and substeps.
+to a power of two or 1.5 times one members (copies of the last) and to the chunk's largest
+``n`` (substeps of zero length, which move nothing), and integrated :data:`SEGMENT` sample
+intervals per compiled call (the last segment padded with intervals of zero length), so that
+the compiled shapes depend only on the number of members (rounded up) and substeps.
 
 Arithmetic in float64 (:func:`foldopt.physics.batch_forces.enable_float64`), or float32 with
 ``PhysicsSettings.precision = "float32"`` (twice as fast on a CPU). The integration is one
@@ -41,11 +50,12 @@ Arithmetic in float64 (:func:`foldopt.physics.batch_forces.enable_float64`), or 
 in JAX's persistent compilation cache (``$FOLDOPT_CACHE/jax``, default
 ``~/.cache/foldopt/jax``) unless that is already configured.
 
-A member's run does not depend on its batch, to the last bit: the substep and the force
-constants come from the cloth at the origin (the members' own cloths, at their hands' start,
-give only their settled states and rest meshes), the forces do the same operations for any
-number of members (no reductions over the member axis, none whose compilation depends on it),
-and a single member is padded to :data:`MIN_MEMBERS` (XLA compiles size-1 arrays otherwise).
+A member's run does not depend on its batch, to the last bit: its substep and the force
+constants come from its own settings and the material-free cloth at the origin (the members'
+own cloths, at their hands' start, give only their settled states and rest meshes), the forces
+do the same operations for any number of members (no reductions over the member axis, none
+whose compilation depends on it), a padded substep adds exact zeros, and a single member is
+padded to :data:`MIN_MEMBERS` (XLA compiles size-1 arrays otherwise).
 
 A member that diverges (NaN, or a joint more than 10 m plus the cloth's size from the hands'
 midpoint at a sample) gets its own :class:`~foldopt.errors.PhysicsError`; the members do not
@@ -68,7 +78,14 @@ from .mesh import simulated_grid, to_model_grid
 from .run import DIVERGE_M, check_inputs, checked_settings, hands_at, sample_times
 from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 
-__all__ = ["Member", "simulate_batch", "simulate_batch_cloth", "stable_substep"]
+__all__ = [
+    "Member",
+    "material_free",
+    "simulate_batch",
+    "simulate_batch_cloth",
+    "stable_substeps",
+    "stiffest_modes",
+]
 
 #: Substep as a fraction of the stability limit of the stiffest mode (module docstring).
 SUBSTEP_SAFETY = 0.4
@@ -94,12 +111,15 @@ class Member:
         hand_pos: (K, 2, 3) hand positions (m), as ``simulate_cloth``'s.
         perturb_m: RMS perturbation (m) of the settled free vertices (0: none).
         seed: Seed of the perturbation.
+        settings: The member's own settings (None: the call's); they may differ from the
+            call's only in the material (:data:`~foldopt.physics.batch_forces.RATIOS`).
     """
 
     hand_t: np.ndarray
     hand_pos: np.ndarray
     perturb_m: float = 0.0
     seed: int | None = None
+    settings: PhysicsSettings | None = None
 
 
 def _compile_cache() -> None:
@@ -112,9 +132,12 @@ def _compile_cache() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
-def stable_substep(forces: bf.ClothForces, p: dict) -> float:
-    """Largest stable symplectic Euler substep (s) of the cloth, times :data:`SUBSTEP_SAFETY`
-    (module docstring)."""
+def stiffest_modes(forces: bf.ClothForces, p: dict) -> tuple[float, float]:
+    """``w^2`` (1/s^2) of the stiffest mode of the membrane and of the bending, each alone
+    (the largest eigenvalue of ``M^-1/2 K M^-1/2``, K the part's stiffness at the rest mesh,
+    the held corners fixed), by :data:`POWER_ITERATIONS` power iterations of JAX
+    Jacobian-vector products, raised by 5 % (power iteration approaches it from below, and
+    hanging tension stiffens the cloth a little)."""
     import jax
     import jax.numpy as jnp
 
@@ -122,31 +145,43 @@ def stable_substep(forces: bf.ClothForces, p: dict) -> float:
     p = p | {"base": base}
     zero = jnp.zeros_like(base)
     scale = p["free"][:, None] / jnp.sqrt(p["mass"])[:, None]  # M^-1/2, 0 on the held corners
+    out = []
+    for part in (lambda x: bf.membrane(p, x, zero, 1.0), lambda x: bf.bending(p, x, zero)):
 
-    def elastic(x):
-        return bf.membrane(p, x, zero, 1.0) + bf.bending(p, x, zero)
+        def apply(z, part=part):
+            _, df = jax.jvp(part, (base,), (z * scale,))
+            return -df * scale
 
-    def apply(z):
-        _, df = jax.jvp(elastic, (base,), (z * scale,))
-        return -df * scale
+        def body(_, z, apply=apply):
+            y = apply(z)
+            return y / jnp.maximum(jnp.linalg.norm(y), 1e-300)
 
-    def body(_, z):
-        y = apply(z)
-        return y / jnp.linalg.norm(y)
+        z0 = jax.random.normal(jax.random.PRNGKey(0), base.shape, dtype=jnp.float64)
+        z = jax.jit(lambda z, body=body: jax.lax.fori_loop(0, POWER_ITERATIONS, body, z))(
+            z0 / jnp.linalg.norm(z0)
+        )
+        out.append(1.05 * max(0.0, float(jnp.sum(z * apply(z)))))
+    return out[0], out[1]
 
-    z0 = jax.random.normal(jax.random.PRNGKey(0), base.shape, dtype=jnp.float64)
-    z = jax.jit(lambda z: jax.lax.fori_loop(0, POWER_ITERATIONS, body, z))(z0 / jnp.linalg.norm(z0))
-    w2 = 1.05 * float(jnp.sum(z * apply(z)))
-    c = w2 * forces.law.damping_s
-    return SUBSTEP_SAFETY * 4.0 / (c + math.sqrt(c * c + 4.0 * w2))
+
+def stable_substeps(modes: tuple[float, float], damping_s: float, ratios: np.ndarray):
+    """Each member's substep (s): :data:`SUBSTEP_SAFETY` times the symplectic Euler stability
+    limit of its stiffest mode (module docstring), bounded by the sum of its membrane's and
+    bending's (``w^2 <= (r_m w_m^2 + r_b w_b^2) / r_mass``, r the member's material ratios,
+    :data:`~foldopt.physics.batch_forces.RATIOS` order, one row per member)."""
+    r = np.atleast_2d(np.asarray(ratios, float))
+    w2 = (r[:, 1] * modes[0] + r[:, 2] * modes[1]) / r[:, 0]
+    c = w2 * damping_s
+    return SUBSTEP_SAFETY * 4.0 / (c + np.sqrt(c * c + 4.0 * w2))
 
 
 def _integrate(p, x0, v0, corners, h, mj_dt):
     """Integrate every member over one segment of sample intervals: states (V, 3, M), corner
     paths (S, n + 1, C, 3, M) at the substep times of each interval, each member's substeps
-    h (S, M) and MuJoCo steps (S, M) (s); the states at the end and the grid joints
-    (S, G, 3, M) at the end of each interval. An interval past a member's end has h = 0
-    (nothing moves). The layout of :func:`foldopt.physics.batch_forces.total_force_cm`."""
+    h (S, n, M) and MuJoCo steps (S, M) (s); the states at the end and the grid joints
+    (S, G, 3, M) at the end of each interval. A substep of zero length (past a member's own
+    substeps, or its end) moves nothing. The layout of
+    :func:`foldopt.physics.batch_forces.total_force_cm`."""
     import jax
     import jax.numpy as jnp
 
@@ -157,13 +192,15 @@ def _integrate(p, x0, v0, corners, h, mj_dt):
         c0, c1 = ends
         x = x.at[held].set(c0)
         v = v.at[held].set((c1 - c0) / jnp.where(step > 0, step, 1.0))
-        v = v + step * bf.total_force_cm(p, x, v, dt) / p["mass"][:, None, None]
+        v = v + step * bf.total_force_cm(p, x, v, dt) / bf.mass_cm(p)
         x = (x + step * v).at[held].set(c1)
         return (x, v), None
 
     def interval(state, inputs):
-        path, step, dt = inputs
-        state, _ = jax.lax.scan(lambda s, e: substep(s, e, step, dt), state, (path[:-1], path[1:]))
+        path, steps, dt = inputs
+        state, _ = jax.lax.scan(
+            lambda s, e: substep(s, e[:2], e[2], dt), state, (path[:-1], path[1:], steps)
+        )
         return state, state[0][p["grid"]]
 
     (x, v), out = jax.lax.scan(interval, (x0, v0), (corners, h, mj_dt))
@@ -183,23 +220,25 @@ _RUN = None
 
 
 def _bucket(n: int) -> int:
-    """``n`` members rounded up to a power of two, at least :data:`MIN_MEMBERS` (few distinct
-    shapes to compile)."""
-    return max(MIN_MEMBERS, 1 << max(0, (n - 1).bit_length()))
+    """``n`` members rounded up to a power of two or 1.5 times one, at least
+    :data:`MIN_MEMBERS`: few distinct shapes to compile (12 up to 256), at most a third of a
+    chunk padding."""
+    size = max(MIN_MEMBERS, 1 << max(0, (n - 1).bit_length()))
+    return size * 3 // 4 if size >= 4 and size * 3 // 4 >= n else size
 
 
 def chunk_size(vertices: int, grid_joints: int, intervals: int, substeps: int) -> int:
     """Members per compiled call: as many as fit :data:`CHUNK_BYTES` of inputs and outputs
     (the corner paths and the grid joints of every interval, float64), at most
     :data:`MAX_CHUNK`, at least :data:`MIN_MEMBERS`."""
-    per_member = 8 * intervals * (3 * grid_joints + 6 * (substeps + 1) + 2) + 8 * 9 * vertices
+    per_member = 8 * intervals * (3 * grid_joints + 7 * (substeps + 1) + 2) + 8 * 9 * vertices
     return max(MIN_MEMBERS, min(MAX_CHUNK, CHUNK_BYTES // (3 * per_member)))
 
 
-def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, n):
-    """:func:`run_states` for the members ``chunk`` (n substeps an interval): the largest
-    substep (s) and the grid joints (S, G, 3, width) (float64; S a multiple of
-    :data:`SEGMENT`, width :func:`_bucket`)."""
+def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps):
+    """:func:`run_states` for the members ``chunk``, member m with ``substeps[m]`` substeps an
+    interval: the grid joints (S, G, 3, width) (float64; S a multiple of :data:`SEGMENT`,
+    width :func:`_bucket`)."""
     import jax.numpy as jnp
 
     gaps = [np.diff(times[m]) for m in chunk]
@@ -207,21 +246,25 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, n):
     width = _bucket(len(chunk))
     chunk_in = chunk + [chunk[-1]] * (width - len(chunk))
     gaps += [gaps[-1]] * (width - len(chunk))
+    n = max(substeps[m] for m in chunk)
     held = len(forces.free) - int(forces.free.sum())
-    h = np.zeros((intervals, width))
+    h = np.zeros((intervals, n, width))
     mj_dt = np.ones((intervals, width))
     path = np.empty((intervals, n + 1, held, 3, width))
     for k, (m, g) in enumerate(zip(chunk_in, gaps, strict=True)):
-        t = times[m]
-        h[: g.size, k] = g / n
+        t, own = times[m], substeps[m]
+        h[: g.size, :own, k] = (g / own)[:, None]
         mj_dt[: g.size, k] = g / np.maximum(1, np.ceil(g / dt_max - 1e-9))
-        sub = t[:-1, None] + (g / n)[:, None] * np.arange(n + 1)
-        sub[:, -1] = t[1:]
+        sub = t[:-1, None] + (g / own)[:, None] * np.arange(n + 1).clip(max=own)
+        sub[:, own:] = t[1:, None]
         where = corners(m, np.append(sub.ravel(), t[-1]))
         path[: g.size, :, :, :, k] = where[:-1].reshape(g.size, n + 1, held, 3)
         path[g.size :, :, :, :, k] = where[-1]
     f = jnp.float64 if dtype == "float64" else jnp.float32
     q = {key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a) for key, a in p.items()}
+    for key in bf.RATIOS.values():
+        if q[key].size > 1:
+            q[key] = q[key][np.asarray(chunk_in)]
     if p["base"].ndim == 3:
         q["base"] = bf.to_cm(jnp.asarray(np.asarray(p["base"])[chunk_in], f))
     x = bf.to_cm(jnp.asarray(x0[chunk_in], f))
@@ -238,50 +281,61 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, n):
             jnp.asarray(mj_dt[part], f),
         )
         out.append(grid)
-    return float(h.max()), np.concatenate([np.asarray(g, dtype=float) for g in out])
+    return np.concatenate([np.asarray(g, dtype=float) for g in out])
 
 
-def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", limit=None):
+def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", substeps_s=None):
     """Integrate from states x0, v0 (M, V, 3), member m over its sample times ``times[m]``
     (K_m,) with its held corners on ``corners(m, t)`` -> (len(t), C, 3); the grid joints, one
-    (K_m, G, 3) array per member, and the largest substep (s). ``dt_max``: the MuJoCo engine's
-    step (s), for the membrane damping; ``dtype``: the arithmetic's ("float64" or "float32");
-    ``limit``: :func:`stable_substep` (s) if known.
+    (K_m, G, 3) array per member. ``dt_max``: the MuJoCo engine's step (s), for the membrane
+    damping; ``dtype``: the arithmetic's ("float64" or "float32"); ``substeps_s``: each
+    member's largest substep (s), default :func:`stable_substeps` of the constants' cloth.
 
-    Every member is integrated exactly as it would be alone: its own substeps (each of its
-    sample intervals split into n equal ones, n from its longest interval and the stability
-    limit), its own MuJoCo steps. The members run in chunks of :func:`chunk_size`, padded to
-    :func:`_bucket` members (copies of the last), and each chunk in segments of
-    :data:`SEGMENT` intervals (the last padded with intervals of zero length), so that the
-    compiled shapes depend on neither the batch's size nor its runs' length."""
-    limit = stable_substep(forces, p) if limit is None else limit
+    Every member is integrated exactly as it would be alone: each of its sample intervals
+    split into n equal substeps (n from its longest interval and its substep), its own MuJoCo
+    steps. The members run in chunks of :func:`chunk_size`, padded to :func:`_bucket` members
+    (copies of the last) and to the chunk's largest n (substeps of zero length), and each chunk
+    in segments of :data:`SEGMENT` intervals (the last padded with intervals of zero length),
+    so that the compiled shapes depend on neither the batch's size nor its runs' length."""
+    if substeps_s is None:
+        ratios = np.ones((len(times), len(bf.RATIOS)))
+        substeps_s = stable_substeps(stiffest_modes(forces, p), forces.law.damping_s, ratios)
     gaps = [np.diff(t) for t in times]
-    substeps = [max(1, math.ceil(g.max() / limit - 1e-9)) if g.size else 1 for g in gaps]
+    substeps = [
+        max(1, math.ceil(g.max() / limit - 1e-9)) if g.size else 1
+        for g, limit in zip(gaps, substeps_s, strict=True)
+    ]
     out: list[np.ndarray | None] = [None] * len(times)
-    h_max = 0.0
-    for n in sorted(set(substeps)):
-        mine = [m for m, k in enumerate(substeps) if k == n]
-        intervals = SEGMENT * math.ceil(max(1, max(gaps[m].size for m in mine)) / SEGMENT)
-        size = chunk_size(len(forces.base), forces.grid.size, intervals, n)
-        for lo in range(0, len(mine), size):
-            chunk = mine[lo : lo + size]
-            h, grid = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, n)
-            for k, m in enumerate(chunk):
-                first = np.asarray(x0[m], float)[forces.grid][None]
-                out[m] = np.concatenate([first, grid[: gaps[m].size, ..., k]])
-            h_max = max(h_max, h)
-    return out, h_max
+    intervals = SEGMENT * math.ceil(max(1, max(g.size for g in gaps)) / SEGMENT)
+    size = chunk_size(len(forces.base), forces.grid.size, intervals, max(substeps))
+    order = sorted(range(len(times)), key=lambda m: (substeps[m], m))  # alike n together
+    for lo in range(0, len(order), size):
+        chunk = sorted(order[lo : lo + size])
+        grid = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
+        for k, m in enumerate(chunk):
+            first = np.asarray(x0[m], float)[forces.grid][None]
+            out[m] = np.concatenate([first, grid[: gaps[m].size, ..., k]])
+    return out
 
 
-def _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s):
-    """The members' checked (hand_t, hand_pos, perturb_m, seed).
+def material_free(settings: PhysicsSettings) -> PhysicsSettings:
+    """The settings with the material (:data:`~foldopt.physics.batch_forces.RATIOS`) at
+    :class:`PhysicsSettings`' defaults: the cloth whose force constants a batch scales."""
+    default = PhysicsSettings()
+    return replace(settings, **{f: getattr(default, f) for f in bf.RATIOS})
+
+
+def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt_s):
+    """The members' checked (hand_t, hand_pos, perturb_m, seed, settings).
 
     Raises:
-        PhysicsError: No member, or bad input (naming the member).
+        PhysicsError: No member, or bad input (naming the member), or a member whose settings
+            differ from the call's in more than the material.
     """
     if not members:
         raise PhysicsError("a batch needs at least one member")
     out = []
+    shared = material_free(settings)
     for n, m in enumerate(members):
         if not isinstance(m, Member):
             raise PhysicsError(f"batch members must be Member, got {type(m).__name__}")
@@ -289,22 +343,29 @@ def _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s):
             hand_t, hand_pos = check_inputs(
                 rows, cols, link_m, m.hand_t, m.hand_pos, horizon_s, sample_dt_s
             )
-            out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed))
+            own = settings if m.settings is None else checked_settings(m.settings)
+            if material_free(own) != shared:
+                raise PhysicsError(
+                    "its settings differ from the batch's in more than the material "
+                    f"({', '.join(bf.RATIOS)})"
+                )
+            out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed, own))
         except PhysicsError as exc:
             raise PhysicsError(f"batch member {n}: {exc}") from None
     return out
 
 
-def _starts(cloths, checked, settings, cache, cache_dir):
+def _starts(cloths, checked, cache, cache_dir):
     """Each member's settled, perturbed start (x, v) (M, V, 3), its cloth's rest vertices
-    (M, V, 3) and whether each settled state was reused. ``cloths(origin)``: the MuJoCo cloth
-    whose rest grid starts at ``origin`` (hand 1's start), as ``simulate_cloth`` builds it."""
+    (M, V, 3) and whether each settled state was reused. ``cloths(origin, settings)``: the
+    MuJoCo cloth whose rest grid starts at ``origin`` (hand 1's start), as ``simulate_cloth``
+    builds it; each member settles as the MuJoCo engine settles its own cloth."""
     from .mujoco_engine import _start_state
 
-    settle = replace(settings, engine="mujoco", precision="float64")  # its settle cache key
     xs, vs, bases, reused = [], [], [], []
-    for _, hand_pos, perturb_m, seed in checked:
-        cloth = cloths(hand_pos[0, 0])
+    for _, hand_pos, perturb_m, seed, own in checked:
+        cloth = cloths(hand_pos[0, 0], own)
+        settle = replace(own, engine="mujoco", precision="float64")  # its settle cache key
         reused.append(_start_state(cloth, hand_pos[0], settle, cache, cache_dir, perturb_m, seed))
         xs.append(cloth.vert_base + cloth.data.qpos[cloth.vert_adr])
         vs.append(cloth.data.qvel[cloth.vert_adr].copy())
@@ -334,9 +395,11 @@ def simulate_batch(
 ) -> list[PhysicsRun | PhysicsError]:
     """Simulate many runs of one cloth at once: ``simulate_cloth`` for each member.
 
-    The members share the grid, settings, horizon and sample step; each has its own hand path
-    (of any duration: its samples end at its own end plus the horizon) and perturbation.
-    Arguments as ``simulate_cloth``'s.
+    The members share the grid, horizon, sample step and settings but the material (a member's
+    own ``settings`` may differ in :data:`~foldopt.physics.batch_forces.RATIOS`: its masses,
+    membrane, bending and drag are the constants' scaled, and it settles as its own cloth);
+    each has its own hand path (of any duration: its samples end at its own end plus the
+    horizon) and perturbation. Arguments as ``simulate_cloth``'s.
 
     Returns:
         One :class:`PhysicsRun` (``engine="batch"``; ``wall_time_s`` the whole batch's) per
@@ -353,40 +416,38 @@ def simulate_batch(
 
     start = time.perf_counter()
     settings = checked_settings(settings)
-    checked = _checked_members(rows, cols, link_m, members, horizon_s, sample_dt_s)
+    checked = _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt_s)
     bf.enable_float64()
     _compile_cache()
     times = [
         sample_times(float(ht[-1]) + float(horizon_s), float(sample_dt_s)) for ht, *_ in checked
     ]
-    sim_rows, sim_cols, sim_link = simulated_grid(rows, cols, float(link_m), settings)
-    built: dict[tuple[float, ...], _Cloth] = {}
+    sim = simulated_grid(rows, cols, float(link_m), settings)
+    built: dict[tuple, _Cloth] = {}
 
-    def cloths(origin):
-        key = tuple(map(float, origin))
+    def cloths(origin, own):
+        key = (tuple(map(float, origin)), own)
         if key not in built:
-            built[key] = _Cloth(sim_rows, sim_cols, sim_link, origin, settings)
+            built[key] = _Cloth(*sim, origin, own)
         return built[key]
 
-    x0, v0, bases, reused = _starts(cloths, checked, settings, cache, cache_dir)
-    # the forces' constants from the cloth at the origin: the same for every batch (the
-    # members' own cloths differ from it by rounding only, and give their rest meshes)
-    forces = bf.cloth_forces(_Cloth(sim_rows, sim_cols, sim_link, np.zeros(3), settings))
+    x0, v0, bases, reused = _starts(cloths, checked, cache, cache_dir)
+    forces, modes = _constants(sim, settings)
+    ratios = _ratios(checked)
     p = forces.arrays() | {"base": jnp.asarray(bases, dtype=jnp.float64)}  # (M, V, 3)
+    p |= {key: jnp.asarray(ratios[:, k]) for k, key in enumerate(bf.RATIOS.values())}
 
     def corners(m, when):
         return hands_at(when, checked[m][0], checked[m][1])
 
-    key = (sim_rows, sim_cols, sim_link, replace(settings, precision="float64"))
-    if key not in _LIMITS:
-        _LIMITS[key] = stable_substep(forces, p)
-    grid, _ = run_states(
-        forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, _LIMITS[key]
+    substeps = stable_substeps(modes, forces.law.damping_s, ratios)
+    grid = run_states(
+        forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
     )
     wall = time.perf_counter() - start
     version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
     out: list[PhysicsRun | PhysicsError] = []
-    for m, (hand_t, hand_pos, *_) in enumerate(checked):
+    for m, (hand_t, hand_pos, *_, own) in enumerate(checked):
         t = times[m]
         hands = hands_at(t, hand_t, hand_pos)
         bad = _diverged(grid[m], hands, DIVERGE_M + (rows + cols) * float(link_m))
@@ -394,15 +455,35 @@ def simulate_batch(
             message = f"batch cloth simulation diverged at t = {t[bad]:.4f} s (member {m})"
             out.append(PhysicsError(message))
             continue
-        cloth = to_model_grid(grid[m].reshape(t.size, sim_rows, sim_cols, 3), rows, cols)
-        out.append(
-            PhysicsRun(t, cloth, hands, wall, "batch", version, settings, settle_reused=reused[m])
-        )
+        cloth = to_model_grid(grid[m].reshape(t.size, sim[0], sim[1], 3), rows, cols)
+        out.append(PhysicsRun(t, cloth, hands, wall, "batch", version, own, reused[m]))
     return out
 
 
-#: The stability-limited substep (s) of each simulated cloth (grid, link, settings).
-_LIMITS: dict[tuple, float] = {}
+def _ratios(checked) -> np.ndarray:
+    """(M, 5) each member's material over :func:`material_free`'s, in
+    :data:`~foldopt.physics.batch_forces.RATIOS` order (a zero bending stiffness: 0)."""
+    default = PhysicsSettings()
+    return np.array(
+        [[getattr(c[4], f) / getattr(default, f) for f in bf.RATIOS] for c in checked], float
+    )
+
+
+def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):
+    """The force constants of the material-free cloth at the origin (the same for every batch:
+    the members' own cloths differ from it by rounding, and give their rest meshes) and its
+    stiffest modes (:func:`stiffest_modes`), cached per cloth."""
+    from .mujoco_engine import _Cloth
+
+    key = (*sim, replace(material_free(settings), precision="float64"))
+    if key not in _CONSTANTS:
+        forces = bf.cloth_forces(_Cloth(*sim, np.zeros(3), key[-1]))
+        _CONSTANTS[key] = (forces, stiffest_modes(forces, forces.arrays()))
+    return _CONSTANTS[key]
+
+
+#: The force constants and stiffest modes of each simulated cloth (grid, link, settings).
+_CONSTANTS: dict[tuple, tuple] = {}
 
 
 def simulate_batch_cloth(
@@ -451,7 +532,7 @@ def _group_key(member: dict) -> tuple:
         int(member["rows"]),
         int(member["cols"]),
         float(member["link_m"]),
-        member.get("settings") or PhysicsSettings(),
+        material_free(member.get("settings") or PhysicsSettings()),
         float(member.get("horizon_s", 0.0)),
         float(member.get("sample_dt_s", 0.001)),
     )
@@ -475,6 +556,7 @@ def simulate_members(members: list[dict]) -> list[PhysicsRun | Exception]:
                 members[n]["hand_pos"],
                 float(members[n].get("perturb_m", 0.0)),
                 members[n].get("seed"),
+                members[n].get("settings") or PhysicsSettings(),
             )
             for n in indices
         ]

@@ -32,7 +32,19 @@ import numpy as np
 from .membrane import EDGES, MembraneLaw, membrane_law
 from .mujoco_model import MujocoCloth, bending_matrix
 
-__all__ = ["ClothForces", "cloth_forces", "enable_float64", "total_force"]
+__all__ = ["RATIOS", "ClothForces", "cloth_forces", "enable_float64", "total_force"]
+
+#: The material settings a member of a batch may have of its own, and the key of its ratio to
+#: the force constants' (an array along the member axis) in :meth:`ClothForces.arrays`: the
+#: masses, the membrane metric, the bending matrix and each drag coefficient are linear in
+#: them (the tests check it against each member's own cloth).
+RATIOS = {
+    "mass_kg": "mass_ratio",
+    "membrane_stiffness": "membrane_ratio",
+    "bending_stiffness": "bending_ratio",
+    "drag_normal": "drag_normal_ratio",
+    "drag_tangential": "drag_tangential_ratio",
+}
 
 
 def enable_float64() -> None:
@@ -92,6 +104,8 @@ class ClothForces:
             "gravity": jnp.asarray([0.0, 0.0, -self.gravity], dtype=jnp.float64),
             "air": jnp.asarray(self.air if self.air else (0.0, 0.0, 0.0), dtype=jnp.float64),
             "wind": jnp.asarray(self.wind, dtype=jnp.float64),
+            # each member's material against these constants' (:data:`RATIOS`): ones here
+            **{key: jnp.ones(1, dtype=jnp.float64) for key in RATIOS.values()},
         }
 
 
@@ -161,7 +175,7 @@ def membrane_cm(p: dict, x, v, timestep):
     step = _dot3(d_, w_) / length * timestep
     s = s + (p["mem_damping"] / timestep) * step * (2.0 * length - step)
     tension = _dot3(s[:, :, None], p["metric"][..., None])  # K symmetric: sum_a s_a K_ab
-    pull = tension[:, :, None] * d
+    pull = (tension * p["membrane_ratio"])[:, :, None] * d
     return _scatter(p, pull[:, [1, 2, 0]] - pull[:, [2, 0, 1]])
 
 
@@ -187,7 +201,8 @@ def air_cm(p: dict, x, v):
     vn = _dot3(rel, normal)
     vt = rel - vn[:, None] * normal
     speed_t = jnp.sqrt(_dot3(vt, vt))
-    density, c_n, c_t = p["air"][0], p["air"][1], p["air"][2]
+    density = p["air"][0]
+    c_n, c_t = p["air"][1] * p["drag_normal_ratio"], p["air"][2] * p["drag_tangential_ratio"]
     normal_part = (c_n * area * jnp.abs(vn) * vn)[:, None] * normal
     f = -0.5 * density * (normal_part + (c_t * area * speed_t)[:, None] * vt)  # (T, 3, M)
     return _scatter(p, jnp.repeat((f / 3.0)[:, None], 3, axis=1))
@@ -198,14 +213,19 @@ def bending_cm(p: dict, x, v):
     import jax.numpy as jnp
 
     q = x - _base_cm(p) + p["bend_damping"] * v
-    return -jnp.einsum("uw,wkm->ukm", p["bending"], q)
+    return -jnp.einsum("uw,wkm->ukm", p["bending"], q) * p["bending_ratio"]
 
 
 def total_force_cm(p: dict, x, v, timestep):
     """:func:`total_force` in the layout (V, 3, M)."""
     f = membrane_cm(p, x, v, timestep) + bending_cm(p, x, v) + air_cm(p, x, v)
-    f = f + p["mass"][:, None, None] * p["gravity"][:, None]
+    f = f + mass_cm(p) * p["gravity"][:, None]
     return f * p["free"][:, None, None]
+
+
+def mass_cm(p: dict):
+    """The vertex masses (kg), (V, 1, M) (each member's, with its mass ratio)."""
+    return p["mass"][:, None, None] * p["mass_ratio"]
 
 
 def to_cm(a):
