@@ -301,3 +301,20 @@ def test_members_of_other_materials_run_together_each_as_alone(members):
     bad = Member(ms[0].hand_t, ms[0].hand_pos, settings=PhysicsSettings(timestep_s=1e-4))
     with pytest.raises(PhysicsError, match=r"^batch member 1: its settings differ .* material"):
         batch([ms[0], bad])
+
+
+def test_members_settle_on_a_coarse_material_grid():
+    from foldopt.physics.batch_engine import SETTLE_GRID, settle_material
+
+    default = PhysicsSettings()
+    assert settle_material(default) == default
+    own = PhysicsSettings(**MATERIAL)
+    settle = settle_material(own)
+    # the static hanging state depends on mass and stretch stiffness only: those are rounded
+    # within half a grid step (log scale), the rest set to the defaults
+    for field in ("mass_kg", "membrane_stiffness"):
+        ratio = getattr(settle, field) / getattr(own, field)
+        assert SETTLE_GRID**-0.5 <= ratio <= SETTLE_GRID**0.5
+    assert settle.bending_stiffness == default.bending_stiffness
+    assert settle.drag_normal == default.drag_normal
+    assert settle_material(replace(own, mass_kg=0.98 * own.mass_kg)) == settle  # shared

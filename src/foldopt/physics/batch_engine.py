@@ -3,9 +3,9 @@
 The cloth is :mod:`foldopt.physics.mujoco_engine`'s (the same mesh, masses, membrane law,
 bending matrix, air and held corners; forces in :mod:`foldopt.physics.batch_forces`), and so is
 the start: each member starts from the MuJoCo engine's settled state (the same settle cache,
-the MuJoCo engine's own settle), perturbed exactly as ``simulate_cloth`` perturbs it with the
-member's seed. Then, instead of MuJoCo's implicit step, every member is integrated at once
-(a leading member axis) by explicit substeps of **symplectic Euler** (velocity first, from the
+the MuJoCo engine's own settle; of the rounded material, below), perturbed exactly as
+``simulate_cloth`` perturbs it with the member's seed. Then, instead of MuJoCo's implicit step,
+every member is integrated at once (a leading member axis) by explicit substeps of **symplectic Euler** (velocity first, from the
 forces at the substep's start; then the position from the new velocity):
 
     v += h f(x, v) / m,   x += h v.
@@ -19,8 +19,10 @@ stiffness, drag coefficients: :data:`~foldopt.physics.batch_forces.RATIOS`), as 
 perturbation set do. The masses, the membrane metric, the bending matrix and the drag are
 linear in them, so every member's forces are the constants of one cloth
 (:func:`material_free`: the member's settings with the default material) scaled by its ratios
-(the tests check this against each member's own MuJoCo cloth); each member still settles as
-its own cloth (MuJoCo's settle, cached per material).
+(the tests check this against each member's own MuJoCo cloth). Each member starts from the
+MuJoCo engine's settled state of its cloth with the material rounded to a coarse grid
+(:func:`settle_material`: a few settled states for a whole perturbation set, each cached,
+instead of one MuJoCo settle per draw; the start moves by well under 0.1 mm).
 
 Substeps: each of a member's sample intervals is split into ``n`` equal substeps, ``n`` the same
 for every interval of its run (the shorter last interval gets shorter substeps), no longer than
@@ -81,6 +83,7 @@ from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 __all__ = [
     "Member",
     "material_free",
+    "settle_material",
     "simulate_batch",
     "simulate_batch_cloth",
     "stable_substeps",
@@ -355,15 +358,46 @@ def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt
     return out
 
 
+#: The settle's material grid (:func:`settle_material`): ratio between neighbouring values.
+SETTLE_GRID = 1.25
+
+
+def settle_material(settings: PhysicsSettings) -> PhysicsSettings:
+    """The settings a member's start settles with: its mass and membrane stiffness rounded to
+    the nearest point (in log scale) of a grid of ratio :data:`SETTLE_GRID` through the
+    defaults, its bending stiffness and drag at the defaults (a hanging cloth's equilibrium does
+    not depend on them: measured 0.000 mm over the perturbation set's ranges); the rest as
+    given. So the draws of a perturbation set share a few settled states (cached as the MuJoCo
+    engine caches its own) instead of one settle each. Measured on fold.toml's 10 x 10 judge
+    (MuJoCo's settle): the hanging state moves 0.06 mm for a mass x 0.8 or x 1.2, 0.29 mm for a
+    membrane stiffness x 0.5, 0.40 mm for both extremes at once, so a rounding within a factor
+    1.12 of the member's own moves its start by well under 0.1 mm."""
+    default = PhysicsSettings()
+
+    def rounded(value: float, ref: float) -> float:
+        return ref * SETTLE_GRID ** round(math.log(value / ref) / math.log(SETTLE_GRID))
+
+    return replace(
+        settings,
+        mass_kg=rounded(settings.mass_kg, default.mass_kg),
+        membrane_stiffness=rounded(settings.membrane_stiffness, default.membrane_stiffness),
+        bending_stiffness=default.bending_stiffness,
+        drag_normal=default.drag_normal,
+        drag_tangential=default.drag_tangential,
+    )
+
+
 def _starts(cloths, checked, cache, cache_dir):
     """Each member's settled, perturbed start (x, v) (M, V, 3), its cloth's rest vertices
     (M, V, 3) and whether each settled state was reused. ``cloths(origin, settings)``: the
     MuJoCo cloth whose rest grid starts at ``origin`` (hand 1's start), as ``simulate_cloth``
-    builds it; each member settles as the MuJoCo engine settles its own cloth."""
+    builds it; each member settles as the MuJoCo engine settles the cloth of its
+    :func:`settle_material` (its own cloth, the material rounded)."""
     from .mujoco_engine import _start_state
 
     xs, vs, bases, reused = [], [], [], []
     for _, hand_pos, perturb_m, seed, own in checked:
+        own = settle_material(own)
         cloth = cloths(hand_pos[0, 0], own)
         settle = replace(own, engine="mujoco", precision="float64")  # its settle cache key
         reused.append(_start_state(cloth, hand_pos[0], settle, cache, cache_dir, perturb_m, seed))
