@@ -5,8 +5,9 @@ bending matrix, air and held corners; forces in :mod:`foldopt.physics.batch_forc
 the start: each member starts from the MuJoCo engine's settled state (the same settle cache,
 the MuJoCo engine's own settle; of the rounded material, below), perturbed exactly as
 ``simulate_cloth`` perturbs it with the member's seed. Then, instead of MuJoCo's implicit step,
-every member is integrated at once (a leading member axis) by explicit substeps of **symplectic Euler** (velocity first, from the
-forces at the substep's start; then the position from the new velocity):
+every member is integrated at once (a leading member axis) by explicit substeps of
+**symplectic Euler** (velocity first, from the forces at the substep's start; then the position
+from the new velocity):
 
     v += h f(x, v) / m,   x += h v.
 
