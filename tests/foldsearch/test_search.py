@@ -701,7 +701,9 @@ def test_a_start_motion_in_the_problem_file():
         problem_from_string(SEARCH.replace("budget = 150\n", 'start = "fast"\n'))
 
 
-@pytest.mark.parametrize("name", ["fold.toml", "fold_robust.toml", "fold_small.toml"])
+@pytest.mark.parametrize(
+    "name", ["fold.toml", "fold_robust.toml", "fold_small.toml", "fold_batch.toml"]
+)
 def test_the_shipped_fold_problems_load_and_their_start_fits(name):
     from pathlib import Path
 
@@ -866,3 +868,16 @@ def test_the_dask_path_equals_the_serial_one_on_fresh_draws():
     assert key == sorted((e.stage, e.index, e.score, e.unit) for e in b.history.evaluations)
     assert any(e.stage == "robust" for e in a.history.evaluations)
     assert a.robustness == b.robustness
+
+
+def test_the_cross_check_is_mujoco_at_its_default_step_unless_the_judge_is():
+    from foldopt.foldsearch import search
+
+    on = SEARCH.replace("trials = 0", "trials = 4\ncross_check = 2")
+    assert search.cross_check_cloth(problem_from_string(on)) is None  # the judge is MuJoCo
+    batch = problem_from_string(on + '[physics]\nengine = "batch"\nprecision = "float32"\n')
+    want = {"engine": "mujoco", "timestep_s": 0.0005, "precision": "float64"}
+    assert search.cross_check_cloth(batch) == want
+    finer = problem_from_string(on + "[physics]\ntimestep = 0.00025\n")
+    assert search.cross_check_cloth(finer) == want
+    assert search.cross_check_cloth(problem_from_string(SEARCH)) is None  # none asked
