@@ -43,7 +43,7 @@ from foldopt.foldsearch import goal_of
 from foldopt.foldsearch.capture import capture_of_execution
 from foldopt.foldsearch.confirm import trials_of
 from foldopt.foldsearch.perturb import sample_perturbations
-from foldopt.physics import batch_engine
+from foldopt.physics import batch_engine, batch_material
 from foldopt.physics.mesh import simulated_grid
 from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
@@ -95,7 +95,7 @@ def run_config(problem, traj, overrides, safety, ensemble, runner):
         settings = ex.settings_for(problem)
         sim = simulated_grid(problem.cloth.rows, problem.cloth.cols, problem.cloth.link_m, settings)
         forces, modes = batch_engine._constants(sim, settings)
-        ratios = batch_engine._ratios([(None, None, 0.0, None, settings)])
+        ratios = batch_material.ratios([(None, None, 0.0, None, settings)])
         substep = float(batch_engine.stable_substeps(modes, forces.law.damping_s, ratios)[0])
         set_safety(0.4)
     return execution, wall, substep

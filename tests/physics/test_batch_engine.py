@@ -270,15 +270,15 @@ def test_a_members_material_is_the_constants_scaled_as_its_own_cloth_has_them():
     # The batch runs every member on the material-free cloth's constants times the member's
     # ratios; the member's own MuJoCo cloth must have exactly those forces (linearity of the
     # masses, metric, bending matrix and drag in the material), to rounding.
-    from foldopt.physics.batch_engine import _ratios, material_free
+    from foldopt.physics.batch_material import material_free, ratios
     from foldopt.physics.mujoco_engine import _Cloth
 
     own = PhysicsSettings(**MATERIAL)
     cloth = _Cloth(N, N, LINK, np.zeros(3), own)
     exact = bf.cloth_forces(cloth).arrays()
     scaled = bf.cloth_forces(_Cloth(N, N, LINK, np.zeros(3), material_free(own))).arrays()
-    ratios = _ratios([(None, None, 0.0, None, own)])[0]
-    scaled |= {key: np.array([r]) for key, r in zip(bf.RATIOS.values(), ratios, strict=True)}
+    scale = ratios([(None, None, 0.0, None, own)])[0]
+    scaled |= {key: np.array([r]) for key, r in zip(bf.RATIOS.values(), scale, strict=True)}
     rng = np.random.default_rng(4)
     x = cloth.vert_base[None] + 0.01 * rng.standard_normal((3, len(cloth.vert_base), 3))
     v = rng.standard_normal(x.shape)
@@ -304,7 +304,7 @@ def test_members_of_other_materials_run_together_each_as_alone(members):
 
 
 def test_members_settle_on_a_coarse_material_grid():
-    from foldopt.physics.batch_engine import SETTLE_GRID, settle_material
+    from foldopt.physics.batch_material import SETTLE_GRID, settle_material
 
     default = PhysicsSettings()
     assert settle_material(default) == default

@@ -19,11 +19,12 @@ Materials: a batch's members may differ in their material (mass, membrane and be
 stiffness, drag coefficients: :data:`~foldopt.physics.batch_forces.RATIOS`), as the draws of a
 perturbation set do. The masses, the membrane metric, the bending matrix and the drag are
 linear in them, so every member's forces are the constants of one cloth
-(:func:`material_free`: the member's settings with the default material) scaled by its ratios
-(the tests check this against each member's own MuJoCo cloth). Each member starts from the
-MuJoCo engine's settled state of its cloth with the material rounded to a coarse grid
-(:func:`settle_material`: a few settled states for a whole perturbation set, each cached,
-instead of one MuJoCo settle per draw; the start moves by well under 0.1 mm).
+(:func:`~foldopt.physics.batch_material.material_free`: the member's settings with the default
+material) scaled by its ratios (the tests check this against each member's own MuJoCo cloth).
+Each member starts from the MuJoCo engine's settled state of its cloth with the material
+rounded to a coarse grid (:func:`~foldopt.physics.batch_material.settle_material`: a few
+settled states for a whole perturbation set, each cached, instead of one MuJoCo settle per
+draw; the start moves by well under 0.1 mm).
 
 Substeps: each of a member's sample intervals is split into ``n`` equal substeps, ``n`` the same
 for every interval of its run (the shorter last interval gets shorter substeps), no longer than
@@ -77,6 +78,8 @@ import numpy as np
 
 from ..errors import PhysicsError
 from . import batch_forces as bf
+from .batch_material import material_free, settle_material
+from .batch_material import ratios as member_ratios
 from .mesh import simulated_grid, to_model_grid
 from .run import DIVERGE_M, check_inputs, checked_settings, hands_at, sample_times
 from .settings import PhysicsRun, PhysicsSettings, check_perturbation
@@ -322,13 +325,6 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
     return out
 
 
-def material_free(settings: PhysicsSettings) -> PhysicsSettings:
-    """The settings with the material (:data:`~foldopt.physics.batch_forces.RATIOS`) at
-    :class:`PhysicsSettings`' defaults: the cloth whose force constants a batch scales."""
-    default = PhysicsSettings()
-    return replace(settings, **{f: getattr(default, f) for f in bf.RATIOS})
-
-
 def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt_s):
     """The members' checked (hand_t, hand_pos, perturb_m, seed, settings).
 
@@ -359,41 +355,13 @@ def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt
     return out
 
 
-#: The settle's material grid (:func:`settle_material`): ratio between neighbouring values.
-SETTLE_GRID = 1.25
-
-
-def settle_material(settings: PhysicsSettings) -> PhysicsSettings:
-    """The settings a member's start settles with: its mass and membrane stiffness rounded to
-    the nearest point (in log scale) of a grid of ratio :data:`SETTLE_GRID` through the
-    defaults, its bending stiffness and drag at the defaults (a hanging cloth's equilibrium does
-    not depend on them: measured 0.000 mm over the perturbation set's ranges); the rest as
-    given. So the draws of a perturbation set share a few settled states (cached as the MuJoCo
-    engine caches its own) instead of one settle each. Measured on fold.toml's 10 x 10 judge
-    (MuJoCo's settle): the hanging state moves 0.06 mm for a mass x 0.8 or x 1.2, 0.29 mm for a
-    membrane stiffness x 0.5, 0.40 mm for both extremes at once, so a rounding within a factor
-    1.12 of the member's own moves its start by well under 0.1 mm."""
-    default = PhysicsSettings()
-
-    def rounded(value: float, ref: float) -> float:
-        return ref * SETTLE_GRID ** round(math.log(value / ref) / math.log(SETTLE_GRID))
-
-    return replace(
-        settings,
-        mass_kg=rounded(settings.mass_kg, default.mass_kg),
-        membrane_stiffness=rounded(settings.membrane_stiffness, default.membrane_stiffness),
-        bending_stiffness=default.bending_stiffness,
-        drag_normal=default.drag_normal,
-        drag_tangential=default.drag_tangential,
-    )
-
-
 def _starts(cloths, checked, cache, cache_dir):
     """Each member's settled, perturbed start (x, v) (M, V, 3), its cloth's rest vertices
     (M, V, 3) and whether each settled state was reused. ``cloths(origin, settings)``: the
     MuJoCo cloth whose rest grid starts at ``origin`` (hand 1's start), as ``simulate_cloth``
     builds it; each member settles as the MuJoCo engine settles the cloth of its
-    :func:`settle_material` (its own cloth, the material rounded)."""
+    :func:`~foldopt.physics.batch_material.settle_material` (its own cloth, the material
+    rounded)."""
     from .mujoco_engine import _start_state
 
     xs, vs, bases, reused = [], [], [], []
@@ -468,7 +436,7 @@ def simulate_batch(
 
     x0, v0, bases, reused = _starts(cloths, checked, cache, cache_dir)
     forces, modes = _constants(sim, settings)
-    ratios = _ratios(checked)
+    ratios = member_ratios(checked)
     p = forces.arrays() | {"base": jnp.asarray(bases, dtype=jnp.float64)}  # (M, V, 3)
     p |= {key: jnp.asarray(ratios[:, k]) for k, key in enumerate(bf.RATIOS.values())}
 
@@ -493,15 +461,6 @@ def simulate_batch(
         cloth = to_model_grid(grid[m].reshape(t.size, sim[0], sim[1], 3), rows, cols)
         out.append(PhysicsRun(t, cloth, hands, wall, "batch", version, own, reused[m]))
     return out
-
-
-def _ratios(checked) -> np.ndarray:
-    """(M, 5) each member's material over :func:`material_free`'s, in
-    :data:`~foldopt.physics.batch_forces.RATIOS` order (a zero bending stiffness: 0)."""
-    default = PhysicsSettings()
-    return np.array(
-        [[getattr(c[4], f) / getattr(default, f) for f in bf.RATIOS] for c in checked], float
-    )
 
 
 def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):
