@@ -227,3 +227,30 @@ def test_two_local_clusters_start_quietly(recwarn):
     with local_cluster(1), local_cluster(1):
         pass
     assert not [w for w in recwarn if "already in use" in str(w.message)]
+
+
+def test_a_worker_killed_in_the_middle_of_a_batch_leaves_the_results_unchanged():
+    # The first outcome to arrive kills the worker that ran it (its process exits); the
+    # scheduler runs that worker's remaining tasks elsewhere (the nanny starts a new worker),
+    # and every run is still the serial one, bit for bit.
+    import os
+
+    jobs = [job(0.05 + 0.01 * k, horizon_s=0.2, seed=k, perturb_m=1e-7) for k in range(8)]
+    serial = Runner.serial().run(jobs, progress=False)
+    killed = []
+    with local_cluster(2) as client:
+        here = Runner(client=client)
+
+        def kill_once(outcome):
+            if not killed:
+                killed.append(outcome.worker)
+                with contextlib.suppress(Exception):  # the worker dies mid-call
+                    client.run(os._exit, 1, workers=[outcome.worker])
+
+        parallel = here.run(jobs, progress=False, on_outcome=kill_once)
+        assert killed and killed[0] not in client.scheduler_info()["workers"]  # it is gone
+    # the runs after the kill: some on the other or a new worker
+    assert {o.worker for o in parallel} - set(killed)
+    for a, b in zip(serial, parallel, strict=True):
+        assert a.ok and b.ok, b.describe()
+        assert np.array_equal(a.run.cloth, b.run.cloth)
