@@ -38,9 +38,10 @@ def settle_material(settings: PhysicsSettings) -> PhysicsSettings:
     not depend on them: measured 0.000 mm over the perturbation set's ranges); the rest as
     given. So the draws of a perturbation set share a few settled states (cached as the MuJoCo
     engine caches its own) instead of one settle each. Measured on fold.toml's 10 x 10 judge
-    (MuJoCo's settle): the hanging state moves 0.06 mm for a mass x 0.8 or x 1.2, 0.29 mm for a
-    membrane stiffness x 0.5, 0.40 mm for both extremes at once, so a rounding within a factor
-    1.12 of the member's own moves its start by well under 0.1 mm."""
+    (MuJoCo's settle, ``benchmarks/settle_material.py``): the hanging state moves 0.06 mm for a
+    mass x 0.8 or x 1.2, 0.29 mm for a membrane stiffness x 0.5, 0.40 mm for both extremes at
+    once, so a rounding within a factor 1.12 of the member's own moves its start by well under
+    0.1 mm."""
     default = PhysicsSettings()
 
     def rounded(value: float, ref: float) -> float:
