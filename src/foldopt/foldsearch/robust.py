@@ -35,7 +35,7 @@ from ..util import progress_bar
 from .cmaes import cma_stage, new_cma
 from .history import Evaluation, History
 from .perturb import sample_perturbations
-from .runner import CandidateRunner, same_unit
+from .runner import CandidateRunner, rank_key, same_unit
 
 __all__ = ["Pooled", "draws_seed", "pooled_ranking", "robust_stage", "wilson_low"]
 
@@ -147,8 +147,6 @@ def robust_stage(problem, executor, outcome, search_ranked, perturbations, progr
         outcome.stop_reason += "; robust stage: " + "; ".join(reasons)
     robust = [e for e in history.of_stage("robust") if e.status == "ok"]
     if not fresh:
-        from .runner import rank_key
-
         return runner, sorted(robust, key=rank_key)
     ranked = []
     for p in pooled_ranking(robust):
