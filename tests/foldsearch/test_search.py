@@ -881,3 +881,9 @@ def test_the_cross_check_is_mujoco_at_its_default_step_unless_the_judge_is():
     finer = problem_from_string(on + "[physics]\ntimestep = 0.00025\n")
     assert search.cross_check_cloth(finer) == want
     assert search.cross_check_cloth(problem_from_string(SEARCH)) is None  # none asked
+
+
+def test_a_restart_budget_below_one_generation_is_refused():
+    text = FRESH.replace("robust_budget = 400", "robust_budget = 60")  # 30 each; 8 x 5 = 40
+    with pytest.raises(ProblemError, match=r"30 for each of 2 restarts.*one generation"):
+        fold_search(problem_from_string(text), FragileStandIn(), FragileStandIn(), progress=False)

@@ -306,12 +306,16 @@ def _checked_budget(problem, budget: int | None) -> int:
 
 
 def _check_robust_budget(problem) -> None:
-    """Raises ProblemError if a robust stage's budget is below one generation's runs."""
+    """Raises ProblemError if a robust stage's budget (each restart's share) is below one
+    generation's runs."""
     s = problem.search
-    if s.robust and s.robust_budget < s.population * (1 + s.robust):
+    generation = s.population * (1 + s.robust)
+    if s.robust and s.robust_budget // s.restarts < generation:
+        each = f" ({s.robust_budget // s.restarts} for each of {s.restarts} restarts)"
         raise ProblemError(
-            f"{problem.source}: [search] robust_budget = {s.robust_budget} runs is less than one "
-            f"generation (population {s.population} x {1 + s.robust} runs per candidate)"
+            f"{problem.source}: [search] robust_budget = {s.robust_budget} runs"
+            f"{each if s.restarts > 1 else ''} is less than one generation (population "
+            f"{s.population} x {1 + s.robust} runs per candidate)"
         )
 
 
