@@ -42,10 +42,11 @@ MuJoCo's backward difference over the MuJoCo engine's step for that sample inter
 Each member keeps its own time line: its samples end at its own motion's end plus the horizon,
 its intervals get its own substeps and MuJoCo steps. A batch runs in chunks within
 :data:`CHUNK_BYTES` of inputs and outputs (:func:`chunk_size`, never all at once), each padded
-to a power of two or 1.5 times one members (copies of the last) and to the chunk's largest
-``n`` (substeps of zero length, which move nothing), and integrated :data:`SEGMENT` sample
-intervals per compiled call (the last segment padded with intervals of zero length), so that
-the compiled shapes depend only on the number of members (rounded up) and substeps.
+to 2, 4 or 16 members, or above 16 to a power of two or 1.5 times one (copies of the last;
+:func:`_bucket`), and to the chunk's largest ``n`` (substeps of zero length, which move
+nothing), and integrated :data:`SEGMENT` sample intervals per compiled call (the last segment
+padded with intervals of zero length), so that the compiled shapes depend only on the number
+of members (rounded up) and substeps.
 
 Arithmetic in float64 (:func:`foldopt.physics.batch_forces.enable_float64`), or float32 with
 ``PhysicsSettings.precision = "float32"`` (twice as fast on a CPU). The integration is one
@@ -227,11 +228,17 @@ _RUN = None
 
 
 def _bucket(n: int) -> int:
-    """``n`` members rounded up to a power of two or 1.5 times one, at least
-    :data:`MIN_MEMBERS`: few distinct shapes to compile (12 up to 256), at most a third of a
-    chunk padding."""
-    size = max(MIN_MEMBERS, 1 << max(0, (n - 1).bit_length()))
-    return size * 3 // 4 if size >= 4 and size * 3 // 4 >= n else size
+    """``n`` members rounded up to 2, 4, 16, or above 16 a power of two or 1.5 times one: few
+    distinct shapes to compile, at most a third of a large chunk padding. Widths from 5 to 15
+    are skipped: XLA's code for them is slower than for 16 on a CPU (measured, fold.toml's
+    candidates in float32: 10 members padded to 12 took 10.8 s, 16 members 5.4 s; 8 took 6.1 s,
+    4 took 2.6 s)."""
+    if n <= 4:
+        return max(MIN_MEMBERS, 1 << max(0, (n - 1).bit_length()))
+    if n <= 16:
+        return 16
+    size = 1 << (n - 1).bit_length()
+    return size * 3 // 4 if size * 3 // 4 >= n else size
 
 
 def chunk_size(vertices: int, grid_joints: int, intervals: int, substeps: int) -> int:
