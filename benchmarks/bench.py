@@ -328,18 +328,9 @@ def _fold(results: dict) -> None:
     """Fold-search evaluations (problems/fold.toml's search cloth) per minute: 8 candidates
     one after another against the same 8 on 2 local workers, in 2 interleaved rounds of 4."""
     from foldopt.execution import PhysicsExecutor, Runner, local_cluster
-    from foldopt.foldsearch import family_of, search_cloth
-    from foldopt.problem import load_problem
+    from foldopt.foldsearch import search_cloth
 
-    problem = load_problem(Path(__file__).resolve().parents[1] / "problems" / "fold.toml")
-    fam = family_of(problem)
-    rng = np.random.default_rng(0)
-    trajs = []
-    while len(trajs) < 8:  # feasible candidates drawn like a first generation
-        try:
-            trajs.append(fam.trajectory(fam.from_unit(rng.uniform(0.2, 0.8, fam.dimension))))
-        except FoldoptError:
-            continue
+    problem, trajs = _fold_candidates(8)
     grid = search_cloth(problem)  # the search's own cloth ([search] grid and timestep)
     serial_s = parallel_s = 0.0
     PhysicsExecutor(grid, runner=Runner.serial()).execute(

@@ -189,6 +189,11 @@ class History:
             os.fsync(f.fileno())
 
     @property
+    def name(self) -> str:
+        """The history as an error message names it: its file, or "history" in memory."""
+        return str(self.path or "history")
+
+    @property
     def runs(self) -> int:
         """Physics runs taken so far (all stages)."""
         return sum(e.runs for e in self.evaluations)

@@ -140,7 +140,7 @@ def robust_stage(problem, executor, outcome, search_ranked, perturbations, progr
             first = r * RESTART_STRIDE
             incumbent = _incumbent(history, r) if fresh else None
             reason = cma_stage(
-                runner, es, start, outcome.family, share, _where(history), first, incumbent
+                runner, es, start, outcome.family, share, history.name, first, incumbent
             )
             reasons.append(reason if s.restarts == 1 else f"restart {r + 1}: {reason}")
         runner.fresh, runner.tag = None, {}
@@ -180,8 +180,3 @@ def _incumbent(history: History, restart: int):
         return np.array(ranked[0].evaluation.unit) if ranked else None
 
     return best
-
-
-def _where(history: History) -> str:
-    """The history as an error message names it."""
-    return str(history.path or "history")

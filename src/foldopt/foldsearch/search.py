@@ -343,6 +343,5 @@ def _search_stage(problem, executor, outcome, x0, progress, on_stage, runners) -
         if bar is not None:
             bar.update(min(budget, sum(e.runs for e in history.of_stage("search"))))
         es = new_cma(x0, s, s.sigma, s.seed)
-        where = str(history.path or "history")
-        outcome.stop_reason = cma_stage(runner, es, x0, outcome.family, budget, where)
+        outcome.stop_reason = cma_stage(runner, es, x0, outcome.family, budget, history.name)
     return sorted((e for e in history.of_stage("search") if e.status == "ok"), key=rank_key)

@@ -249,6 +249,12 @@ def chunk_size(vertices: int, grid_joints: int, intervals: int, substeps: int) -
     return max(MIN_MEMBERS, min(MAX_CHUNK, CHUNK_BYTES // (3 * per_member)))
 
 
+def _padded_intervals(gaps: list[np.ndarray]) -> int:
+    """The sample intervals the longest of these runs (their intervals ``gaps``) is integrated
+    over: a whole number of :data:`SEGMENT` segments."""
+    return SEGMENT * math.ceil(max(1, max(g.size for g in gaps)) / SEGMENT)
+
+
 def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps):
     """:func:`run_states` for the members ``chunk``, member m with ``substeps[m]`` substeps an
     interval: the grid joints (S, G, 3, width) (float64; S a multiple of :data:`SEGMENT`,
@@ -256,7 +262,7 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
     import jax.numpy as jnp
 
     gaps = [np.diff(times[m]) for m in chunk]
-    intervals = SEGMENT * math.ceil(max(1, max(g.size for g in gaps)) / SEGMENT)
+    intervals = _padded_intervals(gaps)
     width = _bucket(len(chunk))
     chunk_in = chunk + [chunk[-1]] * (width - len(chunk))
     gaps += [gaps[-1]] * (width - len(chunk))
@@ -320,7 +326,7 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
         for g, limit in zip(gaps, substeps_s, strict=True)
     ]
     out: list[np.ndarray | None] = [None] * len(times)
-    intervals = SEGMENT * math.ceil(max(1, max(g.size for g in gaps)) / SEGMENT)
+    intervals = _padded_intervals(gaps)
     size = chunk_size(len(forces.base), forces.grid.size, intervals, max(substeps))
     order = sorted(range(len(times)), key=lambda m: (substeps[m], m))  # alike n together
     for lo in range(0, len(order), size):
