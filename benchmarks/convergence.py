@@ -4,9 +4,9 @@ For each motion (paper_fold's solved plan, ``out/paper_fold``; the shipped fold,
 the same trajectory runs on:
 
 - MuJoCo at 0.5, 0.25 and 0.125 ms (``PhysicsSettings.timestep_s``);
-- the batch engine in float64 at its substep safety 0.4 (the default), and at 0.2 (half the
-  substep: the reference every other row is measured against);
-- the batch engine in float32 (safety 0.4).
+- the batch engine in float64 at its default substep safety (``SUBSTEP_SAFETY``, 0.8), at
+  half of it (0.4) and at a quarter (0.2: the reference every other row is measured against);
+- the batch engine in float32 (the default safety).
 
 Columns: the stop profile's RMS distance (mm) to the reference over all joints and over hand 1's
 column (``cloth[stop, :, 0]``), the final sample's (end of the fold phase) the same way, and the
@@ -49,15 +49,18 @@ from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The batch engine's own substep safety, restored after each row.
+DEFAULT_SAFETY = batch_engine.SUBSTEP_SAFETY
 REFERENCE = "batch f64, safety 0.2"
 #: (row label, settings overrides, batch substep safety or None for MuJoCo)
 CONFIGS = [
     ("mujoco 0.5 ms", {"engine": "mujoco", "timestep_s": 5e-4}, None),
     ("mujoco 0.25 ms", {"engine": "mujoco", "timestep_s": 2.5e-4}, None),
     ("mujoco 0.125 ms", {"engine": "mujoco", "timestep_s": 1.25e-4}, None),
+    ("batch f64, safety 0.8", {"engine": "batch", "precision": "float64"}, 0.8),
     ("batch f64, safety 0.4", {"engine": "batch", "precision": "float64"}, 0.4),
     (REFERENCE, {"engine": "batch", "precision": "float64"}, 0.2),
-    ("batch f32, safety 0.4", {"engine": "batch", "precision": "float32"}, 0.4),
+    ("batch f32, safety 0.8", {"engine": "batch", "precision": "float32"}, 0.8),
 ]
 #: The batch reference with MuJoCo's finest step as its damping step (and its settle):
 #: what MuJoCo at 0.125 ms should approach.
@@ -97,7 +100,7 @@ def run_config(problem, traj, overrides, safety, ensemble, runner):
         forces, modes = batch_engine._constants(sim, settings)
         ratios = batch_material.ratios([(None, None, 0.0, None, settings)])
         substep = float(batch_engine.stable_substeps(modes, forces.law.damping_s, ratios)[0])
-        set_safety(0.4)
+        set_safety(DEFAULT_SAFETY)
     return execution, wall, substep
 
 
@@ -226,7 +229,7 @@ def agreement(problem, traj, n, seed, runner, judge=False) -> tuple[list[str], f
     t0 = time.perf_counter()
     goal = goal_of(problem)
     perts = sample_perturbations(n, seed, ranges=problem.perturb.ranges)
-    set_safety(0.4)
+    set_safety(DEFAULT_SAFETY)
     engines = {
         "batch f32": PhysicsExecutor({"engine": "batch", "precision": "float32"}, runner=runner),
         "mujoco 0.25 ms": PhysicsExecutor(
@@ -286,7 +289,7 @@ def agreement(problem, traj, n, seed, runner, judge=False) -> tuple[list[str], f
 
 def growth(name, problem, traj) -> tuple[list[str], float]:
     """How the stop's differences arise: RMS (mm, all joints) over time between unperturbed
-    runs (batch f64 at safety 0.4 and 0.2, float32; MuJoCo 0.5, 0.25, 0.125 ms) and runs
+    runs (batch f64 at safety 0.8 and 0.4, float32; MuJoCo 0.5, 0.25, 0.125 ms) and runs
     perturbed by 1e-6 m (seed 0) of the same engine: the perturbation's growth beside the
     step's effect."""
     from dataclasses import replace
@@ -296,9 +299,9 @@ def growth(name, problem, traj) -> tuple[list[str], float]:
 
     t0 = time.perf_counter()
     cases = {
-        "batch f64 0.4": ({"engine": "batch", "precision": "float64"}, 0.4, True),
-        "batch f64 0.2": ({"engine": "batch", "precision": "float64"}, 0.2, False),
-        "batch f32 0.4": ({"engine": "batch", "precision": "float32"}, 0.4, False),
+        "batch f64 0.8": ({"engine": "batch", "precision": "float64"}, 0.8, True),
+        "batch f64 0.4": ({"engine": "batch", "precision": "float64"}, 0.4, False),
+        "batch f32 0.8": ({"engine": "batch", "precision": "float32"}, 0.8, False),
         "mujoco 0.5 ms": ({"engine": "mujoco", "timestep_s": 5e-4}, None, True),
         "mujoco 0.25 ms": ({"engine": "mujoco", "timestep_s": 2.5e-4}, None, False),
         "mujoco 0.125 ms": ({"engine": "mujoco", "timestep_s": 1.25e-4}, None, False),
@@ -317,21 +320,21 @@ def growth(name, problem, traj) -> tuple[list[str], float]:
                 raise RuntimeError(f"{label}: {o.describe()}")
         runs[label] = [o.run for o in outcomes]
         print(f"  growth {name}: {label}: {time.perf_counter() - t0:.0f} s", flush=True)
-    set_safety(0.4)
-    t = runs["batch f64 0.4"][0].t
+    set_safety(DEFAULT_SAFETY)
+    t = runs["batch f64 0.8"][0].t
     stop = traj.t.size - 1
     picks = sorted(
         {int(round(f * stop)) for f in (0.25, 0.5, 0.75, 1.0)}
         | {stop + int(round(f * (t.size - 1 - stop))) for f in (0.25, 0.5, 1.0)}
     )
     pairs = [
-        ("batch f64 0.4: 1e-6 m perturbation", runs["batch f64 0.4"][0], runs["batch f64 0.4"][1]),
+        ("batch f64 0.8: 1e-6 m perturbation", runs["batch f64 0.8"][0], runs["batch f64 0.8"][1]),
         ("mujoco 0.5 ms: 1e-6 m perturbation", runs["mujoco 0.5 ms"][0], runs["mujoco 0.5 ms"][1]),
-        ("batch f64: safety 0.4 vs 0.2", runs["batch f64 0.4"][0], runs["batch f64 0.2"][0]),
-        ("batch: float32 vs float64 (0.4)", runs["batch f32 0.4"][0], runs["batch f64 0.4"][0]),
-        ("mujoco 0.5 ms vs batch f64 0.2", runs["mujoco 0.5 ms"][0], runs["batch f64 0.2"][0]),
-        ("mujoco 0.25 ms vs batch f64 0.2", runs["mujoco 0.25 ms"][0], runs["batch f64 0.2"][0]),
-        ("mujoco 0.125 ms vs batch f64 0.2", runs["mujoco 0.125 ms"][0], runs["batch f64 0.2"][0]),
+        ("batch f64: safety 0.8 vs 0.4", runs["batch f64 0.8"][0], runs["batch f64 0.4"][0]),
+        ("batch: float32 vs float64 (0.8)", runs["batch f32 0.8"][0], runs["batch f64 0.8"][0]),
+        ("mujoco 0.5 ms vs batch f64 0.4", runs["mujoco 0.5 ms"][0], runs["batch f64 0.4"][0]),
+        ("mujoco 0.25 ms vs batch f64 0.4", runs["mujoco 0.25 ms"][0], runs["batch f64 0.4"][0]),
+        ("mujoco 0.125 ms vs batch f64 0.4", runs["mujoco 0.125 ms"][0], runs["batch f64 0.4"][0]),
     ]
     head = "| pair | " + " | ".join(
         f"t = {t[k]:.3f} s{' (stop)' if k == stop else ''}" for k in picks

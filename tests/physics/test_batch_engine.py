@@ -140,21 +140,27 @@ def test_bad_members_are_one_line_errors_naming_the_member():
 
 
 def test_float32_runs_the_same_cloth_to_its_rounding(members):
-    # float32 rounds each operation at 6e-8 relative. Measured on this swing: 4 um at the stop
-    # (0.2 s), 0.1 mm at 0.3 s, where the cloth's own sensitivity has grown a 1 um
-    # perturbation of the start to 0.24 mm (and a substep halving moves it 0.12 mm): float32
-    # is one more perturbation, smaller than the one every ensemble member gets.
+    # float32 rounds each operation at 6e-8 relative. Measured on this swing, 9 members (one
+    # unperturbed, 8 perturbed by 1 um): float32 against float64 4-18 um at the stop (0.2 s)
+    # and 0.12-0.58 mm at 0.3 s (median 0.19 mm), where the cloth's own sensitivity has grown
+    # a 1 um perturbation of the start to 0.18-1.12 mm (median 0.67 mm): float32 is one more
+    # perturbation, smaller than the one every ensemble member gets.
     ms, runs = members
-    out = batch(ms[:1], PhysicsSettings(precision="float32"))[0]
-    assert out.cloth.dtype == np.float64 and out.settings.precision == "float32"
+    t, pos = ms[0].hand_t, ms[0].hand_pos
+    draws = [ms[0]] + [Member(t, pos, 1e-6, seed) for seed in range(1, 9)]
+    wide = batch(draws)
+    out = batch(draws, PhysicsSettings(precision="float32"))
+    assert out[0].cloth.dtype == np.float64 and out[0].settings.precision == "float32"
     stop = int(round(T_MOVE / DT))
 
     def gap(a, b, k):
         return np.linalg.norm(a.cloth[k] - b.cloth[k], axis=-1).max()
 
-    assert 0 < gap(out, runs[0], stop) < 5e-5
-    assert gap(out, runs[0], -1) < gap(runs[2], runs[0], -1)
-    np.testing.assert_allclose(out.cloth[:, 0, [0, -1]], out.hands, rtol=0, atol=1e-6)
+    assert all(0 < gap(a, b, stop) < 5e-5 for a, b in zip(out, wide, strict=True))
+    rounding = np.median([gap(a, b, -1) for a, b in zip(out, wide, strict=True)])
+    perturbation = np.median([gap(b, wide[0], -1) for b in wide[1:]])
+    assert rounding < perturbation
+    np.testing.assert_allclose(out[0].cloth[:, 0, [0, -1]], out[0].hands, rtol=0, atol=1e-6)
 
 
 def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():

@@ -42,7 +42,7 @@ MuJoCo's backward difference over the MuJoCo engine's step for that sample inter
 Each member keeps its own time line: its samples end at its own motion's end plus the horizon,
 its intervals get its own substeps and MuJoCo steps. A batch runs in chunks within
 :data:`CHUNK_BYTES` of inputs and outputs (:func:`chunk_size`, never all at once), each padded
-to 2, 4 or 16 members, or above 16 to a power of two or 1.5 times one (copies of the last;
+to 4 or 16 members, or above 16 to a power of two or 1.5 times one (copies of the last;
 :func:`_bucket`), and to the chunk's largest ``n`` (substeps of zero length, which move
 nothing), and integrated :data:`SEGMENT` sample intervals per compiled call (the last segment
 padded with intervals of zero length), so that the compiled shapes depend only on the number
@@ -60,7 +60,8 @@ constants come from its own settings and the material-free cloth at the origin (
 own cloths, at their hands' start, give only their settled states and rest meshes), the forces
 do the same operations for any number of members (no reductions over the member axis, none
 whose compilation depends on it), a padded substep adds exact zeros, and a single member is
-padded to :data:`MIN_MEMBERS` (XLA compiles size-1 arrays otherwise).
+padded to :data:`MIN_MEMBERS` (XLA fuses narrower arrays otherwise, which changes the
+rounding; widths from 4 to 256 give the same forces to the last bit, tested).
 
 A member that diverges (NaN, or a joint more than 10 m plus the cloth's size from the hands'
 midpoint at a sample) gets its own :class:`~foldopt.errors.PhysicsError`; the members do not
@@ -78,6 +79,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PhysicsError
+from . import batch_contact as bc
 from . import batch_forces as bf
 from .batch_material import material_free, settle_material
 from .batch_material import ratios as member_ratios
@@ -96,12 +98,15 @@ __all__ = [
 ]
 
 #: Substep as a fraction of the stability limit of the stiffest mode (module docstring).
-SUBSTEP_SAFETY = 0.4
+#: The shipped fold's stop moves 0.14, 0.31, 0.43 and 0.79 mm RMS at 0.4, 0.6, 0.8 and 1.0
+#: against 0.2 (``benchmarks/convergence.py``; MuJoCo's own 0.5 ms error: 3.2 mm); 0.8 leaves
+#: a quarter on the stiffest mode's frequency (stretch stiffens the membrane).
+SUBSTEP_SAFETY = 0.8
 #: Power iterations for the stiffest mode.
 POWER_ITERATIONS = 300
 #: A batch is padded to at least this many members (copies of the last), because XLA
-#: compiles a single member's arrays differently, which changes the rounding.
-MIN_MEMBERS = 2
+#: fuses the forces of one or two members differently, which changes the rounding.
+MIN_MEMBERS = 4
 #: Most members in one compiled call, and the memory (bytes) a call's inputs and outputs may
 #: take (:func:`chunk_size`): a bigger batch runs in chunks, one after the other.
 MAX_CHUNK = 256
@@ -172,13 +177,18 @@ def stiffest_modes(forces: bf.ClothForces, p: dict) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def stable_substeps(modes: tuple[float, float], damping_s: float, ratios: np.ndarray):
+def stable_substeps(
+    modes: tuple[float, float], damping_s: float, ratios: np.ndarray, contact: bool = False
+):
     """Each member's substep (s): :data:`SUBSTEP_SAFETY` times the symplectic Euler stability
     limit of its stiffest mode (module docstring), bounded by the sum of its membrane's and
     bending's (``w^2 <= (r_m w_m^2 + r_b w_b^2) / r_mass``, r the member's material ratios,
-    :data:`~foldopt.physics.batch_forces.RATIOS` order, one row per member)."""
+    :data:`~foldopt.physics.batch_forces.RATIOS` order, one row per member); with ``contact``
+    the membrane's raised by the self-contact's share
+    (:data:`~foldopt.physics.batch_contact.CONTACT_SHARE`)."""
     r = np.atleast_2d(np.asarray(ratios, float))
-    w2 = (r[:, 1] * modes[0] + r[:, 2] * modes[1]) / r[:, 0]
+    membrane = modes[0] * (1.0 + bc.CONTACT_SHARE if contact else 1.0)
+    w2 = (r[:, 1] * membrane + r[:, 2] * modes[1]) / r[:, 0]
     c = w2 * damping_s
     return SUBSTEP_SAFETY * 4.0 / (c + np.sqrt(c * c + 4.0 * w2))
 
@@ -194,20 +204,25 @@ def _integrate(p, x0, v0, corners, h, mj_dt):
     import jax.numpy as jnp
 
     held = p["held"]
+    contact = "contact_far" in p  # self-contact (:mod:`foldopt.physics.batch_contact`)
 
-    def substep(state, ends, step, dt):
+    def substep(state, ends, step, dt, near):
         x, v = state
         c0, c1 = ends
         x = x.at[held].set(c0)
         v = v.at[held].set((c1 - c0) / jnp.where(step > 0, step, 1.0))
-        v = v + step * bf.total_force_cm(p, x, v, dt) / bf.mass_cm(p)
+        f = bf.total_force_cm(p, x, v, dt)
+        if contact:
+            f = f + bc.contact_force_cm(p, x, near) * p["free"][:, None, None]
+        v = v + step * f / bf.mass_cm(p)
         x = (x + step * v).at[held].set(c1)
         return (x, v), None
 
     def interval(state, inputs):
         path, steps, dt = inputs
+        near = bc.nearest_cm(p, state[0]) if contact else None
         state, _ = jax.lax.scan(
-            lambda s, e: substep(s, e[:2], e[2], dt), state, (path[:-1], path[1:], steps)
+            lambda s, e: substep(s, e[:2], e[2], dt, near), state, (path[:-1], path[1:], steps)
         )
         return state, state[0][p["grid"]]
 
@@ -228,13 +243,13 @@ _RUN = None
 
 
 def _bucket(n: int) -> int:
-    """``n`` members rounded up to 2, 4, 16, or above 16 a power of two or 1.5 times one: few
+    """``n`` members rounded up to 4, 16, or above 16 a power of two or 1.5 times one: few
     distinct shapes to compile, at most a third of a large chunk padding. Widths from 5 to 15
     are skipped: XLA's code for them is slower than for 16 on a CPU (measured, fold.toml's
     candidates in float32: 10 members padded to 12 took 10.8 s, 16 members 5.4 s; 8 took 6.1 s,
     4 took 2.6 s)."""
-    if n <= 4:
-        return max(MIN_MEMBERS, 1 << max(0, (n - 1).bit_length()))
+    if n <= MIN_MEMBERS:
+        return MIN_MEMBERS
     if n <= 16:
         return 16
     size = 1 << (n - 1).bit_length()
@@ -282,9 +297,10 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
         path[g.size :, :, :, :, k] = where[-1]
     f = jnp.float64 if dtype == "float64" else jnp.float32
     q = {key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a) for key, a in p.items()}
-    for key in bf.RATIOS.values():
-        if q[key].size > 1:
-            q[key] = q[key][np.asarray(chunk_in)]
+    for key in bf.RATIOS.values():  # always one per member: a scalar compiles otherwise
+        ratio = np.asarray(p[key], float)
+        ratio = np.broadcast_to(ratio, (len(times),)) if ratio.size == 1 else ratio
+        q[key] = jnp.asarray(ratio[np.asarray(chunk_in)], f)
     if p["base"].ndim == 3:
         q["base"] = bf.to_cm(jnp.asarray(np.asarray(p["base"])[chunk_in], f))
     x = bf.to_cm(jnp.asarray(x0[chunk_in], f))
@@ -319,7 +335,8 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
     so that the compiled shapes depend on neither the batch's size nor its runs' length."""
     if substeps_s is None:
         ratios = np.ones((len(times), len(bf.RATIOS)))
-        substeps_s = stable_substeps(stiffest_modes(forces, p), forces.law.damping_s, ratios)
+        modes, contact = stiffest_modes(forces, p), "contact_far" in p
+        substeps_s = stable_substeps(modes, forces.law.damping_s, ratios, contact)
     gaps = [np.diff(t) for t in times]
     substeps = [
         max(1, math.ceil(g.max() / limit - 1e-9)) if g.size else 1
@@ -452,11 +469,13 @@ def simulate_batch(
     ratios = member_ratios(checked)
     p = forces.arrays() | {"base": jnp.asarray(bases, dtype=jnp.float64)}  # (M, V, 3)
     p |= {key: jnp.asarray(ratios[:, k]) for k, key in enumerate(bf.RATIOS.values())}
+    if settings.self_collision:
+        p |= bc.contact_constants(forces, modes[0], settings.collision_radius_m)
 
     def corners(m, when):
         return hands_at(when, checked[m][0], checked[m][1])
 
-    substeps = stable_substeps(modes, forces.law.damping_s, ratios)
+    substeps = stable_substeps(modes, forces.law.damping_s, ratios, settings.self_collision)
     grid = run_states(
         forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
     )

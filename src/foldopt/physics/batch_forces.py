@@ -32,7 +32,7 @@ import numpy as np
 from .membrane import EDGES, MembraneLaw, membrane_law
 from .mujoco_model import MujocoCloth, bending_matrix
 
-__all__ = ["RATIOS", "ClothForces", "cloth_forces", "enable_float64", "total_force"]
+__all__ = ["RATIOS", "ClothForces", "cloth_forces", "enable_float64", "slot_tables", "total_force"]
 
 #: The material settings a member of a batch may have of its own, and the key of its ratio to
 #: the force constants' (an array along the member axis) in :meth:`ClothForces.arrays`: the
@@ -94,7 +94,10 @@ class ClothForces:
             "rest_sq": jnp.asarray(law.rest_sq_m2, dtype=jnp.float64),
             "metric": jnp.asarray(law.metric_n_m3, dtype=jnp.float64),
             "mem_damping": jnp.asarray(law.damping_s, dtype=jnp.float64),
-            "bending": jnp.asarray(self.bending, dtype=jnp.float64),
+            **{
+                key: jnp.asarray(a, dtype=jnp.int64 if a.dtype.kind == "i" else jnp.float64)
+                for key, a in slot_tables(law.triangles, self.bending).items()
+            },
             "bend_damping": jnp.asarray(self.damping_s, dtype=jnp.float64),
             "base": jnp.asarray(self.base, dtype=jnp.float64),
             "mass": jnp.asarray(self.mass, dtype=jnp.float64),
@@ -133,23 +136,55 @@ def cloth_forces(cloth: MujocoCloth) -> ClothForces:
     )
 
 
-# The forces work in the component-major layout (V, 3, M) (the ``*_cm`` functions): the
-# gathers and the scatter move whole (3, M) blocks and every elementwise operation runs along
-# the member axis, which vectorises. The public forces take and give (M, V, 3).
+# The forces work in the component-major layout (V, 3, M) (the ``*_cm`` functions): every
+# elementwise operation runs along the member axis, which vectorises. The sums onto the
+# vertices are gathers, not scatters: each vertex sums the rows of its slot table (its
+# triangle corners, or its bending row's nonzeros), padded with zeros, by explicit
+# additions (the same operations in the same order for every number of members; XLA's
+# scatter-add and reductions are slower on a CPU and compiled per shape). The public forces
+# take and give (M, V, 3).
 
 
-def _scatter(p: dict, local):
-    """Sum per-triangle-vertex values (T, 3, 3, M) onto the vertices: (V, 3, M)."""
-    import jax
+def slot_tables(triangles: np.ndarray, bending: np.ndarray) -> dict[str, np.ndarray]:
+    """The gather tables of the sums onto the vertices (V vertices, T triangles):
 
+    - ``corner_slots`` (V, K): the rows ``3 t + i`` (triangle t's corner i is the vertex) of
+      a per-corner array of 3 T rows, padded with 3 T (out of range: gathered as zeros);
+    - ``bend_index``, ``bend_value`` (V, J): the columns and values of each row's nonzeros of
+      the bending matrix, padded with column 0 and value 0.
+    """
+    tri = np.asarray(triangles, int)
+    nvert = bending.shape[0]
+    slots: list[list[int]] = [[] for _ in range(nvert)]
+    for row, vertex in enumerate(tri.ravel()):
+        slots[vertex].append(row)
+    corner = np.full((nvert, max(map(len, slots))), tri.size, dtype=np.int64)
+    nonzero = [np.flatnonzero(row) for row in bending]
+    index = np.zeros((nvert, max(1, max(map(len, nonzero)))), dtype=np.int64)
+    value = np.zeros(index.shape)
+    for vertex, (own, cols) in enumerate(zip(slots, nonzero, strict=True)):
+        corner[vertex, : len(own)] = own
+        index[vertex, : len(cols)] = cols
+        value[vertex, : len(cols)] = bending[vertex, cols]
+    return {"corner_slots": corner, "bend_index": index, "bend_value": value}
+
+
+def _onto_vertices(p: dict, local):
+    """Sum per-triangle-corner values (T, 3, 3, M) onto the vertices, (V, 3, M): each vertex
+    the rows of its ``corner_slots``, the padding (row 3 T, out of range) gathered as zeros.
+    (A zero row concatenated instead makes XLA fuse the sum differently for members in the
+    vector and the scalar part of a loop, which changes the rounding with the batch size.)"""
     flat = local.reshape((-1,) + local.shape[2:])  # (3 T, 3, M), row t * 3 + i: tri[t, i]
-    return jax.ops.segment_sum(flat, p["triangles"].ravel(), num_segments=p["mass"].shape[0])
+    slots = p["corner_slots"]
+    out = flat.at[slots[:, 0]].get(mode="fill", fill_value=0.0)
+    for k in range(1, slots.shape[1]):
+        out = out + flat.at[slots[:, k]].get(mode="fill", fill_value=0.0)
+    return out
 
 
 def _dot3(a, b):
-    """The sum over the component axis 1 of ``a * b``, written out: the same operations, in the
-    same order, for every number of members (a reduction or ``einsum`` is compiled differently
-    for different batch sizes, which changes the rounding)."""
+    """The sum over the component axis 1 of ``a * b``, written out (as the sums onto the
+    vertices are)."""
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
@@ -159,32 +194,40 @@ def _base_cm(p: dict):
     return base[:, :, None] if base.ndim == 2 else base
 
 
-def membrane_cm(p: dict, x, v, timestep):
-    """:func:`membrane` in the layout (V, 3, M)."""
+def _corners(p: dict, a):
+    """A vertex array (V, 3, M) at each triangle's three corners: three (T, 3, M) arrays."""
+    tri = p["triangles"]
+    return a[tri[:, 0]], a[tri[:, 1]], a[tri[:, 2]]
+
+
+def _membrane_corners(p: dict, xs, vs, timestep):
+    """The membrane force (N) on each triangle's corners, (T, 3 corners, 3, M), from the
+    corner positions and velocities (:func:`_corners`)."""
     import jax.numpy as jnp
 
-    tri = p["triangles"]
-    corner = x[tri]  # (T, 3 vertices, 3, M)
-    d = corner[:, EDGES[:, 0]] - corner[:, EDGES[:, 1]]  # (T, 3 edges, 3, M)
-    d_, w_ = jnp.swapaxes(d, 1, 2), None  # (T, 3 components, 3 edges, M)
-    length_sq = _dot3(d_, d_)  # (T, 3, M)
-    s = length_sq - p["rest_sq"][..., None]
-    w = v[tri]
-    w_ = jnp.swapaxes(w[:, EDGES[:, 0]] - w[:, EDGES[:, 1]], 1, 2)
-    length = jnp.sqrt(length_sq)
-    step = _dot3(d_, w_) / length * timestep
-    s = s + (p["mem_damping"] / timestep) * step * (2.0 * length - step)
-    tension = _dot3(s[:, :, None], p["metric"][..., None])  # K symmetric: sum_a s_a K_ab
-    pull = (tension * p["membrane_ratio"])[:, :, None] * d
-    return _scatter(p, pull[:, [1, 2, 0]] - pull[:, [2, 0, 1]])
+    rest, metric = p["rest_sq"], p["metric"]
+    d, s = [], []
+    for e, (a, b) in enumerate(EDGES):
+        edge, rate = xs[a] - xs[b], vs[a] - vs[b]
+        length_sq = _dot3(edge, edge)  # (T, M)
+        length = jnp.sqrt(length_sq)
+        step = _dot3(edge, rate) / length * timestep
+        damped = (p["mem_damping"] / timestep) * step * (2.0 * length - step)
+        d.append(edge)
+        s.append(length_sq - rest[:, e, None] + damped)
+    pull = []
+    for e in range(3):  # K symmetric: tension_e = sum_a s_a K_ae
+        tension = s[0] * metric[:, 0, e, None] + s[1] * metric[:, 1, e, None]
+        tension = tension + s[2] * metric[:, 2, e, None]
+        pull.append((tension * p["membrane_ratio"])[:, None] * d[e])
+    return jnp.stack([pull[1] - pull[2], pull[2] - pull[0], pull[0] - pull[1]], axis=1)
 
 
-def air_cm(p: dict, x, v):
-    """:func:`air` in the layout (V, 3, M)."""
+def _air_triangles(p: dict, xs, vs):
+    """The aerodynamic force (N) on each triangle, (T, 3, M)."""
     import jax.numpy as jnp
 
-    tri = p["triangles"]
-    xa, xb, xc = x[tri[:, 0]], x[tri[:, 1]], x[tri[:, 2]]  # (T, 3, M)
+    xa, xb, xc = xs
     ab, ac = xb - xa, xc - xa
     cross = jnp.stack(
         [
@@ -197,28 +240,45 @@ def air_cm(p: dict, x, v):
     twice_area = jnp.sqrt(_dot3(cross, cross))  # (T, M)
     normal = cross / jnp.maximum(twice_area, 1e-300)[:, None]
     area = 0.5 * twice_area
-    rel = (v[tri[:, 0]] + v[tri[:, 1]] + v[tri[:, 2]]) / 3.0 - p["wind"][:, None]
+    rel = (vs[0] + vs[1] + vs[2]) / 3.0 - p["wind"][:, None]
     vn = _dot3(rel, normal)
     vt = rel - vn[:, None] * normal
     speed_t = jnp.sqrt(_dot3(vt, vt))
     density = p["air"][0]
     c_n, c_t = p["air"][1] * p["drag_normal_ratio"], p["air"][2] * p["drag_tangential_ratio"]
     normal_part = (c_n * area * jnp.abs(vn) * vn)[:, None] * normal
-    f = -0.5 * density * (normal_part + (c_t * area * speed_t)[:, None] * vt)  # (T, 3, M)
-    return _scatter(p, jnp.repeat((f / 3.0)[:, None], 3, axis=1))
+    return -0.5 * density * (normal_part + (c_t * area * speed_t)[:, None] * vt)
+
+
+def membrane_cm(p: dict, x, v, timestep):
+    """:func:`membrane` in the layout (V, 3, M)."""
+    return _onto_vertices(p, _membrane_corners(p, _corners(p, x), _corners(p, v), timestep))
+
+
+def air_cm(p: dict, x, v):
+    """:func:`air` in the layout (V, 3, M)."""
+    import jax.numpy as jnp
+
+    f = _air_triangles(p, _corners(p, x), _corners(p, v)) / 3.0
+    return _onto_vertices(p, jnp.broadcast_to(f[:, None], (f.shape[0], 3, *f.shape[1:])))
 
 
 def bending_cm(p: dict, x, v):
-    """:func:`bending` in the layout (V, 3, M)."""
-    import jax.numpy as jnp
-
+    """:func:`bending` in the layout (V, 3, M): the bending matrix's nonzeros, row by row."""
     q = x - _base_cm(p) + p["bend_damping"] * v
-    return -jnp.einsum("uw,wkm->ukm", p["bending"], q) * p["bending_ratio"]
+    index, value = p["bend_index"], p["bend_value"]
+    out = q[index[:, 0]] * value[:, 0, None, None]
+    for k in range(1, index.shape[1]):
+        out = out + q[index[:, k]] * value[:, k, None, None]
+    return -out * p["bending_ratio"]
 
 
 def total_force_cm(p: dict, x, v, timestep):
-    """:func:`total_force` in the layout (V, 3, M)."""
-    f = membrane_cm(p, x, v, timestep) + bending_cm(p, x, v) + air_cm(p, x, v)
+    """:func:`total_force` in the layout (V, 3, M): the membrane and the air summed onto the
+    vertices in one gather (each triangle's air force a third on each corner)."""
+    xs, vs = _corners(p, x), _corners(p, v)
+    local = _membrane_corners(p, xs, vs, timestep) + (_air_triangles(p, xs, vs) / 3.0)[:, None]
+    f = _onto_vertices(p, local) + bending_cm(p, x, v)
     f = f + mass_cm(p) * p["gravity"][:, None]
     return f * p["free"][:, None, None]
 

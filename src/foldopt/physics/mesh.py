@@ -148,19 +148,22 @@ def simulated_grid(rows: int, cols: int, link_m: float, s) -> tuple[int, int, fl
 
 def to_model_grid(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Bilinear interpolation of (K, r, c, 3) joint positions onto a (rows, cols) grid of the
-    same cloth (joint (i, j) sits at the cloth coordinates (i / (rows - 1), j / (cols - 1)))."""
+    same cloth (joint (i, j) sits at the cloth coordinates (i / (rows - 1), j / (cols - 1))):
+    linear along the rows, then along the columns (two small matrix products)."""
     _, r, c, _ = x.shape
     if (r, c) == (rows, cols):
         return x
 
-    def weights(n_out: int, n_in: int):
+    def weights(n_out: int, n_in: int) -> np.ndarray:
+        """(n_out, n_in) linear interpolation weights."""
         a = np.arange(n_out) * (n_in - 1) / (n_out - 1)
         i0 = np.minimum(np.floor(a).astype(int), n_in - 2)
-        return i0, a - i0
+        w = np.zeros((n_out, n_in))
+        w[np.arange(n_out), i0] = 1.0 - (a - i0)
+        w[np.arange(n_out), i0 + 1] = a - i0
+        return w
 
-    i0, ti = weights(rows, r)
-    j0, tj = weights(cols, c)
-    ti, tj = ti[None, :, None, None], tj[None, None, :, None]
-    top = x[:, i0][:, :, j0] * (1 - tj) + x[:, i0][:, :, j0 + 1] * tj
-    low = x[:, i0 + 1][:, :, j0] * (1 - tj) + x[:, i0 + 1][:, :, j0 + 1] * tj
-    return top * (1 - ti) + low * ti
+    k = x.shape[0]
+    along_rows = np.matmul(weights(rows, r), x.reshape(k, r, c * 3))  # (K, rows, c * 3)
+    out = np.matmul(weights(cols, c), along_rows.reshape(k * rows, c, 3))  # (K rows, cols, 3)
+    return out.reshape(k, rows, cols, 3)

@@ -128,7 +128,7 @@ POSITIVE = Number(lambda v: v > 0, "> 0", "must be positive")
 NON_NEGATIVE = Number(lambda v: v >= 0, ">= 0")
 
 #: What each field of :class:`PhysicsSettings` must be, in the order ``__post_init__`` checks
-#: them (``self_collision`` is not checked). The one definition: the problem file's
+#: them. The one definition: the problem file's
 #: ``[physics]`` keys (:mod:`foldopt.problem.schema`) take their kinds, ranges and choices
 #: from here.
 FIELD_RULES: dict[str, _Rule] = {
@@ -146,6 +146,7 @@ FIELD_RULES: dict[str, _Rule] = {
     "gravity": Number(lambda v: True),
     "poisson": Number(lambda v: 0 <= v < 0.5, "in [0, 0.5)"),
     "air": Flag(),
+    "self_collision": Flag(),
     "wind": Vector("m/s"),
     "mesh": Choice(MESHES, " or ".join(map(repr, MESHES))),
     "grid": Grid(),
@@ -176,8 +177,12 @@ class PhysicsSettings:
         settle_drag: Drag rate (1/s) on every free joint during the settle only (joint damping
             ``settle_drag * joint mass``), to damp the settle oscillations; 0 disables it.
         gravity: Gravitational acceleration (m/s^2), acting along -z.
-        self_collision: Enable flex self-collision (off by default, for speed).
-        collision_radius_m: Flex element radius (m), only relevant with self-collision; keep it
+        self_collision: Self-contact (off by default, for speed): the MuJoCo engine's flex
+            self-collision, or the batch engine's repulsion between vertices that are not
+            neighbours within ``2 collision_radius_m`` (:mod:`~foldopt.physics.batch_contact`);
+            the springs engine has none.
+        collision_radius_m: The cloth's contact radius (m): MuJoCo's flex element radius,
+            half the batch engine's contact gap; only relevant with self-collision; keep it
             below half the link length then.
         air: Aerodynamic forces on (:mod:`foldopt.physics.air`); False is a vacuum.
         air_density: Density of the air (kg/m^3).

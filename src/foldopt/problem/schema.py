@@ -124,6 +124,15 @@ _PHYSICS_KEYS = {
     "drag_normal": ("drag_normal", "normal drag coefficient C_n of a cloth element moving face-on"),
     "drag_tangential": ("drag_tangential", "tangential (skin-friction) coefficient C_t"),
     "wind": ("wind", "constant wind velocity [x, y, z] (m/s)"),
+    "self_collision": (
+        "self_collision",
+        "self-contact: MuJoCo's flex self-collision (mujoco engine) or a repulsion between "
+        "vertices that are not neighbours within 2 collision_radius (batch engine)",
+    ),
+    "collision_radius": (
+        "collision_radius_m",
+        "contact radius (m): MuJoCo's flex element radius, half the batch engine's contact gap",
+    ),
     "mesh": (
         "mesh",
         "triangulation: isotropic (mirror-symmetric, isotropic bending) or grid (MuJoCo's "
