@@ -28,6 +28,7 @@ nav:
       - Verify: verify.md
       - Refine: refine.md
       - Fold: fold.md
+      - Learning a fold from trials: learn.md
       - Calibrating on data: fit-physics.md
   - To the robot: export.md
   - Physics: physics.md

@@ -397,9 +397,10 @@ problem, trajs = _fold_candidates(8)
 ex = PhysicsExecutor({{"engine": "batch", "precision": "float32"}}, runner=Runner.serial())
 ex.execute_many(problem, trajs[:2])
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-ex.execute_many(problem, [trajs[k % 8] for k in range({members})])
+runs = ex.execute_many(problem, [trajs[k % 8] for k in range({members})])
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(before / 1024, peak / 1024)
+held = sum(r.cloth.nbytes + r.hands.nbytes + r.t.nbytes for r in runs) / 2**20
+print(held, before / 1024, peak / 1024)
 """
 
 
@@ -441,9 +442,11 @@ def _batch(results: dict) -> None:
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, check=True
     )
-    before, peak = map(float, done.stdout.split()[-2:])
+    held, before, peak = map(float, done.stdout.split()[-3:])
     results["batch_peak_mb"] = peak
     results["batch_peak_over_start_mb"] = peak - before
+    results["batch_results_mb"] = held
+    results["batch_peak_beyond_results_mb"] = peak - held
 
 
 class _FreshSettleCache:
@@ -597,6 +600,8 @@ DESCRIPTIONS = {
     "batch_over_mujoco_20x20": "the same on 20 x 20 (MuJoCo one process)",
     "batch_peak_mb": "peak resident memory (MB) of a process running 1024 members (10 x 10)",
     "batch_peak_over_start_mb": "that peak less the process's peak before the 1024",
+    "batch_results_mb": "the 1024 results' own arrays (MB: cloth, hands, times)",
+    "batch_peak_beyond_results_mb": "the peak less the results: the engine and the process",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }

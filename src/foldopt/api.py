@@ -452,6 +452,83 @@ def fold_to_folder(
     return outcome
 
 
+def learn_fold_folder(folder, markers, runner=None, settings=None, progress: bool = True):
+    """``foldopt refine FOLD_OUT/ --markers TRIAL.csv``: one update of the learning loop
+    (:func:`foldopt.learn.refine_fold`) on a folder written by ``foldopt fold``.
+
+    The folder's current motion (``trajectory.csv``; its parameters ``fold.json``'s
+    ``learning.params``, else ``best.params``) was executed and recorded in ``markers``. The
+    trial is copied into ``trials/`` beside the earlier ones, the physics calibrated on all of
+    them, the search run again, and the folder rewritten whole (only when the update succeeds):
+    ``fold.json`` gains the trial's entry in ``trials`` and the state in ``learning`` (the
+    motion now in the folder, the calibration, the perturbation set and both expected
+    successes); ``trajectory.csv`` and ``plan.json`` hold the next motion.
+
+    Returns:
+        The :class:`~foldopt.learn.FoldUpdate`.
+
+    Raises:
+        ProblemError: Not a fold folder.
+        DataError: A malformed ``fold.json``, or a trial of another motion or without its fold
+            phase (naming the file).
+    """
+    import shutil
+
+    from .errors import DataError
+    from .foldsearch.report import found_motion, plan_record
+    from .learn import FoldState, motion_params, named_params, refine_fold
+
+    folder = plan_folder(folder)
+    summary_path = folder / "fold.json"
+    if not summary_path.exists():
+        raise ProblemError(f"{folder}: not a fold folder (no fold.json; from foldopt fold)")
+    try:
+        summary = json.loads(summary_path.read_text())
+        learning = summary.get("learning") or {}
+        params = motion_params(learning.get("params") or summary["best"]["params"])
+        entries = list(summary.get("trials", []))
+        earlier = tuple(folder / "trials" / str(e["markers"]) for e in entries)
+    except (OSError, ValueError, KeyError, TypeError, DataError):
+        raise DataError(f"{summary_path}: not a fold summary with the best motion") from None
+    for path in earlier:
+        if not path.exists():
+            raise DataError(f"{summary_path}: its trial {path.name} is missing from trials/")
+    problem = load_problem(folder / PROBLEM_COPY)
+    trajectory = read_trajectory(folder / "trajectory.csv")
+    state = FoldState(trajectory, params, tuple(entries), earlier)
+    update = refine_fold(problem, state, Path(markers), runner, settings, progress)
+    name = f"trial-{len(entries) + 1:03d}.csv"
+    update.entry["markers"] = name
+    summary["trials"] = [*entries, update.entry]
+    cal = update.problem
+    summary["learning"] = {
+        "params": named_params(update.params),
+        "kept": update.kept,
+        "physics": update.entry["physics"],
+        "perturb": update.entry["update"]["perturb"],
+        "engine": {"name": cal.physics.engine, "precision": cal.physics.precision},
+        "current_success": update.current,
+        "best_success": update.best,
+    }
+    with staged_output(folder) as stage:
+        for item in folder.iterdir():
+            target = stage / item.name
+            if item.is_dir():
+                shutil.copytree(item, target)
+            else:
+                shutil.copy2(item, target)
+        (stage / "trials").mkdir(exist_ok=True)
+        shutil.copy2(markers, stage / "trials" / name)
+        if not update.kept:
+            _, limits = found_motion(problem, update.trajectory, str(folder))
+            record = json.loads((folder / "plan.json").read_text())
+            record.update(plan_record(update.outcome, cal, update.trajectory, limits))
+            write_trajectory(update.trajectory, stage / "trajectory.csv")
+            write_json(stage / "plan.json", record)
+        write_json(stage / "fold.json", summary)
+    return update
+
+
 def _fold_history(out: Path, resume: bool):
     """``out/evaluations.jsonl``, the fold search's history (the folder made if need be);
     without ``resume`` an earlier one is set aside as ``evaluations-<its time>.jsonl.old``."""

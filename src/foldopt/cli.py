@@ -124,6 +124,9 @@ def _cmd_verify(args) -> None:
 def _cmd_refine(args) -> None:
     from . import api
 
+    if (Path(args.plan) / "fold.json").exists():
+        _learn_fold(args)
+        return
     r = api.refine_to_folder(
         Path(args.plan),
         iterations=args.iterations,
@@ -158,6 +161,29 @@ def _cmd_refine(args) -> None:
     )
     if r.check is not None:
         print(r.check.line())
+
+
+def _learn_fold(args) -> None:
+    """``refine`` on a fold folder: one update of the learning loop from a trial."""
+    from . import api
+    from .errors import ProblemError
+
+    if not args.markers:
+        raise ProblemError(
+            f"{args.plan}: a fold folder learns from real trials: give --markers TRIAL.csv "
+            "(a recording of its trajectory.csv, through the fold phase)"
+        )
+    u = api.learn_fold_folder(Path(args.plan), Path(args.markers), progress=not args.quiet)
+    e, cur, best = u.entry, u.current, u.best
+    new = "none" if best is None else f"{100 * best['success_rate']:.0f} %"
+    print(
+        f"trial {e['index']}: closest {1e3 * e['closest_m']:.1f} mm at {e['speed_mps']:.2f} m/s, "
+        f"{'graspable' if e['graspable'] else 'not graspable'}; calibrated "
+        + ", ".join(f"{k} {v:.4g}" for k, v in e["physics"].items())
+        + f"; on that cloth the trial's motion {100 * cur['success_rate']:.0f} %, the search's "
+        f"best {new}: {'kept the motion' if u.kept else 'a new motion'} "
+        f"({u.wall_time_s:.0f} s); wrote {args.plan}/"
+    )
 
 
 def _cmd_fold(args) -> None:
@@ -352,7 +378,12 @@ COMMANDS = (
         "learn from the executed cloth: physics, or a trial",
         _cmd_refine,
         (
-            _arg("plan", help="plan folder (from foldopt solve); the refined plan replaces it"),
+            _arg(
+                "plan",
+                help="plan folder (from foldopt solve; the refined plan replaces it), or a fold "
+                "folder (from foldopt fold; with --markers: calibrate on its trials and search "
+                "again)",
+            ),
             _arg(
                 "--iterations",
                 type=int,

@@ -24,7 +24,7 @@ from .history import Evaluation, History
 from .perturb import sample_perturbations, success_rate
 from .runner import CandidateRunner, TrialRunner, rank_key, same_unit
 
-__all__ = ["confirm_and_try", "trials_of"]
+__all__ = ["confirm_and_try", "trial_draws", "trials_of"]
 
 
 def _recorded(history: History, stage: str, unit, generation: int | None = None):
@@ -133,8 +133,7 @@ def _try(problem, executor, outcome, progress, runners, cross: bool = False) -> 
     s, history, best = problem.search, outcome.history, outcome.best
     stage = "cross" if cross else "trial"
     count = min(s.cross_check, s.trials) if cross else s.trials
-    perturbs = sample_perturbations(s.trials, s.seed + 104729, ranges=problem.perturb.ranges)
-    perturbs = perturbs[:count]
+    perturbs = trial_draws(problem)[:count]
     traj = outcome.family.trajectory(outcome.best_params)
     todo, index = [], _next_index(history, stage)
     for k, pert in enumerate(perturbs):
@@ -156,6 +155,13 @@ def _try(problem, executor, outcome, progress, runners, cross: bool = False) -> 
         outcome.cross_trials, outcome.cross_check = trials, rate
     else:
         outcome.trials, outcome.robustness = trials, rate
+
+
+def trial_draws(problem) -> list:
+    """The ``[search] trials`` draws of the perturbation set a search's best is tried on (the
+    cross-check: the first ``[search] cross_check`` of them)."""
+    s = problem.search
+    return sample_perturbations(s.trials, s.seed + 104729, ranges=problem.perturb.ranges)
 
 
 def _engine_of(problem, executor) -> dict:

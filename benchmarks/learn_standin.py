@@ -1,0 +1,133 @@
+"""Learning a fold from trials on a stand-in for a real cloth: the loop of ``foldopt refine
+FOLD_OUT/ --markers``, trial by trial.
+
+The stand-in is a cloth the loop never sees into: MuJoCo (the independent engine) on the
+model's full grid with the other triangulation (``mesh = "grid"``) at 0.25 ms, of another
+material than the judge's and outside the perturbation set:
+
+- ``towel``: 2.5 times the mass, 3 times the membrane and bending stiffness;
+- ``light``: half the mass, a fifth of the bending stiffness.
+
+From a copy of a ``foldopt fold`` folder (default ``out/fold``), each trial runs the folder's
+current motion on the stand-in (from a settled state perturbed by 1 um, its own seed), records
+it as a marker file (the free edge whole, every third joint elsewhere, 1 ms samples), and makes
+one update (:func:`foldopt.api.learn_fold_folder`). After each update the stand-in's success
+with the folder's motion: ``--success`` runs of it on the stand-in under draws of the
+perturbation set (centred on the stand-in's material). Not a test:
+
+    python benchmarks/learn_standin.py --standin towel --trials 8 --work /tmp/learn
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from foldopt import api
+from foldopt.execution import PhysicsExecutor, Runner, local_cluster
+from foldopt.foldsearch import goal_of
+from foldopt.foldsearch.confirm import trials_of
+from foldopt.foldsearch.perturb import sample_perturbations
+from foldopt.identify import write_markers
+from foldopt.problem import load_problem
+from foldopt.trajectory import read_trajectory
+
+STANDINS = {
+    "towel": {"mass": 2.5, "membrane_stiffness": 3.0, "bending_stiffness": 3.0},
+    "light": {"mass": 0.5, "bending_stiffness": 0.2},
+}
+FIELDS = {"mass": "mass_kg", "membrane_stiffness": "membrane_stiffness"}
+
+
+def standin_problem(problem, name: str):
+    """The problem with the stand-in's cloth as its ``[physics]``."""
+    p = problem.physics
+    changed = {
+        FIELDS.get(k, k): getattr(p, FIELDS.get(k, k)) * factor
+        for k, factor in STANDINS[name].items()
+    }
+    physics = replace(p, **changed, engine="mujoco", mesh="grid", grid=None, timestep_s=2.5e-4)
+    return replace(problem, physics=physics)
+
+
+def record_trial(standin, traj, path: Path, seed: int) -> None:
+    """One run of ``traj`` on the stand-in, written as a marker file."""
+    ex = PhysicsExecutor(perturb_m=1e-6, seed=seed, runner=Runner.serial())
+    run = ex.execute(standin, traj)
+    rows, cols = standin.cloth.rows, standin.cloth.cols
+    joints = [
+        (i, j)
+        for i in range(1, rows + 1)
+        for j in range(1, cols + 1)
+        if i == rows or (i % 3 == 1 and j % 3 == 1)
+    ]
+    write_markers(path, run.t, run.cloth, joints)
+
+
+def success(standin, traj, n: int, client) -> tuple[int, int]:
+    draws = sample_perturbations(n, 4242, ranges=standin.perturb.ranges)
+    ex = PhysicsExecutor(runner=Runner(client=client))
+    caps = trials_of(standin, ex, traj, draws, goal_of(standin))
+    return sum(bool(getattr(c, "graspable", False)) for c in caps), n
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fold", type=Path, default=Path("out/fold"))
+    ap.add_argument("--standin", choices=sorted(STANDINS), default="towel")
+    ap.add_argument("--trials", type=int, default=8)
+    ap.add_argument("--success", type=int, default=20)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/learn"))
+    args = ap.parse_args(argv)
+    work = args.work / args.standin
+    shutil.rmtree(work, ignore_errors=True)
+    shutil.copytree(args.fold, work)
+    problem = load_problem(work / "problem.toml")
+    standin = standin_problem(problem, args.standin)
+    rows = []
+    with local_cluster(2) as client:
+        traj = read_trajectory(work / "trajectory.csv")
+        rows.append(("start", None, success(standin, traj, args.success, client), 0.0))
+        print(f"start: {rows[-1][2][0]}/{args.success}", flush=True)
+        for k in range(1, args.trials + 1):
+            path = args.work / f"{args.standin}-trial-{k}.csv"
+            record_trial(standin, traj, path, seed=k)
+            t0 = time.perf_counter()
+            update = api.learn_fold_folder(work, path, progress=False)
+            wall = time.perf_counter() - t0
+            traj = read_trajectory(work / "trajectory.csv")
+            rate = success(standin, traj, args.success, client)
+            rows.append((f"trial {k}", update, rate, wall))
+            e = update.entry
+            print(
+                f"trial {k}: {'graspable' if e['graspable'] else 'missed'} "
+                f"({1e3 * e['closest_m']:.1f} mm, {e['speed_mps']:.2f} m/s); "
+                f"{'kept' if update.kept else 'new motion'}; stand-in {rate[0]}/{rate[1]}; "
+                f"update {wall:.0f} s",
+                flush=True,
+            )
+    print(f"\n{args.standin} stand-in ({STANDINS[args.standin]}), from {args.fold}\n")
+    print(
+        "| after | trial: closest (mm), speed (m/s), graspable | calibrated | motion | "
+        "stand-in success | update (s) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for label, update, (wins, n), wall in rows:
+        if update is None:
+            print(f"| {label} | | | | {wins}/{n} | |")
+            continue
+        e = update.entry
+        cal = ", ".join(f"{k} {v:.3g}" for k, v in e["physics"].items())
+        print(
+            f"| {label} | {1e3 * e['closest_m']:.1f}, {e['speed_mps']:.2f}, "
+            f"{'yes' if e['graspable'] else 'no'} | {cal} | "
+            f"{'kept' if update.kept else 'new'} | {wins}/{n} | {wall:.0f} |"
+        )
+    print(f"\nStand-in success: {args.success} draws of the perturbation set (seed 4242).")
+
+
+if __name__ == "__main__":
+    main()

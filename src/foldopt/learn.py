@@ -1,0 +1,398 @@
+"""Learning a fold from trials: execute, record, calibrate, search again.
+
+A fold found on foldopt's cloth is worth what it does on the user's. One update of the loop
+(:func:`refine_fold`; ``foldopt refine FOLD_OUT/ --markers TRIAL.csv`` on a folder written by
+``foldopt fold``), after the folder's current motion was executed and recorded:
+
+1. **Measure** the trial (:func:`measure_trial`): the recording (the markers format of
+   ``fit-lambda``, from the start of the motion through the fold phase) must be an execution of
+   the current motion (its hands within :data:`~foldopt.execution.recorded.HAND_TOLERANCE_M` of
+   the motion's grasp points) and cover the fold phase (``[fold] horizon``); its fold's
+   figures (closest approach, speed, dwell, graspable) come from the markers by the problem's
+   capture goal, as the physics' do.
+2. **Calibrate** the physics on every trial recorded so far (:func:`calibrate`:
+   :func:`~foldopt.identify.fit_physics` on the batch engine, by default ``drag_normal``,
+   ``membrane_stiffness``, ``bending_stiffness`` and ``damping``, the mass as given). The fit
+   sees each trial's motion phase only, up to the stop: the fold phase is chaotic (the same
+   motion from states 1 um apart ends centimetres apart), a residual there is a draw, not a
+   measurement of the cloth.
+3. **Search again** from the current motion on the calibrated cloth (:func:`calibrated`): the
+   problem's ``[physics]`` set to the calibration, its perturbation set centred there and, for
+   each factor the calibration determines, as wide as its 95 % interval (the others keep the
+   problem's ``[perturb]`` ranges: mass, a late hand, a swinging start, and any value the data
+   do not identify), judged on the batch engine. The search is ``foldopt fold``'s, smaller
+   (:class:`LearnSettings`): one generation on the nominal cloth from the current motion, the
+   robust stage on fresh draws, confirmation, and the best's trials.
+4. **Choose** the next motion: the current motion's trials on the calibrated cloth (the same
+   draws as the best's) against the search's best. After a graspable trial the motion is kept
+   unless the best's expected success is higher by :data:`MARGIN` (15 points: on 40 paired
+   draws a smaller lead is within their noise, and a motion that just worked is evidence the
+   calibrated cloth is not); after a missed trial the best replaces it if it is any better.
+   The loop never returns a motion worse on its own cloth than the one it was given.
+
+Every trial is kept (:class:`FoldState`): its figures, the motion it executed, the calibration
+after it and what the update changed, so that each update calibrates on all of them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import DataError, ProblemError
+
+if TYPE_CHECKING:
+    from .problem import Problem
+    from .trajectory import Trajectory
+
+__all__ = [
+    "MARGIN",
+    "FoldState",
+    "FoldUpdate",
+    "LearnSettings",
+    "calibrate",
+    "calibrated",
+    "measure_trial",
+    "motion_params",
+    "named_params",
+    "refine_fold",
+]
+
+#: The lead (share of draws) a new motion needs over one whose trial was graspable.
+MARGIN = 0.15
+
+#: ``[perturb]`` factor of each fitted key whose interval sets that factor's range.
+PERTURB_OF = {
+    "mass": "mass",
+    "membrane_stiffness": "membrane",
+    "bending_stiffness": "bending",
+    "drag_normal": "drag",
+}
+
+
+@dataclass(frozen=True)
+class LearnSettings:
+    """The sizes of one update (the defaults fit 3 minutes on 2 cores for ``fold.toml``).
+
+    Attributes:
+        fit: Problem-file keys the calibration fits (default fit-physics'
+            :data:`~foldopt.identify.physics.parameters.DEFAULT_FIT`: the mass as given).
+        fit_budget: Most physics runs of the calibration, per trial (the calibration fits all
+            the trials so far at once).
+        robust_budget: Physics runs of the robust stage.
+        draws: Fresh draws per candidate and generation in the robust stage.
+        trials: Draws the current and the best motion are compared on.
+        confirm_draws: Draws the robust stage's best candidates are confirmed on.
+        margin: The lead a motion needs over one whose trial was graspable (:data:`MARGIN`).
+        precision: The batch engine's arithmetic for the search (float32: twice as fast).
+    """
+
+    fit: tuple[str, ...] | None = None
+    fit_budget: int = 60
+    robust_budget: int = 160
+    draws: int = 8
+    trials: int = 40
+    confirm_draws: int = 16
+    margin: float = MARGIN
+    precision: str = "float32"
+
+    def __post_init__(self) -> None:
+        for name in ("fit_budget", "robust_budget", "draws", "trials", "confirm_draws"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value > 0):
+                raise ProblemError(
+                    f"LearnSettings.{name} must be a positive integer, got {value!r}"
+                )
+        if not (0.0 <= self.margin < 1.0):
+            raise ProblemError(f"LearnSettings.margin must be in [0, 1), got {self.margin!r}")
+
+
+@dataclass(frozen=True)
+class FoldState:
+    """What a fold folder holds for learning.
+
+    Attributes:
+        trajectory: The current motion (the one the next trial executes).
+        params: Its motion-family parameters (:func:`motion_params`).
+        trials: The trials so far: their ``fold.json`` entries, in order.
+        markers: Their recordings (marker files), in the same order.
+    """
+
+    trajectory: Trajectory
+    params: np.ndarray
+    trials: tuple[dict, ...] = ()
+    markers: tuple[Path, ...] = ()
+
+
+@dataclass
+class FoldUpdate:
+    """One update: the trial's entry and the next motion.
+
+    Attributes:
+        entry: The trial's record (``fold.json``'s ``trials`` gets it appended).
+        trajectory: The next motion (with its grasp).
+        params: Its parameters.
+        kept: True if it is the motion the trial executed.
+        calibration: The :class:`~foldopt.identify.PhysicsFit` on all trials.
+        problem: The calibrated problem the search ran on.
+        current: The current motion's success on the calibrated cloth
+            (:func:`~foldopt.foldsearch.success_rate` of its trials).
+        best: The search's best's, or None if it found no motion.
+        outcome: The search's :class:`~foldopt.foldsearch.SearchOutcome`.
+        wall_time_s: Wall time (s) of the update.
+    """
+
+    entry: dict
+    trajectory: Trajectory
+    params: np.ndarray
+    kept: bool
+    calibration: Any
+    problem: Problem
+    current: dict
+    best: dict | None
+    outcome: Any = None
+    wall_time_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def motion_params(params) -> np.ndarray:
+    """Motion-family parameters as an array (:data:`~foldopt.foldsearch.PARAMETERS` order),
+    from such an array or a dict by name (as ``fold.json`` writes them).
+
+    Raises:
+        DataError: A parameter missing or not a number.
+    """
+    from .foldsearch import PARAMETERS
+
+    try:
+        if isinstance(params, dict):
+            values = np.array([float(params[k]) for k in PARAMETERS])
+        else:
+            values = np.asarray(params, float).ravel()
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"motion parameters {params!r}: {exc}") from None
+    if values.size != len(PARAMETERS) or not np.isfinite(values).all():
+        raise DataError(f"motion parameters {params!r}: need {len(PARAMETERS)} finite numbers")
+    return values
+
+
+def named_params(params: np.ndarray) -> dict:
+    """Motion-family parameters by name (as ``fold.json`` writes them)."""
+    from .foldsearch import PARAMETERS
+
+    return {k: float(v) for k, v in zip(PARAMETERS, params, strict=True)}
+
+
+def measure_trial(problem, trajectory, markers: Path):
+    """The recorded trial ``markers`` of ``trajectory``: its execution and its fold's capture.
+
+    Raises:
+        DataError: The file is not a trial of this motion (its hands deviate from the motion's
+            grasp points, or it ends before the stop), or it ends before the fold phase does.
+    """
+    from .execution import RecordedExecutor
+    from .foldsearch import goal_of
+    from .foldsearch.capture import capture_of_execution
+
+    executed = RecordedExecutor(markers).execute(problem, trajectory)
+    horizon = problem.fold.horizon_s
+    end = float(trajectory.t[-1]) + horizon
+    step = float(np.median(np.diff(executed.t))) if executed.t.size > 1 else 0.0
+    if executed.t[-1] < end - 0.5 * step - 1e-9:
+        raise DataError(
+            f"{markers}: the trial ends at {executed.t[-1]:.4f} s, before the end of the fold "
+            f"phase ({end:.4f} s: the stop plus [fold] horizon = {horizon} s)"
+        )
+    if not np.isfinite(executed.cloth[executed.stop_index :, -1]).any():
+        raise DataError(f"{markers}: no marker of the free edge in the fold phase")
+    return executed, capture_of_execution(executed, goal_of(problem))
+
+
+def _commanded(problem, data, trajectory):
+    """Marker data of a trial of ``trajectory`` cut at its stop, its hands the motion's grasp
+    points at the recorded times (the trial's own hands follow them within
+    :data:`~foldopt.execution.recorded.HAND_TOLERANCE_M`, checked)."""
+    from .execution.executor import grasp_path
+
+    t_motion = np.asarray(trajectory.t, float)
+    keep = data.t <= data.t[0] + t_motion[-1] + 1e-9
+    k_max = int(keep.sum())
+    samples = data.k < k_max
+    hands = grasp_path(problem, trajectory)
+    when = data.t[:k_max] - data.t[0]
+    commanded = np.empty((k_max, 2, 3))
+    for h in range(2):
+        for c in range(3):
+            commanded[:, h, c] = np.interp(when, t_motion, hands[:, h, c])
+    return replace(
+        data,
+        t=data.t[:k_max],
+        hands=commanded,
+        k=data.k[samples],
+        ij=data.ij[samples],
+        xyz=data.xyz[samples],
+    )
+
+
+def calibrate(problem, trials, settings: LearnSettings, runner, progress: bool):
+    """:func:`~foldopt.identify.fit_physics` of ``settings.fit`` on the batch engine, on every
+    trial of ``trials`` ((marker file, the trajectory it executed) pairs): each cut at its stop,
+    the physics driven by the motion's commanded grasp points, unsmoothed. (fit-physics'
+    default smoother, a 10 ms local cubic for noisy hands, moves a fold motion's hands at its
+    hard stop so far that the replay of a noise-free trial is 13 mm RMS from it at the true
+    cloth, against 2 um with the commanded hands: 6 x 6 cloth, a 0.23 s motion.)"""
+    from .identify import fit_physics, read_markers
+
+    rows, cols = problem.cloth.rows, problem.cloth.cols
+    data = [_commanded(problem, read_markers(m, rows, cols), traj) for m, traj in trials]
+    batch = replace(problem, physics=replace(problem.physics, engine="batch"))
+    return fit_physics(
+        batch,
+        data,
+        fit=settings.fit,
+        budget=settings.fit_budget * len(data),
+        runner=runner,
+        progress=progress,
+        smooth_s=0.0,
+    )
+
+
+def calibrated(problem, fit, settings: LearnSettings, seed: int):
+    """The problem the search runs on: ``[physics]`` at the calibration (the batch engine),
+    ``[perturb]`` centred there and as wide as each identified value's 95 % interval (the
+    others as the problem's), and a ``[search]`` of ``settings``' sizes on the judge itself,
+    from ``seed``."""
+    from .identify.physics.parameters import KEYS
+
+    physics = replace(
+        problem.physics,
+        **{KEYS[k][0]: float(v) for k, v in fit.values.items()},
+        engine="batch",
+        precision=settings.precision,
+    )
+    ranges = {}
+    for key, factor in PERTURB_OF.items():
+        if key in fit.values and fit.identified.get(key, False):
+            lo, hi = fit.intervals[key]
+            value = fit.values[key]
+            ranges[factor] = (min(1.0, lo / value), max(1.0, hi / value))
+    s = problem.search
+    generation = s.population * (1 + settings.draws)
+    if settings.robust_budget < generation:
+        raise ProblemError(
+            f"LearnSettings.robust_budget = {settings.robust_budget} runs is less than one "
+            f"generation ([search] population {s.population} x {1 + settings.draws} runs)"
+        )
+    grid = tuple(physics.grid) if physics.grid else (problem.cloth.rows, problem.cloth.cols)
+    search = replace(
+        s,
+        budget=s.population,
+        grid=grid,
+        timestep_s=None,
+        seed=int(seed),
+        robust=settings.draws,
+        robust_budget=settings.robust_budget,
+        robust_fresh=True,
+        restarts=1,
+        confirm_draws=settings.confirm_draws,
+        trials=settings.trials,
+        cross_check=0,
+        start=None,
+    )
+    return replace(
+        problem, physics=physics, perturb=replace(problem.perturb, **ranges), search=search
+    )
+
+
+def refine_fold(
+    problem,
+    state: FoldState,
+    trial: Path,
+    runner=None,
+    settings: LearnSettings | None = None,
+    progress: bool = False,
+) -> FoldUpdate:
+    """One update of the learning loop (module docstring) from the recorded ``trial`` of
+    ``state``'s current motion.
+
+    Args:
+        problem: The fold problem (its ``[physics]`` the calibration's start).
+        state: The folder's current motion and trials so far.
+        trial: The new trial's marker file.
+        runner: Where the physics runs go (:class:`~foldopt.execution.Runner`); default in
+            this process (the batch engine uses both cores there).
+        settings: The update's sizes.
+        progress: Progress bars.
+
+    Raises:
+        DataError: A trial of another motion, or without the fold phase; a malformed file.
+        SolverError: The calibration failed.
+    """
+    from .execution import PhysicsExecutor, Runner
+    from .foldsearch import family_of, fold_search, success_rate, trials_of
+    from .foldsearch.confirm import trial_draws
+
+    started = time.perf_counter()
+    settings = LearnSettings() if settings is None else settings
+    runner = Runner.serial() if runner is None else runner
+    traj = state.trajectory
+    _, capture = measure_trial(problem, traj, Path(trial))
+    family = family_of(problem)
+    executed = [
+        family.trajectory(motion_params(e["motion"])).with_grasp(problem.robot)
+        for e in state.trials
+    ]
+    trials = [*zip(state.markers, executed, strict=True), (Path(trial), traj)]
+    with runner.open() as opened:
+        fit = calibrate(problem, trials, settings, opened, progress)
+        cal = calibrated(problem, fit, settings, problem.search.seed + len(trials))
+        ex = PhysicsExecutor(runner=opened)
+        outcome = fold_search(
+            cal,
+            ex,
+            ex,
+            budget=cal.search.population,
+            x0=family.to_unit(state.params),
+            progress=progress,
+        )
+        draws = trial_draws(cal)
+        own = trials_of(cal, ex, traj, draws)
+    current = success_rate(sum(bool(getattr(c, "graspable", False)) for c in own), len(own))
+    best = outcome.robustness if outcome.found else None
+    lead = -1.0 if best is None else best["success_rate"] - current["success_rate"]
+    switch = lead >= settings.margin if capture.graspable else lead > 0
+    if switch:
+        params = np.asarray(outcome.best_params, float)
+        nxt = family.trajectory(params).with_grasp(problem.robot)
+    else:
+        params, nxt = np.asarray(state.params, float), traj
+    entry = {
+        "index": len(state.trials) + 1,
+        "markers": Path(trial).name,
+        "closest_m": capture.closest_m,
+        "speed_mps": capture.speed_mps,
+        "dwell_s": capture.dwell_s,
+        "graspable": bool(capture.graspable),
+        "motion": named_params(state.params),
+        "physics": {k: float(v) for k, v in fit.values.items()},
+        "intervals": {k: [float(a), float(b)] for k, (a, b) in fit.intervals.items()},
+        "identified": {k: bool(v) for k, v in fit.identified.items()},
+        "update": {
+            "kept": not switch,
+            "current_success": current["success_rate"],
+            "current_interval": list(current["interval"]),
+            "best_success": None if best is None else best["success_rate"],
+            "best_interval": None if best is None else list(best["interval"]),
+            "margin": settings.margin if capture.graspable else 0.0,
+            "motion": named_params(params),
+            "perturb": {k: list(v) for k, v in cal.perturb.ranges.items()},
+            "runs": outcome.runs_this_call + len(own) + fit.runs_used,
+        },
+    }
+    wall = time.perf_counter() - started
+    entry["update"]["wall_time_s"] = wall
+    return FoldUpdate(entry, nxt, params, not switch, fit, cal, current, best, outcome, wall)
