@@ -185,5 +185,6 @@ def test_an_update_recovers_the_hidden_cloth_and_the_folder_keeps_every_trial(ca
     summary = json.loads((folder / "fold.json").read_text())
     assert [e["index"] for e in summary["trials"]] == [1, 2]
     assert (folder / "trials" / "trial-002.csv").read_bytes() == second.read_bytes()
+    assert (folder / "learn.png").stat().st_size > 0
     lo, hi = update2.calibration.intervals["membrane_stiffness"]
     assert lo <= truth <= hi

@@ -25,7 +25,11 @@ FIGURES = {
         "05_fold_sequence.png",
         "05_fold_robustness.png",
     },
-    "06_sim_to_real": {"06_sim_to_real_fit.png", "06_sim_to_real_fold.png"},
+    "06_sim_to_real": {
+        "06_sim_to_real_fit.png",
+        "06_sim_to_real_fold.png",
+        "06_sim_to_real_learn.png",
+    },
 }
 
 

@@ -462,7 +462,8 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
     them, the search run again, and the folder rewritten whole (only when the update succeeds):
     ``fold.json`` gains the trial's entry in ``trials`` and the state in ``learning`` (the
     motion now in the folder, the calibration, the perturbation set and both expected
-    successes); ``trajectory.csv`` and ``plan.json`` hold the next motion.
+    successes); ``trajectory.csv`` and ``plan.json`` hold the next motion; ``learn.png`` shows
+    the trials and the updates.
 
     Returns:
         The :class:`~foldopt.learn.FoldUpdate`.
@@ -526,6 +527,7 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
             write_trajectory(update.trajectory, stage / "trajectory.csv")
             write_json(stage / "plan.json", record)
         write_json(stage / "fold.json", summary)
+        plots.learning(summary["trials"], stage / "learn.png", problem.fold.capture_radius_m)
     return update
 
 

@@ -8,7 +8,7 @@ format its file's suffix names.
 """
 
 from .common import equal_limits, pyplot, save_figure, snapshot_indices
-from .fold import fold_result, fold_robustness, fold_search, fold_views
+from .fold import fold_result, fold_robustness, fold_search, fold_views, learning
 from .identify import lambda_fit
 from .physics import physics_fit, verification
 from .plan import joints, profile, side_view
@@ -19,6 +19,7 @@ __all__ = [
     "fold_result",
     "fold_robustness",
     "fold_search",
+    "learning",
     "fold_views",
     "joints",
     "lambda_fit",

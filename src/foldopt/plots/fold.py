@@ -204,3 +204,49 @@ def fold_robustness(outcome, path: Path) -> None:
     )
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def learning(trials: list[dict], path: Path, capture_radius_m: float) -> None:
+    """The learning loop trial by trial (``learn.png``): left, each trial's closest approach
+    of the free edge (filled: graspable) against the capture radius; right, after each update,
+    the expected success on the calibrated cloth of the trial's motion and of the search's
+    best, with their 95 % intervals, and which one the folder kept."""
+    plt = pyplot()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.5, 3.8))
+    k = np.arange(1, len(trials) + 1)
+    closest = np.array([1e3 * e["closest_m"] for e in trials])
+    grasp = np.array([bool(e["graspable"]) for e in trials])
+    ax.plot(k, closest, "-", color="tab:gray", lw=0.8)
+    ax.plot(k[grasp], closest[grasp], "o", color="tab:green", label="graspable")
+    ax.plot(k[~grasp], closest[~grasp], "o", mfc="none", color="tab:red", label="missed")
+    ax.axhline(1e3 * capture_radius_m, ls="--", color="tab:red", lw=0.8, label="capture radius")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("closest approach (mm)")
+    ax.set_xticks(k)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("the trials (from their markers)", fontsize=10)
+    for name, key, colour, dx in (
+        ("trial's motion", "current", "tab:blue", -0.08),
+        ("search's best", "best", "tab:orange", 0.08),
+    ):
+        rate = [e["update"][f"{key}_success"] for e in trials]
+        box = [e["update"][f"{key}_interval"] for e in trials]
+        has = [r is not None for r in rate]
+        x = k[has] + dx
+        y = np.array([100 * r for r in rate if r is not None])
+        lo = np.array([100 * b[0] for b, h in zip(box, has, strict=True) if h])
+        hi = np.array([100 * b[1] for b, h in zip(box, has, strict=True) if h])
+        if x.size:
+            bx.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o", color=colour, capsize=3, label=name)
+    for kk, e in zip(k, trials, strict=True):
+        bx.annotate("kept" if e["update"]["kept"] else "new", (kk, 103), ha="center", fontsize=7)
+    bx.set_ylim(-5, 110)
+    bx.set_xticks(k)
+    bx.set_xlabel("update after trial")
+    bx.set_ylabel("expected success (%)")
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=8, loc="lower right")
+    bx.set_title("on the calibrated cloth (95 % intervals)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, path)
