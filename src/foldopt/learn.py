@@ -308,6 +308,28 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
     )
 
 
+def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettings) -> dict:
+    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed, the
+    calibration after it and the update's perturbation set (the rest of ``update`` is the
+    caller's)."""
+    return {
+        "index": index,
+        "markers": Path(trial).name,
+        "closest_m": capture.closest_m,
+        "speed_mps": capture.speed_mps,
+        "dwell_s": capture.dwell_s,
+        "graspable": bool(capture.graspable),
+        "motion": named_params(executed),
+        "physics": {k: float(v) for k, v in fit.values.items()},
+        "intervals": {k: [float(a), float(b)] for k, (a, b) in fit.intervals.items()},
+        "identified": {k: bool(v) for k, v in fit.identified.items()},
+        "update": {
+            "margin": settings.margin if capture.graspable else 0.0,
+            "perturb": {k: list(v) for k, v in cal.perturb.ranges.items()},
+        },
+    }
+
+
 def refine_fold(
     problem,
     state: FoldState,
@@ -370,28 +392,16 @@ def refine_fold(
         nxt = family.trajectory(params).with_grasp(problem.robot)
     else:
         params, nxt = np.asarray(state.params, float), traj
-    entry = {
-        "index": len(state.trials) + 1,
-        "markers": Path(trial).name,
-        "closest_m": capture.closest_m,
-        "speed_mps": capture.speed_mps,
-        "dwell_s": capture.dwell_s,
-        "graspable": bool(capture.graspable),
-        "motion": named_params(state.params),
-        "physics": {k: float(v) for k, v in fit.values.items()},
-        "intervals": {k: [float(a), float(b)] for k, (a, b) in fit.intervals.items()},
-        "identified": {k: bool(v) for k, v in fit.identified.items()},
-        "update": {
-            "kept": not switch,
-            "current_success": current["success_rate"],
-            "current_interval": list(current["interval"]),
-            "best_success": None if best is None else best["success_rate"],
-            "best_interval": None if best is None else list(best["interval"]),
-            "margin": settings.margin if capture.graspable else 0.0,
-            "motion": named_params(params),
-            "perturb": {k: list(v) for k, v in cal.perturb.ranges.items()},
-            "runs": outcome.runs_this_call + len(own) + fit.runs_used,
-        },
+    runs = outcome.runs_this_call + len(own) + fit.runs_used
+    entry = _entry(len(state.trials) + 1, trial, capture, state.params, fit, cal, settings)
+    entry["update"] |= {
+        "kept": not switch,
+        "current_success": current["success_rate"],
+        "current_interval": list(current["interval"]),
+        "best_success": None if best is None else best["success_rate"],
+        "best_interval": None if best is None else list(best["interval"]),
+        "motion": named_params(params),
+        "runs": runs,
     }
     wall = time.perf_counter() - started
     entry["update"]["wall_time_s"] = wall
