@@ -8,7 +8,8 @@ material than the judge's and outside the perturbation set:
 - ``towel``: 2.5 times the mass, 3 times the membrane and bending stiffness;
 - ``light``: half the mass, a fifth of the bending stiffness.
 
-From a copy of a ``foldopt fold`` folder (default ``out/fold``), each trial runs the folder's
+From a copy of a ``foldopt fold`` folder (default ``out/fold``; its ``[physics] mass`` set to
+the stand-in's, as a user who weighs the cloth would), each trial runs the folder's
 current motion on the stand-in (from a settled state perturbed by 1 um, its own seed), records
 it as a marker file (the free edge whole, every third joint elsewhere, 1 ms samples), and makes
 one update (:func:`foldopt.api.learn_fold_folder`). After each update the stand-in's success
@@ -87,6 +88,12 @@ def main(argv=None) -> None:
     shutil.copytree(args.fold, work)
     problem = load_problem(work / "problem.toml")
     standin = standin_problem(problem, args.standin)
+    # the user weighs the cloth: the folder's problem states the stand-in's mass
+    mass = problem.physics.mass_kg * STANDINS[args.standin].get("mass", 1.0)
+    text = (work / "problem.toml").read_text()
+    (work / "problem.toml").write_text(
+        text.replace("[physics]\n", f"[physics]\nmass = {mass!r}\n", 1)
+    )
     rows = []
     with local_cluster(2) as client:
         traj = read_trajectory(work / "trajectory.csv")

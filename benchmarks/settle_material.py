@@ -24,6 +24,8 @@ CASES = [
     ("bending x 1.5", {"bending_stiffness": 1.5e-5}),
     ("bending x 0.5", {"bending_stiffness": 0.5e-5}),
     ("drag x 1.25", {"drag_normal": 1.5, "drag_tangential": 0.025}),
+    ("damping x 10", {"damping": 1e-3}),
+    ("damping x 0.2", {"damping": 2e-5}),
     (
         "mass x 1.2, membrane x 0.5, bending x 0.5",
         {

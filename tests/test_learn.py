@@ -134,7 +134,13 @@ def _fold_folder(path: Path, problem_text: str, traj, params) -> Path:
 
 
 SMALL = LearnSettings(
-    fit=("membrane_stiffness",), fit_budget=24, robust_budget=24, draws=2, trials=4, confirm_draws=2
+    fit=("membrane_stiffness",),
+    fit_budget=24,
+    search_budget=4,
+    robust_budget=24,
+    draws=2,
+    trials=4,
+    confirm_draws=2,
 )
 
 

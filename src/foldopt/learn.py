@@ -21,8 +21,8 @@ A fold found on foldopt's cloth is worth what it does on the user's. One update 
    each factor the calibration determines, as wide as its 95 % interval (the others keep the
    problem's ``[perturb]`` ranges: mass, a late hand, a swinging start, and any value the data
    do not identify), judged on the batch engine. The search is ``foldopt fold``'s, smaller
-   (:class:`LearnSettings`): one generation on the nominal cloth from the current motion, the
-   robust stage on fresh draws, confirmation, and the best's trials.
+   (:class:`LearnSettings`): a few generations on the nominal calibrated cloth from the current
+   motion, the robust stage on fresh draws, confirmation, and the best's trials.
 4. **Choose** the next motion: the current motion's trials on the calibrated cloth (the same
    draws as the best's) against the search's best. After a graspable trial the motion is kept
    unless the best's expected success is higher by :data:`MARGIN` (15 points: on 40 paired
@@ -83,16 +83,21 @@ class LearnSettings:
             :data:`~foldopt.identify.physics.parameters.DEFAULT_FIT`: the mass as given).
         fit_budget: Most physics runs of the calibration, per trial (the calibration fits all
             the trials so far at once).
+        search_budget: Runs of the search's nominal stage on the calibrated cloth, from the
+            current motion (at least one generation: ``[search] population``).
         robust_budget: Physics runs of the robust stage.
         draws: Fresh draws per candidate and generation in the robust stage.
         trials: Draws the current and the best motion are compared on.
         confirm_draws: Draws the robust stage's best candidates are confirmed on.
         margin: The lead a motion needs over one whose trial was graspable (:data:`MARGIN`).
-        precision: The batch engine's arithmetic for the search (float32: twice as fast).
+        precision: The batch engine's arithmetic for the calibration and the search (float32:
+            twice as fast; its rounding is far below the 2 % steps of the fit's differences
+            and the 1 um perturbations of its chaos estimate).
     """
 
     fit: tuple[str, ...] | None = None
     fit_budget: int = 60
+    search_budget: int = 30
     robust_budget: int = 160
     draws: int = 8
     trials: int = 40
@@ -101,7 +106,8 @@ class LearnSettings:
     precision: str = "float32"
 
     def __post_init__(self) -> None:
-        for name in ("fit_budget", "robust_budget", "draws", "trials", "confirm_draws"):
+        names = ("fit_budget", "search_budget", "robust_budget", "draws", "trials", "confirm_draws")
+        for name in names:
             value = getattr(self, name)
             if not (isinstance(value, int) and value > 0):
                 raise ProblemError(
@@ -249,7 +255,8 @@ def calibrate(problem, trials, settings: LearnSettings, runner, progress: bool):
 
     rows, cols = problem.cloth.rows, problem.cloth.cols
     data = [_commanded(problem, read_markers(m, rows, cols), traj) for m, traj in trials]
-    batch = replace(problem, physics=replace(problem.physics, engine="batch"))
+    physics = replace(problem.physics, engine="batch", precision=settings.precision)
+    batch = replace(problem, physics=physics)
     return fit_physics(
         batch,
         data,
@@ -290,7 +297,7 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
     grid = tuple(physics.grid) if physics.grid else (problem.cloth.rows, problem.cloth.cols)
     search = replace(
         s,
-        budget=s.population,
+        budget=max(settings.search_budget, s.population),
         grid=grid,
         timestep_s=None,
         seed=int(seed),
@@ -371,16 +378,18 @@ def refine_fold(
     trials = [*zip(state.markers, executed, strict=True), (Path(trial), traj)]
     with runner.open() as opened:
         fit = calibrate(problem, trials, settings, opened, progress)
+        calibrated_at = time.perf_counter()
         cal = calibrated(problem, fit, settings, problem.search.seed + len(trials))
         ex = PhysicsExecutor(runner=opened)
         outcome = fold_search(
             cal,
             ex,
             ex,
-            budget=cal.search.population,
+            budget=cal.search.budget,
             x0=family.to_unit(state.params),
             progress=progress,
         )
+        searched_at = time.perf_counter()
         draws = trial_draws(cal)
         own = trials_of(cal, ex, traj, draws)
     current = success_rate(sum(bool(getattr(c, "graspable", False)) for c in own), len(own))
@@ -402,6 +411,9 @@ def refine_fold(
         "best_interval": None if best is None else list(best["interval"]),
         "motion": named_params(params),
         "runs": runs,
+        "calibration_s": calibrated_at - started,
+        "search_s": searched_at - calibrated_at,
+        "comparison_s": time.perf_counter() - searched_at,
     }
     wall = time.perf_counter() - started
     entry["update"]["wall_time_s"] = wall

@@ -269,6 +269,7 @@ MATERIAL = dict(
     bending_stiffness=1.5e-5,
     drag_normal=0.9,
     drag_tangential=0.025,
+    damping=3e-4,
 )
 
 

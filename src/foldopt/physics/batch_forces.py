@@ -36,14 +36,16 @@ __all__ = ["RATIOS", "ClothForces", "cloth_forces", "enable_float64", "slot_tabl
 
 #: The material settings a member of a batch may have of its own, and the key of its ratio to
 #: the force constants' (an array along the member axis) in :meth:`ClothForces.arrays`: the
-#: masses, the membrane metric, the bending matrix and each drag coefficient are linear in
-#: them (the tests check it against each member's own cloth).
+#: masses, the membrane metric, the bending matrix, each drag coefficient and the Rayleigh
+#: damping of the membrane and the bending are linear in them (the tests check it against
+#: each member's own cloth).
 RATIOS = {
     "mass_kg": "mass_ratio",
     "membrane_stiffness": "membrane_ratio",
     "bending_stiffness": "bending_ratio",
     "drag_normal": "drag_normal_ratio",
     "drag_tangential": "drag_tangential_ratio",
+    "damping": "damping_ratio",
 }
 
 
@@ -212,7 +214,8 @@ def _membrane_corners(p: dict, xs, vs, timestep):
         length_sq = _dot3(edge, edge)  # (T, M)
         length = jnp.sqrt(length_sq)
         step = _dot3(edge, rate) / length * timestep
-        damped = (p["mem_damping"] / timestep) * step * (2.0 * length - step)
+        rate_coef = p["mem_damping"] * p["damping_ratio"] / timestep
+        damped = rate_coef * step * (2.0 * length - step)
         d.append(edge)
         s.append(length_sq - rest[:, e, None] + damped)
     pull = []
@@ -265,7 +268,7 @@ def air_cm(p: dict, x, v):
 
 def bending_cm(p: dict, x, v):
     """:func:`bending` in the layout (V, 3, M): the bending matrix's nonzeros, row by row."""
-    q = x - _base_cm(p) + p["bend_damping"] * v
+    q = x - _base_cm(p) + (p["bend_damping"] * p["damping_ratio"]) * v
     index, value = p["bend_index"], p["bend_value"]
     out = q[index[:, 0]] * value[:, 0, None, None]
     for k in range(1, index.shape[1]):

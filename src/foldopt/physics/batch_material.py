@@ -34,8 +34,9 @@ SETTLE_GRID = 1.25
 def settle_material(settings: PhysicsSettings) -> PhysicsSettings:
     """The settings a member's start settles with: its mass and membrane stiffness rounded to
     the nearest point (in log scale) of a grid of ratio :data:`SETTLE_GRID` through the
-    defaults, its bending stiffness and drag at the defaults (a hanging cloth's equilibrium does
-    not depend on them: measured 0.000 mm over the perturbation set's ranges); the rest as
+    defaults, its bending stiffness, drag and damping at the defaults (a hanging cloth's
+    equilibrium does not depend on them: measured 0.000 mm over the perturbation set's ranges,
+    and for the damping x 0.2 and x 10); the rest as
     given. So the draws of a perturbation set share a few settled states (cached as the MuJoCo
     engine caches its own) instead of one settle each. Measured on fold.toml's 10 x 10 judge
     (MuJoCo's settle, ``benchmarks/settle_material.py``): the hanging state moves 0.06 mm for a
@@ -54,6 +55,7 @@ def settle_material(settings: PhysicsSettings) -> PhysicsSettings:
         bending_stiffness=default.bending_stiffness,
         drag_normal=default.drag_normal,
         drag_tangential=default.drag_tangential,
+        damping=default.damping,
     )
 
 
