@@ -337,6 +337,15 @@ def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettin
     }
 
 
+def _recorded(problem, family, state: FoldState) -> list:
+    """(marker file, the trajectory it executed) of each earlier trial."""
+    executed = [
+        family.trajectory(motion_params(e["motion"])).with_grasp(problem.robot)
+        for e in state.trials
+    ]
+    return list(zip(state.markers, executed, strict=True))
+
+
 def refine_fold(
     problem,
     state: FoldState,
@@ -371,11 +380,7 @@ def refine_fold(
     traj = state.trajectory
     _, capture = measure_trial(problem, traj, Path(trial))
     family = family_of(problem)
-    executed = [
-        family.trajectory(motion_params(e["motion"])).with_grasp(problem.robot)
-        for e in state.trials
-    ]
-    trials = [*zip(state.markers, executed, strict=True), (Path(trial), traj)]
+    trials = [*_recorded(problem, family, state), (Path(trial), traj)]
     with runner.open() as opened:
         fit = calibrate(problem, trials, settings, opened, progress)
         calibrated_at = time.perf_counter()
