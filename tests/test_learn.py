@@ -107,12 +107,18 @@ def test_the_calibrated_cloth_is_centred_on_the_fit_and_as_wide_as_its_intervals
     problem = problem_from_string(FOLD)
 
     class Fit:
-        values = {"membrane_stiffness": 3000.0, "damping": 2e-4}
-        intervals = {"membrane_stiffness": (2700.0, 3600.0), "damping": (1e-4, 4e-4)}
-        identified = {"membrane_stiffness": True, "damping": True}
+        values = {"membrane_stiffness": 3000.0, "damping": 2e-4, "bending_stiffness": 9e-5}
+        intervals = {
+            "membrane_stiffness": (2700.0, 3600.0),
+            "damping": (1e-4, 4e-4),
+            "bending_stiffness": (1e-6, 1e-3),
+        }
+        identified = {"membrane_stiffness": True, "damping": True, "bending_stiffness": False}
 
     cal = calibrated(problem, Fit(), LearnSettings(), seed=5)
     assert cal.physics.membrane_stiffness == 3000.0 and cal.physics.damping == 2e-4
+    # a value the trials do not determine stays the problem's, its range too
+    assert cal.physics.bending_stiffness == problem.physics.bending_stiffness
     assert cal.physics.engine == "batch"
     assert cal.perturb.membrane == pytest.approx((0.9, 1.2))
     # the factors the fit does not determine keep the problem's ranges

@@ -17,7 +17,8 @@ A fold found on foldopt's cloth is worth what it does on the user's. One update 
    motion from states 1 um apart ends centimetres apart), a residual there is a draw, not a
    measurement of the cloth.
 3. **Search again** from the current motion on the calibrated cloth (:func:`calibrated`): the
-   problem's ``[physics]`` set to the calibration, its perturbation set centred there and, for
+   problem's ``[physics]`` set to the calibration's identified values (the others stay the
+   problem's), its perturbation set centred there and, for
    each factor the calibration determines, as wide as its 95 % interval (the others keep the
    problem's ``[perturb]`` ranges: mass, a late hand, a swinging start, and any value the data
    do not identify), judged on the batch engine. The search is ``foldopt fold``'s, smaller
@@ -269,15 +270,18 @@ def calibrate(problem, trials, settings: LearnSettings, runner, progress: bool):
 
 
 def calibrated(problem, fit, settings: LearnSettings, seed: int):
-    """The problem the search runs on: ``[physics]`` at the calibration (the batch engine),
-    ``[perturb]`` centred there and as wide as each identified value's 95 % interval (the
-    others as the problem's), and a ``[search]`` of ``settings``' sizes on the judge itself,
-    from ``seed``."""
+    """The problem the search runs on: ``[physics]`` at the calibration's identified values
+    (the others as the problem's: a value the trials do not determine is the fit's accident,
+    e.g. a damping 18 times the default from one towel trial, which would also shrink the
+    batch engine's substep tenfold), on the batch engine; ``[perturb]`` centred there and as
+    wide as each identified value's 95 % interval (the others as the problem's); and a
+    ``[search]`` of ``settings``' sizes on the judge itself, from ``seed``."""
     from .identify.physics.parameters import KEYS
 
+    known = {k: float(v) for k, v in fit.values.items() if fit.identified.get(k, False)}
     physics = replace(
         problem.physics,
-        **{KEYS[k][0]: float(v) for k, v in fit.values.items()},
+        **{KEYS[k][0]: v for k, v in known.items()},
         engine="batch",
         precision=settings.precision,
     )
