@@ -200,3 +200,24 @@ def test_an_update_recovers_the_hidden_cloth_and_the_folder_keeps_every_trial(ca
     assert (folder / "learn.png").stat().st_size > 0
     lo, hi = update2.calibration.intervals["membrane_stiffness"]
     assert lo <= truth <= hi
+
+
+def test_the_command_line_refuses_a_fold_folder_without_a_trial_or_with_a_wrong_one(case, tmp_path):
+    import subprocess
+    import sys
+
+    problem, fam, params, other, traj, run, trial = case
+    folder = _fold_folder(tmp_path / "fold", FOLD, traj, params)
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    short = tmp_path / "short.csv"
+    write_markers(short, run.t[: run.stop_index + 5], run.cloth[: run.stop_index + 5])
+    for extra, message in (([], "give --markers"), (["--markers", str(short)], "short.csv")):
+        res = subprocess.run(
+            [sys.executable, "-m", "foldopt.cli", "refine", str(folder), "-q", *extra],
+            capture_output=True,
+            text=True,
+        )
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 1 and len(lines) == 1, res.stderr
+        assert lines[0].startswith("foldopt: error: ") and message in lines[0]
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
