@@ -98,7 +98,7 @@ class LearnSettings:
 
     fit: tuple[str, ...] | None = None
     fit_budget: int = 60
-    search_budget: int = 30
+    search_budget: int = 200
     robust_budget: int = 160
     draws: int = 8
     trials: int = 40
