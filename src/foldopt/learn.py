@@ -38,7 +38,7 @@ after it and what the update changed, so that each update calibrates on all of t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -163,7 +163,6 @@ class FoldUpdate:
     best: dict | None
     outcome: Any = None
     wall_time_s: float = 0.0
-    extra: dict = field(default_factory=dict)
 
 
 def motion_params(params) -> np.ndarray:
