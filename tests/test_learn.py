@@ -171,6 +171,14 @@ def test_an_update_recovers_the_hidden_cloth_and_the_folder_keeps_every_trial(ca
     assert update.calibration.values["membrane_stiffness"] == pytest.approx(truth, rel=0.05)
     summary = json.loads((folder / "fold.json").read_text())
     assert [e["markers"] for e in summary["trials"]] == ["trial-001.csv"]
+    # the same recording again: refused (it would count twice), the folder as it was
+    written = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+    with pytest.raises(DataError, match="the same recording as trial 1"):
+        api.learn_fold_folder(folder, trial, Runner.serial(), SMALL, progress=False)
+    assert {p.name: p.stat().st_mtime_ns for p in folder.iterdir()} == written
+    # a new search into the folder would replace its recorded trials: refused
+    with pytest.raises(ProblemError, match="holds recorded trials"):
+        api.fold_to_folder(folder / "problem.toml", folder)
     assert (folder / "trials" / "trial-001.csv").read_bytes() == trial.read_bytes()
     entry = summary["trials"][0]
     assert entry["graspable"] == update.entry["graspable"]

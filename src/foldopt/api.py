@@ -428,6 +428,11 @@ def fold_to_folder(
     from .foldsearch.search import require_capture
 
     started = time.perf_counter()
+    if (Path(out) / "trials").is_dir():
+        raise ProblemError(
+            f"{out}: holds recorded trials (trials/, from foldopt refine --markers) that a new "
+            "search would replace; write it to another folder, or move them"
+        )
     problem = load_problem(problem_path)
     require_capture(problem)
     x0 = start_point(problem, family_of(problem), start)  # checked before anything is touched
@@ -475,8 +480,12 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
     """
     import shutil
 
+    import numpy as np
+
     from .errors import DataError
+    from .foldsearch import family_of
     from .foldsearch.report import found_motion, plan_record
+    from .foldsearch.start import current_params
     from .learn import FoldState, motion_params, named_params, refine_fold
 
     folder = plan_folder(folder)
@@ -485,18 +494,29 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
         raise ProblemError(f"{folder}: not a fold folder (no fold.json; from foldopt fold)")
     try:
         summary = json.loads(summary_path.read_text())
-        learning = summary.get("learning") or {}
-        params = motion_params(learning.get("params") or summary["best"]["params"])
+        params = motion_params(current_params(summary))
         entries = list(summary.get("trials", []))
-        earlier = tuple(folder / "trials" / str(e["markers"]) for e in entries)
     except (OSError, ValueError, KeyError, TypeError, DataError):
         raise DataError(f"{summary_path}: not a fold summary with the best motion") from None
-    for path in earlier:
-        if not path.exists():
-            raise DataError(f"{summary_path}: its trial {path.name} is missing from trials/")
+    earlier = []
+    for n, e in enumerate(entries, 1):
+        try:
+            motion_params(e["motion"])
+            float(e["closest_m"]), bool(e["graspable"]), dict(e["update"])
+            earlier.append(folder / "trials" / str(e["markers"]))
+        except (KeyError, TypeError, ValueError, DataError) as exc:
+            raise DataError(f"{summary_path}: trial {n}: a malformed entry ({exc!r})") from None
+        if not earlier[-1].exists():
+            raise DataError(f"{summary_path}: trial {n}: {earlier[-1].name} is not in trials/")
     problem = load_problem(folder / PROBLEM_COPY)
     trajectory = read_trajectory(folder / "trajectory.csv")
-    state = FoldState(trajectory, params, tuple(entries), earlier)
+    held = family_of(problem).trajectory(params).with_grasp(problem.robot)
+    if held.q.shape != trajectory.q.shape or np.abs(held.q - trajectory.q).max() > 1e-6:
+        raise DataError(
+            f"{folder / 'trajectory.csv'}: not the motion {summary_path} names (learning.params "
+            "or best.params); the folder was changed by hand"
+        )
+    state = FoldState(trajectory, params, tuple(entries), tuple(earlier))
     update = refine_fold(problem, state, Path(markers), runner, settings, progress)
     name = f"trial-{len(entries) + 1:03d}.csv"
     update.entry["markers"] = name

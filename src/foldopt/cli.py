@@ -173,6 +173,21 @@ def _learn_fold(args) -> None:
             f"{args.plan}: a fold folder learns from real trials: give --markers TRIAL.csv "
             "(a recording of its trajectory.csv, through the fold phase)"
         )
+    plan_only = {
+        "--problem": args.problem is not None,
+        "--law": args.law != RefineSettings.law,
+        "--gain": args.gain != RefineSettings.gain,
+        "--iterations": args.iterations != RefineSettings.iterations,
+        "--tol": args.tol != 1e3 * RefineSettings.tol_m,
+        "--check": args.check is not None,
+        "--ensemble": args.ensemble != 1,
+    }
+    given = [name for name, set_ in plan_only.items() if set_]
+    if given:
+        raise ProblemError(
+            f"{args.plan}: {', '.join(given)} refine(s) a plan folder; a fold folder learns "
+            "with its own problem.toml and takes only --markers (and -q)"
+        )
     u = api.learn_fold_folder(Path(args.plan), Path(args.markers), progress=not args.quiet)
     e, cur, best = u.entry, u.current, u.best
     new = "none" if best is None else f"{100 * best['success_rate']:.0f} %"

@@ -57,6 +57,7 @@ __all__ = [
     "LearnSettings",
     "calibrate",
     "calibrated",
+    "file_digest",
     "measure_trial",
     "motion_params",
     "named_params",
@@ -65,14 +66,6 @@ __all__ = [
 
 #: The lead (share of draws) a new motion needs over one whose trial was graspable.
 MARGIN = 0.15
-
-#: ``[perturb]`` factor of each fitted key whose interval sets that factor's range.
-PERTURB_OF = {
-    "mass": "mass",
-    "membrane_stiffness": "membrane",
-    "bending_stiffness": "bending",
-    "drag_normal": "drag",
-}
 
 
 @dataclass(frozen=True)
@@ -163,6 +156,13 @@ class FoldUpdate:
     best: dict | None
     outcome: Any = None
     wall_time_s: float = 0.0
+
+
+def file_digest(path) -> str:
+    """The SHA-256 of a file's bytes (hex): a trial's identity, so that none counts twice."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def motion_params(params) -> np.ndarray:
@@ -275,6 +275,7 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
     batch engine's substep tenfold), on the batch engine; ``[perturb]`` centred there and as
     wide as each identified value's 95 % interval (the others as the problem's); and a
     ``[search]`` of ``settings``' sizes on the judge itself, from ``seed``."""
+    from .foldsearch.perturb import MATERIAL_FIELDS
     from .identify.physics.parameters import KEYS
 
     known = {k: float(v) for k, v in fit.values.items() if fit.identified.get(k, False)}
@@ -285,11 +286,11 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
         precision=settings.precision,
     )
     ranges = {}
-    for key, factor in PERTURB_OF.items():
-        if key in fit.values and fit.identified.get(key, False):
+    for factor, names in MATERIAL_FIELDS.items():  # a factor's first field sets its range
+        key = next((k for k in known if KEYS[k][0] == names[0]), None)
+        if key is not None:
             lo, hi = fit.intervals[key]
-            value = fit.values[key]
-            ranges[factor] = (min(1.0, lo / value), max(1.0, hi / value))
+            ranges[factor] = (min(1.0, lo / known[key]), max(1.0, hi / known[key]))
     s = problem.search
     generation = s.population * (1 + settings.draws)
     if settings.robust_budget < generation:
@@ -319,22 +320,29 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
 
 
 def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettings) -> dict:
-    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed, the
-    calibration after it and the update's perturbation set (the rest of ``update`` is the
-    caller's)."""
+    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed, its file's
+    SHA-256, the physics the search ran on after it (``physics``: the identified values, the
+    others the problem's) and the whole fit (``fit``), the update's rule and perturbation set
+    (the rest of ``update`` is the caller's)."""
+    from .identify.physics.parameters import KEYS
+
     return {
         "index": index,
         "markers": Path(trial).name,
+        "sha256": file_digest(trial),
         "closest_m": capture.closest_m,
         "speed_mps": capture.speed_mps,
         "dwell_s": capture.dwell_s,
         "graspable": bool(capture.graspable),
         "motion": named_params(executed),
-        "physics": {k: float(v) for k, v in fit.values.items()},
-        "intervals": {k: [float(a), float(b)] for k, (a, b) in fit.intervals.items()},
-        "identified": {k: bool(v) for k, v in fit.identified.items()},
+        "physics": {k: float(getattr(cal.physics, KEYS[k][0])) for k in fit.values},
+        "fit": {
+            "values": {k: float(v) for k, v in fit.values.items()},
+            "intervals": {k: [float(a), float(b)] for k, (a, b) in fit.intervals.items()},
+            "identified": {k: bool(v) for k, v in fit.identified.items()},
+        },
         "update": {
-            "margin": settings.margin if capture.graspable else 0.0,
+            "needs_lead": settings.margin if capture.graspable else "any",
             "perturb": {k: list(v) for k, v in cal.perturb.ranges.items()},
         },
     }
@@ -381,6 +389,10 @@ def refine_fold(
     settings = LearnSettings() if settings is None else settings
     runner = Runner.serial() if runner is None else runner
     traj = state.trajectory
+    digest = file_digest(trial)
+    for e in state.trials:
+        if e.get("sha256") == digest:
+            raise DataError(f"{trial}: the same recording as trial {e.get('index')}, already used")
     _, capture = measure_trial(problem, traj, Path(trial))
     family = family_of(problem)
     trials = [*_recorded(problem, family, state), (Path(trial), traj)]

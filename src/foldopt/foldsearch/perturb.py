@@ -42,6 +42,7 @@ from ..trajectory import Trajectory
 
 __all__ = [
     "FACTORS",
+    "MATERIAL_FIELDS",
     "RANGES",
     "SWING_TIME_S",
     "Perturbation",
@@ -54,6 +55,13 @@ __all__ = [
 RANGES = PerturbSettings().ranges
 #: The perturbation factors, in the order of the table.
 FACTORS = tuple(RANGES)
+#: The ``[physics]`` fields each material factor multiplies (the drag scales both coefficients).
+MATERIAL_FIELDS = {
+    "mass": ("mass_kg",),
+    "membrane": ("membrane_stiffness",),
+    "bending": ("bending_stiffness",),
+    "drag": ("drag_normal", "drag_tangential"),
+}
 #: Duration (s) of the out-and-back slider excursion that sets the cloth swinging.
 SWING_TIME_S = 0.2
 
@@ -84,15 +92,12 @@ class Perturbation:
     def problem(self, problem):
         """The problem with its ``[physics]`` material scaled."""
         p = problem.physics
-        physics = replace(
-            p,
-            mass_kg=p.mass_kg * self.mass,
-            membrane_stiffness=p.membrane_stiffness * self.membrane,
-            bending_stiffness=p.bending_stiffness * self.bending,
-            drag_normal=p.drag_normal * self.drag,
-            drag_tangential=p.drag_tangential * self.drag,
-        )
-        return replace(problem, physics=physics)
+        scaled = {
+            name: getattr(p, name) * getattr(self, factor)
+            for factor, names in MATERIAL_FIELDS.items()
+            for name in names
+        }
+        return replace(problem, physics=replace(p, **scaled))
 
     def trajectory(self, trajectory: Trajectory, limits) -> Trajectory:
         """The trajectory with the late hand and the swing before it.

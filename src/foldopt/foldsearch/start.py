@@ -86,9 +86,22 @@ def start_point(problem, family: MotionFamily, start=None) -> np.ndarray:
     return default_start(family)
 
 
+def current_params(summary: dict):
+    """The parameters of the motion a fold folder holds now, from its ``fold.json``
+    (``summary``): the learning loop's (``learning.params``, :mod:`foldopt.learn`) once it has
+    run, else the search's best (``best.params``).
+
+    Raises:
+        KeyError, TypeError: Neither is there.
+    """
+    learning = summary.get("learning") or {}
+    return learning.get("params") or summary["best"]["params"]
+
+
 def start_from(family: MotionFamily, path) -> np.ndarray:
-    """A start point in the unit cube: an earlier fold's best motion (its ``fold.json``, or the
-    folder that holds it), for example to make a found fold robust in a second search.
+    """A start point in the unit cube: an earlier fold's motion (:func:`current_params` of its
+    ``fold.json``, or of the folder that holds it), for example to make a found fold robust in
+    a second search.
 
     Raises:
         DataError: No readable ``fold.json``, no ``best.params`` in it, or a parameter missing,
@@ -97,7 +110,7 @@ def start_from(family: MotionFamily, path) -> np.ndarray:
     path = Path(path)
     file = path / "fold.json" if path.is_dir() else path
     try:
-        params = json.loads(file.read_text())["best"]["params"]
+        params = current_params(json.loads(file.read_text()))
     except OSError as exc:
         raise DataError(f"{file}: cannot read the start fold ({exc.strerror or exc})") from exc
     except (ValueError, KeyError, TypeError) as exc:

@@ -17,10 +17,13 @@ vertex that close, so a vertex sandwiched in a fold of several layers still has 
 
 The stiffness is a share of the membrane's: ``k = CONTACT_SHARE w_m^2 m_min / CANDIDATES``
 (``w_m^2`` the membrane's stiffest mode, ``m_min`` the lightest vertex' mass; scaled with each
-member's membrane ratio), so that the contacts raise the stiffest mode's ``w^2`` by at most
-that share and the substep (:func:`foldopt.physics.batch_engine.stable_substeps`) stays stable.
-At the shipped cloth's 8800 rad/s membrane mode one contact stops a 2 m/s approach within
-about 0.7 mm, a third of the gap.
+member's membrane ratio). A vertex has at most :data:`CANDIDATES` contact springs, each
+coupling two free masses, so by Gershgorin's bound the contacts raise the stiffest mode's
+``w^2`` by at most ``2 CONTACT_SHARE w_m^2`` along the pairs' lines (the sideways stiffness
+``k (g / d - 1)`` stays below ``k`` while a pair is farther than half the gap); the substep
+(:func:`foldopt.physics.batch_engine.stable_substeps`) budgets that. At the shipped cloth's
+8800 rad/s membrane mode one contact stops a 2 m/s approach within about 0.7 mm, a third of
+the gap.
 
 Vertices, not surfaces: two layers can still pass through each other between vertices (the
 mesh spacing is ten times the gap), as MuJoCo's flex contacts, which act on elements, would

@@ -184,11 +184,10 @@ def stable_substeps(
     limit of its stiffest mode (module docstring), bounded by the sum of its membrane's and
     bending's (``w^2 <= (r_m w_m^2 + r_b w_b^2) / r_mass``, r the member's material ratios,
     :data:`~foldopt.physics.batch_forces.RATIOS` order, one row per member; the damping
-    ``damping_s`` times its ratio); with ``contact``
-    the membrane's raised by the self-contact's share
-    (:data:`~foldopt.physics.batch_contact.CONTACT_SHARE`)."""
+    ``damping_s`` times its ratio); with ``contact`` the membrane's raised by twice the
+    self-contact's share (:mod:`~foldopt.physics.batch_contact`)."""
     r = np.atleast_2d(np.asarray(ratios, float))
-    membrane = modes[0] * (1.0 + bc.CONTACT_SHARE if contact else 1.0)
+    membrane = modes[0] * (1.0 + 2.0 * bc.CONTACT_SHARE if contact else 1.0)
     w2 = (r[:, 1] * membrane + r[:, 2] * modes[1]) / r[:, 0]
     c = w2 * damping_s * r[:, list(bf.RATIOS).index("damping")]
     return SUBSTEP_SAFETY * 4.0 / (c + np.sqrt(c * c + 4.0 * w2))

@@ -60,7 +60,7 @@ def settle_material(settings: PhysicsSettings) -> PhysicsSettings:
 
 
 def ratios(checked) -> np.ndarray:
-    """(M, 5) each member's material over :func:`material_free`'s, in
+    """(M, 6) each member's material over :func:`material_free`'s, in
     :data:`~foldopt.physics.batch_forces.RATIOS` order (a zero bending stiffness: 0)."""
     default = PhysicsSettings()
     return np.array(
