@@ -348,6 +348,14 @@ def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettin
     }
 
 
+def _refuse_repeat(trial, state: FoldState) -> None:
+    """Raises DataError if ``trial`` is the recording of an earlier trial (by its SHA-256)."""
+    digest = file_digest(trial)
+    for e in state.trials:
+        if e.get("sha256") == digest:
+            raise DataError(f"{trial}: the same recording as trial {e.get('index')}, already used")
+
+
 def _recorded(problem, family, state: FoldState) -> list:
     """(marker file, the trajectory it executed) of each earlier trial."""
     executed = [
@@ -389,10 +397,7 @@ def refine_fold(
     settings = LearnSettings() if settings is None else settings
     runner = Runner.serial() if runner is None else runner
     traj = state.trajectory
-    digest = file_digest(trial)
-    for e in state.trials:
-        if e.get("sha256") == digest:
-            raise DataError(f"{trial}: the same recording as trial {e.get('index')}, already used")
+    _refuse_repeat(trial, state)
     _, capture = measure_trial(problem, traj, Path(trial))
     family = family_of(problem)
     trials = [*_recorded(problem, family, state), (Path(trial), traj)]
