@@ -458,97 +458,11 @@ def fold_to_folder(
 
 
 def learn_fold_folder(folder, markers, runner=None, settings=None, progress: bool = True):
-    """``foldopt refine FOLD_OUT/ --markers TRIAL.csv``: one update of the learning loop
-    (:func:`foldopt.learn.refine_fold`) on a folder written by ``foldopt fold``.
+    """``foldopt refine FOLD_OUT/ --markers TRIAL.csv``: :func:`foldopt.learn_folder.
+    learn_fold_folder` (one update of the learning loop on a fold folder)."""
+    from .learn_folder import learn_fold_folder as learn
 
-    The folder's current motion (``trajectory.csv``; its parameters ``fold.json``'s
-    ``learning.params``, else ``best.params``) was executed and recorded in ``markers``. The
-    trial is copied into ``trials/`` beside the earlier ones, the physics calibrated on all of
-    them, the search run again, and the folder rewritten whole (only when the update succeeds):
-    ``fold.json`` gains the trial's entry in ``trials`` and the state in ``learning`` (the
-    motion now in the folder, the calibration, the perturbation set and both expected
-    successes); ``trajectory.csv`` and ``plan.json`` hold the next motion; ``learn.png`` shows
-    the trials and the updates.
-
-    Returns:
-        The :class:`~foldopt.learn.FoldUpdate`.
-
-    Raises:
-        ProblemError: Not a fold folder.
-        DataError: A malformed ``fold.json``, or a trial of another motion or without its fold
-            phase (naming the file).
-    """
-    import shutil
-
-    import numpy as np
-
-    from .errors import DataError
-    from .foldsearch import family_of
-    from .foldsearch.report import found_motion, plan_record
-    from .foldsearch.start import current_params
-    from .learn import FoldState, motion_params, named_params, refine_fold
-
-    folder = plan_folder(folder)
-    summary_path = folder / "fold.json"
-    if not summary_path.exists():
-        raise ProblemError(f"{folder}: not a fold folder (no fold.json; from foldopt fold)")
-    try:
-        summary = json.loads(summary_path.read_text())
-        params = motion_params(current_params(summary))
-        entries = list(summary.get("trials", []))
-    except (OSError, ValueError, KeyError, TypeError, DataError):
-        raise DataError(f"{summary_path}: not a fold summary with the best motion") from None
-    earlier = []
-    for n, e in enumerate(entries, 1):
-        try:
-            motion_params(e["motion"])
-            float(e["closest_m"]), bool(e["graspable"]), dict(e["update"])
-            earlier.append(folder / "trials" / str(e["markers"]))
-        except (KeyError, TypeError, ValueError, DataError) as exc:
-            raise DataError(f"{summary_path}: trial {n}: a malformed entry ({exc!r})") from None
-        if not earlier[-1].exists():
-            raise DataError(f"{summary_path}: trial {n}: {earlier[-1].name} is not in trials/")
-    problem = load_problem(folder / PROBLEM_COPY)
-    trajectory = read_trajectory(folder / "trajectory.csv")
-    held = family_of(problem).trajectory(params).with_grasp(problem.robot)
-    if held.q.shape != trajectory.q.shape or np.abs(held.q - trajectory.q).max() > 1e-6:
-        raise DataError(
-            f"{folder / 'trajectory.csv'}: not the motion {summary_path} names (learning.params "
-            "or best.params); the folder was changed by hand"
-        )
-    state = FoldState(trajectory, params, tuple(entries), tuple(earlier))
-    update = refine_fold(problem, state, Path(markers), runner, settings, progress)
-    name = f"trial-{len(entries) + 1:03d}.csv"
-    update.entry["markers"] = name
-    summary["trials"] = [*entries, update.entry]
-    cal = update.problem
-    summary["learning"] = {
-        "params": named_params(update.params),
-        "kept": update.kept,
-        "physics": update.entry["physics"],
-        "perturb": update.entry["update"]["perturb"],
-        "engine": {"name": cal.physics.engine, "precision": cal.physics.precision},
-        "current_success": update.current,
-        "best_success": update.best,
-    }
-    with staged_output(folder) as stage:
-        for item in folder.iterdir():
-            target = stage / item.name
-            if item.is_dir():
-                shutil.copytree(item, target)
-            else:
-                shutil.copy2(item, target)
-        (stage / "trials").mkdir(exist_ok=True)
-        shutil.copy2(markers, stage / "trials" / name)
-        if not update.kept:
-            _, limits = found_motion(problem, update.trajectory, str(folder))
-            record = json.loads((folder / "plan.json").read_text())
-            record.update(plan_record(update.outcome, cal, update.trajectory, limits))
-            write_trajectory(update.trajectory, stage / "trajectory.csv")
-            write_json(stage / "plan.json", record)
-        write_json(stage / "fold.json", summary)
-        plots.learning(summary["trials"], stage / "learn.png", problem.fold.capture_radius_m)
-    return update
+    return learn(folder, markers, runner, settings, progress)
 
 
 def _fold_history(out: Path, resume: bool):
