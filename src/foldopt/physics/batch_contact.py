@@ -80,8 +80,7 @@ def nearest_cm(p: dict, x):
     import jax
     import jax.numpy as jnp
 
-    diff = x[:, None] - x[None]  # (V, V, 3, M)
-    dist_sq = diff[:, :, 0] ** 2 + diff[:, :, 1] ** 2 + diff[:, :, 2] ** 2
+    dist_sq = sum((x[:, None, c] - x[None, :, c]) ** 2 for c in range(3))  # (V, V, M)
     dist_sq = jnp.where(p["contact_far"][..., None] > 0, dist_sq, jnp.inf)
     _, index = jax.lax.top_k(-jnp.moveaxis(dist_sq, 2, 0), CANDIDATES)  # (M, V, K)
     return jnp.moveaxis(index, 0, 2)
