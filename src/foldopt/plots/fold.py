@@ -220,6 +220,7 @@ def learning(trials: list[dict], path: Path, capture_radius_m: float) -> None:
     ax.plot(k[grasp], closest[grasp], "o", color="tab:green", label="graspable")
     ax.plot(k[~grasp], closest[~grasp], "o", mfc="none", color="tab:red", label="missed")
     ax.axhline(1e3 * capture_radius_m, ls="--", color="tab:red", lw=0.8, label="capture radius")
+    ax.set_ylim(bottom=0.0)
     ax.set_xlabel("trial")
     ax.set_ylabel("closest approach (mm)")
     ax.set_xticks(k)
