@@ -27,8 +27,7 @@ from foldopt.execution import PhysicsExecutor, Runner, local_cluster
 from foldopt.foldsearch import family_of, goal_of
 from foldopt.foldsearch.confirm import trials_of
 from foldopt.foldsearch.family import PARAMETERS
-from foldopt.foldsearch.perturb import sample_perturbations
-from foldopt.foldsearch.robust import wilson_low
+from foldopt.foldsearch.perturb import sample_perturbations, success_rate
 from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
 
@@ -52,7 +51,9 @@ def motions(folder: Path, robust: Path | None):
 
 
 def wilson(k: int, n: int) -> str:
-    return f"{100 * wilson_low(k, n):.0f}-{100 * (1 - wilson_low(n - k, n)):.0f} %"
+    """The 95 % Wilson interval of k in n, in percent (:func:`success_rate`'s)."""
+    lo, hi = success_rate(k, n)["interval"]
+    return f"{100 * lo:.0f}-{100 * hi:.0f} %"
 
 
 def main(argv=None) -> None:

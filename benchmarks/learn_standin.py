@@ -33,6 +33,7 @@ from foldopt.foldsearch import goal_of
 from foldopt.foldsearch.confirm import trials_of
 from foldopt.foldsearch.perturb import sample_perturbations
 from foldopt.identify import write_markers
+from foldopt.identify.physics.parameters import KEYS
 from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
 
@@ -40,16 +41,12 @@ STANDINS = {
     "towel": {"mass": 2.5, "membrane_stiffness": 3.0, "bending_stiffness": 3.0},
     "light": {"mass": 0.5, "bending_stiffness": 0.2},
 }
-FIELDS = {"mass": "mass_kg", "membrane_stiffness": "membrane_stiffness"}
 
 
 def standin_problem(problem, name: str):
     """The problem with the stand-in's cloth as its ``[physics]``."""
     p = problem.physics
-    changed = {
-        FIELDS.get(k, k): getattr(p, FIELDS.get(k, k)) * factor
-        for k, factor in STANDINS[name].items()
-    }
+    changed = {KEYS[k][0]: getattr(p, KEYS[k][0]) * f for k, f in STANDINS[name].items()}
     physics = replace(p, **changed, engine="mujoco", mesh="grid", grid=None, timestep_s=2.5e-4)
     return replace(problem, physics=physics)
 

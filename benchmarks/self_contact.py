@@ -21,15 +21,9 @@ import numpy as np
 from foldopt.execution import PhysicsExecutor, Runner
 from foldopt.foldsearch import goal_of
 from foldopt.foldsearch.confirm import trials_of
-from foldopt.foldsearch.perturb import sample_perturbations
-from foldopt.foldsearch.robust import wilson_low
+from foldopt.foldsearch.perturb import sample_perturbations, success_rate
 from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
-
-
-def wilson(successes: int, n: int) -> tuple[float, float]:
-    """The 95 % Wilson interval of a success rate (lower, upper)."""
-    return wilson_low(successes, n), 1.0 - wilson_low(n - successes, n)
 
 
 def main(argv=None) -> None:
@@ -69,7 +63,7 @@ def main(argv=None) -> None:
         caps = results[label]
         ok = [c for c in caps if hasattr(c, "graspable")]
         wins = sum(c.graspable for c in ok)
-        lo, hi = wilson(wins, len(caps))
+        lo, hi = success_rate(wins, len(caps))["interval"]
         changed = sum(
             getattr(a, "graspable", None) != getattr(b, "graspable", None)
             for a, b in zip(caps, ref, strict=True)

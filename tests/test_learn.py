@@ -49,13 +49,6 @@ grid = [6, 6]
 HIDDEN = 1.6
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _private_cache(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FOLDOPT_CACHE", str(tmp_path_factory.mktemp("cache")))
-        yield
-
-
 @pytest.fixture(scope="module")
 def case(tmp_path_factory):
     """The problem, two motions of its family, and a recorded trial of the first on the

@@ -223,17 +223,14 @@ def _commanded(problem, data, trajectory):
     points at the recorded times (the trial's own hands follow them within
     :data:`~foldopt.execution.recorded.HAND_TOLERANCE_M`, checked)."""
     from .execution.executor import grasp_path
+    from .physics.run import hands_at
 
     t_motion = np.asarray(trajectory.t, float)
     keep = data.t <= data.t[0] + t_motion[-1] + 1e-9
     k_max = int(keep.sum())
     samples = data.k < k_max
-    hands = grasp_path(problem, trajectory)
     when = data.t[:k_max] - data.t[0]
-    commanded = np.empty((k_max, 2, 3))
-    for h in range(2):
-        for c in range(3):
-            commanded[:, h, c] = np.interp(when, t_motion, hands[:, h, c])
+    commanded = hands_at(when, t_motion, grasp_path(problem, trajectory))
     return replace(
         data,
         t=data.t[:k_max],

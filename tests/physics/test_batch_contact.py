@@ -20,14 +20,6 @@ N, LINK = 6, 0.05
 GAP = 0.002
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _private_cache(tmp_path_factory):
-    """Settled states and compiled code go to a temporary folder, not the user's cache."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FOLDOPT_CACHE", str(tmp_path_factory.mktemp("cache")))
-        yield
-
-
 def _free_cloth():
     cloth = MujocoCloth(N, N, LINK, np.zeros(3), PhysicsSettings(air=False), held=False)
     forces = bf.cloth_forces(cloth)
