@@ -70,7 +70,8 @@ MARGIN = 0.15
 
 @dataclass(frozen=True)
 class LearnSettings:
-    """The sizes of one update (the defaults fit 3 minutes on 2 cores for ``fold.toml``).
+    """The sizes of one update (sized for 3 minutes on 2 cores: measured once, 147 s for
+    ``fold.toml``'s first update on a towel stand-in).
 
     Attributes:
         fit: Problem-file keys the calibration fits (default fit-physics'
