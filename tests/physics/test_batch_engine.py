@@ -150,7 +150,9 @@ def test_float32_runs_the_same_cloth_to_its_rounding(members):
     draws = [ms[0]] + [Member(t, pos, 1e-6, seed) for seed in range(1, 9)]
     wide = batch(draws)
     out = batch(draws, PhysicsSettings(precision="float32"))
-    assert out[0].cloth.dtype == np.float64 and out[0].settings.precision == "float32"
+    # the runs come back in the precision they were computed in (half the memory)
+    assert out[0].cloth.dtype == np.float32 and out[0].settings.precision == "float32"
+    assert wide[0].cloth.dtype == np.float64
     stop = int(round(T_MOVE / DT))
 
     def gap(a, b, k):
@@ -172,7 +174,7 @@ def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():
     p["gravity"] = p["gravity"][np.array([2, 1, 0])]  # -g along x
     t = np.array([0.0, 0.4, 0.79, 0.8])
     x0 = cloth.vert_base[None]
-    (grid,) = run_states(
+    ((_, grid),) = run_states(
         forces, p, x0, np.zeros_like(x0), [t], lambda m, when: np.zeros((when.size, 0, 3)), 5e-4
     )
     v = (grid[3] - grid[2]).mean(axis=0) / 0.01

@@ -15,8 +15,9 @@ arguments: ``rows``, ``cols``, ``link_m``, ``hand_t``, ``hand_pos``, ``settings`
 :func:`run_jobs` gives such an engine all of its jobs in one call.
 
 What crosses the wire back: a run's cloth, ``K x rows x cols x 3`` doubles (13 MB for 1401
-samples of a 20 x 20 cloth). A job can ask for less: ``keep_from_s`` drops the samples before that
-time, ``keep_every`` keeps every k-th sample of the rest (the first and the last always kept).
+samples of a 20 x 20 cloth; half that in float32 from the batch engine at that precision). A job
+can ask for less: ``keep_from_s`` drops the samples before that time, ``keep_every`` keeps every
+k-th sample of the rest (the first and the last always kept).
 """
 
 from __future__ import annotations

@@ -272,7 +272,7 @@ def _padded_intervals(gaps: list[np.ndarray]) -> int:
 
 def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps):
     """:func:`run_states` for the members ``chunk``, member m with ``substeps[m]`` substeps an
-    interval: the grid joints (S, G, 3, width) (float64; S a multiple of :data:`SEGMENT`,
+    interval: the grid joints (S, G, 3, width) (in ``dtype``; S a multiple of :data:`SEGMENT`,
     width :func:`_bucket`)."""
     import jax.numpy as jnp
 
@@ -317,15 +317,17 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
             jnp.asarray(mj_dt[part], f),
         )
         out.append(grid)
-    return np.concatenate([np.asarray(g, dtype=float) for g in out])
+    return np.concatenate([np.asarray(g) for g in out])  # in the arithmetic's precision
 
 
 def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", substeps_s=None):
     """Integrate from states x0, v0 (M, V, 3), member m over its sample times ``times[m]``
-    (K_m,) with its held corners on ``corners(m, t)`` -> (len(t), C, 3); the grid joints, one
-    (K_m, G, 3) array per member. ``dt_max``: the MuJoCo engine's step (s), for the membrane
-    damping; ``dtype``: the arithmetic's ("float64" or "float32"); ``substeps_s``: each
-    member's largest substep (s), default :func:`stable_substeps` of the constants' cloth.
+    (K_m,) with its held corners on ``corners(m, t)`` -> (len(t), C, 3). Yields ``(m, grid)``,
+    member m's grid joints (K_m, G, 3) in ``dtype``, chunk by chunk: a caller that keeps less
+    than the grids holds one chunk's at a time, never the whole batch's. ``dt_max``: the
+    MuJoCo engine's step (s), for the membrane damping; ``dtype``: the arithmetic's
+    ("float64" or "float32"); ``substeps_s``: each member's largest substep (s), default
+    :func:`stable_substeps` of the constants' cloth.
 
     Every member is integrated exactly as it would be alone: each of its sample intervals
     split into n equal substeps (n from its longest interval and its substep), its own MuJoCo
@@ -342,7 +344,6 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
         max(1, math.ceil(g.max() / limit - 1e-9)) if g.size else 1
         for g, limit in zip(gaps, substeps_s, strict=True)
     ]
-    out: list[np.ndarray | None] = [None] * len(times)
     intervals = _padded_intervals(gaps)
     size = chunk_size(len(forces.base), forces.grid.size, intervals, max(substeps))
     order = sorted(range(len(times)), key=lambda m: (substeps[m], m))  # alike n together
@@ -350,9 +351,9 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
         chunk = sorted(order[lo : lo + size])
         grid = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
         for k, m in enumerate(chunk):
-            first = np.asarray(x0[m], float)[forces.grid][None]
-            out[m] = np.concatenate([first, grid[: gaps[m].size, ..., k]])
-    return out
+            first = np.asarray(x0[m], grid.dtype)[forces.grid][None]
+            yield m, np.concatenate([first, grid[: gaps[m].size, ..., k]])
+        del grid
 
 
 def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt_s):
@@ -476,23 +477,24 @@ def simulate_batch(
         return hands_at(when, checked[m][0], checked[m][1])
 
     substeps = stable_substeps(modes, forces.law.damping_s, ratios, settings.self_collision)
-    grid = run_states(
-        forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
-    )
-    wall = time.perf_counter() - start
     version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
-    out: list[PhysicsRun | PhysicsError] = []
-    for m, (hand_t, hand_pos, *_, own) in enumerate(checked):
+    out: list = [None] * len(checked)
+    for m, grid in run_states(
+        forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
+    ):  # each member's run made as its chunk ends: the batch never holds all the grids
+        hand_t, hand_pos, *_, own = checked[m]
         t = times[m]
         hands = hands_at(t, hand_t, hand_pos)
-        bad = _diverged(grid[m], hands, DIVERGE_M + (rows + cols) * float(link_m))
+        bad = _diverged(grid, hands, DIVERGE_M + (rows + cols) * float(link_m))
         if bad is not None:
-            message = f"batch cloth simulation diverged at t = {t[bad]:.4f} s (member {m})"
-            out.append(PhysicsError(message))
+            out[m] = PhysicsError(
+                f"batch cloth simulation diverged at t = {t[bad]:.4f} s (member {m})"
+            )
             continue
-        cloth = to_model_grid(grid[m].reshape(t.size, sim[0], sim[1], 3), rows, cols)
-        out.append(PhysicsRun(t, cloth, hands, wall, "batch", version, own, reused[m]))
-    return out
+        cloth = to_model_grid(grid.reshape(t.size, sim[0], sim[1], 3), rows, cols)
+        out[m] = PhysicsRun(t, cloth, hands, 0.0, "batch", version, own, reused[m])
+    wall = time.perf_counter() - start
+    return [run if isinstance(run, PhysicsError) else replace(run, wall_time_s=wall) for run in out]
 
 
 def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):

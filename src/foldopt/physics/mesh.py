@@ -158,7 +158,7 @@ def to_model_grid(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
         """(n_out, n_in) linear interpolation weights."""
         a = np.arange(n_out) * (n_in - 1) / (n_out - 1)
         i0 = np.minimum(np.floor(a).astype(int), n_in - 2)
-        w = np.zeros((n_out, n_in))
+        w = np.zeros((n_out, n_in), dtype=x.dtype)  # the positions' precision is kept
         w[np.arange(n_out), i0] = 1.0 - (a - i0)
         w[np.arange(n_out), i0 + 1] = a - i0
         return w

@@ -264,7 +264,9 @@ class PhysicsRun:
 
     Attributes:
         t: (K,) sample times (s); t = 0 is the start of the motion (the settle is excluded).
-        cloth: (K, rows, cols, 3) positions (m) of all grid joints, ``cloth[k, i-1, j-1]``.
+        cloth: (K, rows, cols, 3) positions (m) of all grid joints, ``cloth[k, i-1, j-1]``
+            (float64; float32 from the batch engine at ``precision = "float32"``, the
+            precision it computed them in).
         hands: (K, 2, 3) commanded positions (m) of the two grasped corners.
         wall_time_s: Wall-clock time (s) of building the model and simulating.
         engine: The engine's name (``"mujoco"``, ``"springs"``, ``"batch"``).
