@@ -6,6 +6,7 @@ import contextlib
 import json
 import os
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -260,6 +261,7 @@ def refine_to_folder(
     surrogate=None,
     check: int | None = None,
     ensemble: int = 1,
+    sensitivity: str = "surrogate",
 ):
     """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
 
@@ -275,6 +277,11 @@ def refine_to_folder(
     the gain's floor ``min_gain`` is its default, or ``gain`` if that is smaller. With
     ``ensemble`` = K > 1 each execution on the default physics is an ensemble of K members from
     perturbed settled states, and the loop measures, and chooses its best by, their mean.
+    ``sensitivity`` (the ``surrogate`` law's, one of
+    :data:`~foldopt.refine.settings.SENSITIVITIES`): ``"surrogate"``, the cheaper cloth;
+    ``"physics"``, finite differences of the executed physics itself, as an ensemble of
+    ``ensemble`` members from the executions' perturbed starts
+    (:func:`~foldopt.refine.surrogate.physics_surrogate`); ignored with a given ``surrogate``.
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
@@ -292,7 +299,11 @@ def refine_to_folder(
     if check and markers is None:
         check_runs(check)
     executor = _default_executor(executor, markers, ensemble)
-    with _surrogate_for(problem, settings.law, surrogate, progress) as (opened, surrogate):
+    source = _sensitivity(sensitivity, settings.law, surrogate, ensemble)
+    with _surrogate_for(problem, settings.law, surrogate, progress, source, ensemble) as (
+        opened,
+        surrogate,
+    ):
         if markers is None:
             result, out_plan = refine_and_check(
                 problem, plan, executor, settings, surrogate, check, opened, progress, plan_dir
@@ -301,6 +312,8 @@ def refine_to_folder(
             result, out_plan, pending = refine_from_trial(
                 problem, plan, plan_dir, Path(markers), settings, surrogate
             )
+    if source is not None:
+        result = replace(result, settings={**result.settings, "sensitivity": source})
     _write_refined(plan_dir, problem, problem_path, out_plan, result, pending)
     return result
 
@@ -340,20 +353,43 @@ def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result
         keep_problem(stage, problem_path)
 
 
+def _sensitivity(sensitivity: str, law: str, surrogate, ensemble: int) -> str | None:
+    """Where the ``surrogate`` law's sensitivity comes from, checked (None: another law, or a
+    given surrogate).
+
+    Raises:
+        SolverError: Not one of :data:`~foldopt.refine.settings.SENSITIVITIES`.
+    """
+    from .errors import SolverError
+    from .refine.settings import SENSITIVITIES
+
+    if sensitivity not in SENSITIVITIES:
+        raise SolverError(
+            f"refine: --sensitivity must be one of {', '.join(SENSITIVITIES)}, got {sensitivity!r}"
+        )
+    return sensitivity if law == "surrogate" and surrogate is None else None
+
+
 @contextlib.contextmanager
-def _surrogate_for(problem, law: str, surrogate, progress: bool = False):
+def _surrogate_for(
+    problem, law: str, surrogate, progress: bool = False, source=None, ensemble: int = 1
+):
     """``(runner, surrogate)`` for the length of a refine: the ``surrogate`` law's default
-    surrogate (:func:`~foldopt.refine.surrogate.surrogate_cloth`, a bar over its batch of runs
-    with ``progress``) on a local cluster (one worker per CPU) and that opened
-    :class:`~foldopt.execution.Runner`; else ``(None, surrogate)``."""
+    surrogate (``source`` ``"surrogate"``: :func:`~foldopt.refine.surrogate.surrogate_cloth`;
+    ``"physics"``: :func:`~foldopt.refine.surrogate.physics_surrogate` with ``ensemble``
+    members; a bar over its batch of runs with ``progress``) on a local cluster (one worker per
+    CPU) and that opened :class:`~foldopt.execution.Runner`; else ``(None, surrogate)``."""
     if law != "surrogate" or surrogate is not None:
         yield None, surrogate
         return
     from .execution import Runner
-    from .refine.surrogate import default_surrogate
+    from .refine.surrogate import default_surrogate, physics_surrogate
 
     with Runner().open() as opened:
-        yield opened, default_surrogate(problem, opened, progress)
+        if source == "physics":
+            yield opened, physics_surrogate(ensemble, opened, progress)
+        else:
+            yield opened, default_surrogate(problem, opened, progress)
 
 
 def _default_executor(executor, markers, ensemble: int = 1):

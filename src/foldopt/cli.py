@@ -18,7 +18,7 @@ from .errors import FoldoptError
 from .execution.jobs import DEFAULT_PERTURB_M
 from .identify.physics.parameters import DEFAULT_BUDGET, DEFAULT_FIT, KEYS
 from .refine.check import CHECK_RUNS
-from .refine.settings import LAWS, RefineSettings
+from .refine.settings import LAWS, SENSITIVITIES, RefineSettings
 
 
 def _cmd_simulate(args) -> None:
@@ -138,6 +138,7 @@ def _cmd_refine(args) -> None:
         progress=not args.quiet,
         check=args.check,
         ensemble=args.ensemble,
+        sensitivity=args.sensitivity,
     )
     first, best = r.iterations[0], r.best
     if args.markers:
@@ -445,6 +446,14 @@ COMMANDS = (
                 help="each execution K runs from perturbed settled states "
                 f"({DEFAULT_PERTURB_M:g} m RMS): the loop measures their mean (default 1; "
                 "the physics only)",
+            ),
+            _arg(
+                "--sensitivity",
+                choices=SENSITIVITIES,
+                default=SENSITIVITIES[0],
+                help="the surrogate law's sensitivity: surrogate (a cheaper physics cloth, the "
+                "default) or physics (finite differences of the executed physics, as an "
+                "ensemble of --ensemble members)",
             ),
             _arg("--problem", help="problem file (default: the one plan.json names)"),
             _QUIET,

@@ -461,6 +461,12 @@ def test_the_check_re_runs_the_plan_as_the_loop_measures_it(tmp_path):
     assert moved.seeds == (1, 2, 3) and np.all(np.isfinite(moved.rms_m))
     assert np.all(moved.spread_m > 0)  # three different perturbations, three profiles
     assert moved.as_dict()["physics_profile_rms_m"]["count"] == 3
+    # the re-runs' mean, measured as an ensemble execution of those members is
+    ensemble = physics.but(ensemble=3, seed=1)
+    as_loop = measure(problem, ensemble.execute(problem, plan.trajectory), target).hand1.rms_m
+    assert moved.mean_rms_m == pytest.approx(as_loop, abs=1e-15)
+    # after a loop on ensembles of 3 (seeds 0-2) the check's members are fresh ones
+    assert check_plan(problem, plan, physics.but(ensemble=3), runs=2).seeds == (3, 4)
     with pytest.raises(SolverError, match="at least 2 re-runs"):
         check_plan(problem, plan, physics, runs=1)
     with pytest.raises(PhysicsError, match="perturb_m"):
@@ -552,3 +558,36 @@ def test_refine_folder_with_an_ensemble_records_the_mean_and_spread(tmp_path):
     assert entry["mean_profile_rms_m"] == pytest.approx(r.best.rms_m, abs=1e-15)
     with pytest.raises(SolverError, match="ensemble runs on the physics"):
         api.refine_to_folder(tmp_path / "plan", markers=path, ensemble=2, check=0)
+
+
+def test_the_physics_sensitivity_is_the_finite_differences_of_what_the_loop_measures(tmp_path):
+    """``--sensitivity physics``: the surrogate is the executed physics as the executions'
+    ensemble, so each column of J is the change of exactly the mean the loop measures (the same
+    seeded members, the stop independent of the fold horizon) for a unit step; refine.json
+    names the source and counts every member run."""
+    from foldopt import load_problem
+    from foldopt.plan import read_plan
+    from foldopt.refine.surrogate import STEPS, physics_surrogate, sensitivity, stepped
+
+    path = tmp_path / "small.toml"
+    path.write_text(LINE_TOML)
+    api.solve_to_folder(path, tmp_path / "plan")
+    problem = load_problem(path)
+    traj = read_plan(problem, tmp_path / "plan").trajectory
+    sens = sensitivity(problem, traj, physics_surrogate(ensemble=2))
+    assert sens.runs == 2 * (2 * STEPS + 1) and sens.jacobian.shape[1] == 2 * STEPS
+    executor = PhysicsExecutor(ensemble=2)  # the loop's, with the fold horizon
+    target = problem.target_profile
+    base = measure(problem, executor.execute(problem, traj), target).profile
+    for i in (0, STEPS):  # a slider step and a wrist step
+        moved = stepped(traj, np.eye(2 * STEPS)[i], problem.robot)
+        change = measure(problem, executor.execute(problem, moved), target).profile - base
+        np.testing.assert_allclose(sens.jacobian[:, i], change.ravel(), rtol=0, atol=1e-12)
+    assert np.abs(sens.jacobian).max() > 1e-4  # a unit step moves the stop (m)
+    api.refine_to_folder(
+        tmp_path / "plan", iterations=1, check=0, ensemble=2, sensitivity="physics"
+    )
+    summary = json.loads((tmp_path / "plan" / "refine.json").read_text())
+    assert summary["sensitivity"] == "physics"
+    with pytest.raises(SolverError, match="--sensitivity must be one of"):
+        api.refine_to_folder(tmp_path / "plan", check=0, sensitivity="model")

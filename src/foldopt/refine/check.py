@@ -5,10 +5,11 @@ re-run from a settled state moved by 1e-6 m (a thousandth of a millimetre,
 :data:`foldopt.execution.DEFAULT_PERTURB_M`), the same trajectory gives a profile that differs
 by 1-3 mm RMS on ``paper_fold`` and by 6-45 mm on ``hook`` (docs/refine.md). The best
 of ten such draws is then an optimistic figure. :func:`check_plan` runs the refined plan
-``runs`` times more (member k perturbed with seed ``1 + k``, the loop's executions being
-unperturbed), measures each as the loop does (hand 1's column at the stop, RMS), and gives the
-spread of the profiles about their mean: what a user can expect of the plan, next to the one
-figure it was selected by.
+``runs`` times more on fresh members (member k perturbed with seed ``s + k``, ``s`` the first
+seed after the loop's own: 1 after unperturbed single executions, K after an ensemble of K),
+measures each as the loop does (hand 1's column at the stop, RMS), the members' mean as an
+ensemble's execution is measured, and the spread of the profiles about their mean: what a user
+can expect of the plan, next to the one figure it was selected by.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ class Check:
             chaos of the stop, independent of the target.
         perturb_m: RMS perturbation (m) of each re-run's settled state.
         error: A failed re-run's message (then ``rms_m`` and ``spread_m`` are empty).
+        mean_rms_m: The re-runs' mean profile (hand 1) against the target (m RMS), as the
+            loop measures an ensemble's execution (None if a re-run failed).
     """
 
     seeds: tuple[int, ...]
@@ -48,6 +51,7 @@ class Check:
     spread_m: np.ndarray
     perturb_m: float
     error: str | None = None
+    mean_rms_m: float | None = None
 
     @property
     def runs(self) -> int:
@@ -68,6 +72,7 @@ class Check:
             "physics_profile_rms_m": spread(self.rms_m),
             "spread_rms_m": spread(self.spread_m),
             "each_rms_m": self.rms_m,
+            "mean_profile_rms_m": self.mean_rms_m,
             "error": self.error,
         }
 
@@ -79,8 +84,8 @@ class Check:
         return (
             f"check: the refined plan re-run {self.runs} times (settled state perturbed "
             f"{self.perturb_m:g} m): {1e3 * r['median']:.1f} mm RMS [{1e3 * r['min']:.1f}, "
-            f"{1e3 * r['max']:.1f}]; each re-run {1e3 * s['median']:.1f} mm RMS from their "
-            "mean (median)"
+            f"{1e3 * r['max']:.1f}]; their mean {1e3 * (self.mean_rms_m or 0.0):.1f} mm; each "
+            f"re-run {1e3 * s['median']:.1f} mm RMS from their mean (median)"
         )
 
 
@@ -115,7 +120,8 @@ def check_plan(
     perturb_m = check_perturbation(perturb_m)
     if runner is None or not executor.runner.is_default:
         runner = executor.runner
-    seed = 1
+    # fresh members: the seeds after the loop's own (seed 0 unperturbed for single executions)
+    seed = executor.seed + executor.ensemble
     repeat = executor.but(
         runner=runner,
         ensemble=runs,
@@ -132,7 +138,8 @@ def check_plan(
         return Check(seeds, np.zeros(0), np.zeros(0), perturb_m, str(exc))
     hand1 = [measure(problem, m, problem.target_profile).hand1 for m in executed.members]
     spread_m = spread_about_mean(np.stack([h.achieved for h in hand1]))
-    return Check(seeds, np.array([h.rms_m for h in hand1]), spread_m, perturb_m)
+    mean = measure(problem, executed, problem.target_profile).hand1.rms_m
+    return Check(seeds, np.array([h.rms_m for h in hand1]), spread_m, perturb_m, None, mean)
 
 
 def refine_and_check(

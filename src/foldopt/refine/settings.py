@@ -10,6 +10,13 @@ from ..errors import SolverError
 
 #: The update laws (:mod:`foldopt.refine`).
 LAWS = ("ilc", "identify", "shift", "surrogate")
+#: Where the ``surrogate`` law's sensitivity comes from: ``"surrogate"``, the cheaper cloth of
+#: :func:`~foldopt.refine.surrogate.default_surrogate`; ``"physics"``, the executed physics
+#: itself (the problem's ``[physics]``, its grid and step) as the executions' ensemble: each
+#: unit step's members run from the same perturbed starts as the base's (common random
+#: numbers), so that the finite differences are of the ensemble's mean
+#: (:func:`~foldopt.refine.surrogate.physics_surrogate`).
+SENSITIVITIES = ("surrogate", "physics")
 
 
 @dataclass(frozen=True)

@@ -92,6 +92,16 @@ def default_surrogate(problem: Problem, runner=None, progress: bool = False):
     )
 
 
+def physics_surrogate(ensemble: int = 1, runner=None, progress: bool = False):
+    """The executed physics as the surrogate: a :class:`~foldopt.execution.PhysicsExecutor`
+    on the problem's own ``[physics]``, ``ensemble`` members a trajectory (member k from the
+    settled state perturbed with seed k, as every execution's member k), the stop profile only
+    (no fold horizon), its runs on ``runner``."""
+    from ..execution import PhysicsExecutor
+
+    return PhysicsExecutor(ensemble=ensemble, horizon_s=0.0, runner=runner, progress=progress)
+
+
 def smooth_steps(t: np.ndarray, n: int = STEPS) -> np.ndarray:
     """``n`` rest-to-rest smooth steps over the motion ``t`` (K,), (K, n), each 0 -> 1."""
     t = np.asarray(t, float)
@@ -142,7 +152,8 @@ class Sensitivity:
 
 
 def sensitivity(problem: Problem, trajectory: Trajectory, surrogate: Executor) -> Sensitivity:
-    """The surrogate's finite differences at ``trajectory``: one batch of 2 STEPS + 1 runs.
+    """The surrogate's finite differences at ``trajectory``: one batch of 2 STEPS + 1
+    executions (of its ensemble's mean, where it runs ensembles: K members each).
 
     Raises:
         PhysicsError: A surrogate run failed (the executor's error).
@@ -157,7 +168,7 @@ def sensitivity(problem: Problem, trajectory: Trajectory, surrogate: Executor) -
     target = problem.target_profile
     profiles = [measure(problem, r, target).profile for r in runs]
     J = np.stack([(p - profiles[0]).ravel() for p in profiles[1:]], axis=1)
-    return Sensitivity(J, len(runs))
+    return Sensitivity(J, sum(len(r.members or (r,)) for r in runs))  # an ensemble's members
 
 
 def limit_rows(trajectory: Trajectory, limits, n: int) -> tuple[np.ndarray, ...]:
