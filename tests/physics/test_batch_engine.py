@@ -88,6 +88,16 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(members):
     assert gap < 1e-9
 
 
+def test_a_mass_skew_mirrors_into_the_opposite_skew(members):
+    # As in the MuJoCo engine's test: masses 1 + s (2 y / W - 1), so under the symmetric
+    # swing the run with skew s mirrored is the run with skew -s, to rounding, and lopsided.
+    member = members[0][0]
+    runs = {s: batch([member], PhysicsSettings(mass_skew=s))[0] for s in (0.2, -0.2)}
+    mirrored = _mirror(runs[0.2].cloth, START[1] + WIDTH / 2)
+    assert np.linalg.norm(mirrored - runs[-0.2].cloth, axis=-1).max() < 1e-9
+    assert np.linalg.norm(mirrored - runs[0.2].cloth, axis=-1).max() > 2e-3
+
+
 def test_a_batch_gives_each_member_its_run_alone(members):
     ms, runs = members
     for m, run in zip(ms, runs, strict=True):

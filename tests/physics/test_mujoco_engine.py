@@ -339,6 +339,30 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(mesh, symmetric)
         assert gap > 2e-3
 
 
+def test_a_mass_skew_is_a_left_right_difference_and_its_mirror_image_the_opposite_skew():
+    # Masses scaled by 1 + s (2 y / W - 1): the total kept, the hand-2 half heavier. Mirrored
+    # about the centre line (y -> W - y), the scale is 1 - s (2 y / W - 1): under a symmetric
+    # motion the cloth with skew s is the mirror image of the cloth with skew -s, to rounding
+    # (the isotropic mesh is mirror symmetric), and no longer its own (the asymmetry is real).
+    skew = 0.2
+    plain = _Cloth(N, N, LINK, START, PhysicsSettings())
+    skewed = _Cloth(N, N, LINK, START, PhysicsSettings(mass_skew=skew))
+    y = (plain.vert_base[:, 1] - START[1]) / WIDTH
+    np.testing.assert_allclose(skewed.vert_mass, plain.vert_mass * (1 + skew * (2 * y - 1)))
+    assert math.isclose(skewed.vert_mass.sum(), plain.vert_mass.sum(), rel_tol=1e-12)
+    t, pos = min_jerk_hands(N, LINK, T_MOVE, [-BACK, 0.0, UP])
+    runs = {
+        s: simulate_cloth(N, N, LINK, t, pos, PhysicsSettings(mass_skew=s), sample_dt_s=0.01)
+        for s in (skew, -skew)
+    }
+    centre = START[1] + WIDTH / 2
+    mirrored = _mirror(runs[skew].cloth, centre)
+    assert np.linalg.norm(mirrored - runs[-skew].cloth, axis=-1).max() < 1e-9  # 2e-14 measured
+    assert np.linalg.norm(mirrored - runs[skew].cloth, axis=-1).max() > 2e-3
+    with pytest.raises(PhysicsError, match=r"mass_skew must be a finite number in \(-1, 1\)"):
+        PhysicsSettings(mass_skew=1.0)
+
+
 def test_settled_corners_sit_at_the_hands_for_any_spacing():
     # A grasped edge held compressed (spacing 0.9 of the width) is a symmetric start too, but
     # not the rest grid's: the corners must still be exactly at the hands after the settle.

@@ -401,11 +401,17 @@ def test_divergence_raises_one_line():
     assert "\n" not in str(err.value)
 
 
-def test_self_collision_is_refused():
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        (PhysicsSettings(self_collision=True), "self-collision"),
+        (PhysicsSettings(mass_skew=0.1), "mass_skew"),
+    ],
+)
+def test_what_the_lattice_does_not_model_is_refused(settings, message):
     t = np.array([0.0, 0.001])
     pos = np.repeat(np.stack([START, START + [0, 0.1, 0]])[None], 2, axis=0)
-    settings = PhysicsSettings(self_collision=True)
-    with pytest.raises(PhysicsError, match="self-collision") as err:
+    with pytest.raises(PhysicsError, match=message) as err:
         simulate_springs(3, 3, 0.05, t, pos, settings)
     assert "\n" not in str(err.value)
 

@@ -191,7 +191,11 @@ class MujocoCloth:
         try:
             spec = mujoco.MjSpec.from_string(xml("membrane" if explicit else "all"))
             held_bodies = 0
+            y0, width = self.rest[0, 0, 1], self.rest[0, -1, 1] - self.rest[0, 0, 1]
             for body in spec.worldbody.bodies:  # the vertex bodies
+                if settings.mass_skew:  # a left-right difference, the total unchanged
+                    scale = 1.0 + settings.mass_skew * (2.0 * (body.pos[1] - y0) / width - 1.0)
+                    body.mass, body.inertia = scale * body.mass, scale * body.inertia
                 if held and any(
                     np.allclose(body.pos, c, rtol=0, atol=1e-6 * link_m)
                     for c in (self.rest[0, 0], self.rest[0, -1])

@@ -144,6 +144,7 @@ FIELD_RULES: dict[str, _Rule] = {
     "drag_normal": NON_NEGATIVE,
     "drag_tangential": NON_NEGATIVE,
     "gravity": Number(lambda v: True),
+    "mass_skew": Number(lambda v: -1 < v < 1, "in (-1, 1)"),
     "poisson": Number(lambda v: 0 <= v < 0.5, "in [0, 0.5)"),
     "air": Flag(),
     "self_collision": Flag(),
@@ -163,6 +164,11 @@ class PhysicsSettings:
     Attributes:
         mass_kg: Mass of the whole cloth (kg), lumped on the vertices by area (``"isotropic"``
             mesh) or equally on the grid joints (``"grid"``).
+        mass_skew: A left-right difference of the mass: each vertex's mass scaled by
+            ``1 + mass_skew (2 y / W - 1)``, ``y`` its distance (m) across the cloth from hand
+            1's corner and ``W`` the width, the total unchanged (0.05: the hand-2 half about
+            5 % heavier than the hand-1 half, as a real cloth's sides may differ; negative:
+            the hand-1 half). The MuJoCo and batch engines; the springs engine has none.
         membrane_stiffness: In-plane stiffness ``E * thickness`` (N/m).
         bending_stiffness: Plate bending rigidity ``E t^3 / (12 (1 - nu^2))`` (N m); 0 turns
             bending off (MuJoCo ``elastic2d="stretch"``).
@@ -215,6 +221,7 @@ class PhysicsSettings:
     """
 
     mass_kg: float = 0.03
+    mass_skew: float = 0.0
     membrane_stiffness: float = 2000.0
     bending_stiffness: float = 1e-5
     poisson: float = 0.0

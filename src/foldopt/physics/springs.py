@@ -179,11 +179,13 @@ def simulate_springs(
 
     Settings: every field of :class:`PhysicsSettings` is honoured except ``poisson`` (the
     lattice's Poisson ratio is 1/3, see :mod:`foldopt.physics.lattice`) and
-    ``collision_radius_m``; ``self_collision`` must be False (not modelled).
+    ``collision_radius_m``; ``self_collision`` must be False and ``mass_skew`` 0 (not
+    modelled).
 
     Raises:
-        PhysicsError: On invalid input, ``self_collision``, or divergence (NaN, or a joint more
-            than 10 m plus the cloth's size from the midpoint of the hands).
+        PhysicsError: On invalid input, ``self_collision``, ``mass_skew``, or divergence
+            (NaN, or a joint more than 10 m plus the cloth's size from the midpoint of the
+            hands).
     """
     start = time.perf_counter()
     perturb_m = check_perturbation(perturb_m)
@@ -192,6 +194,11 @@ def simulate_springs(
         raise PhysicsError(
             "the springs engine has no self-collision: PhysicsSettings.self_collision must be "
             "False with engine 'springs'"
+        )
+    if settings.mass_skew != 0:
+        raise PhysicsError(
+            "the springs engine has equal joint masses: PhysicsSettings.mass_skew must be 0 "
+            "with engine 'springs'"
         )
     hand_t, hand_pos = check_inputs(rows, cols, link_m, hand_t, hand_pos, horizon_s, sample_dt_s)
     link_m, sample_dt_s = float(link_m), float(sample_dt_s)

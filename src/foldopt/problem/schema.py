@@ -114,6 +114,12 @@ def _limit_keys(kind: str, unit: str) -> dict[str, Key]:
 #: rule in :data:`~foldopt.physics.settings.FIELD_RULES`.
 _PHYSICS_KEYS = {
     "mass": ("mass_kg", "cloth mass (kg)"),
+    "mass_skew": (
+        "mass_skew",
+        "left-right mass difference: vertex masses scaled by 1 + mass_skew (2 y / W - 1) "
+        "across the width (y from hand 1's corner), the total unchanged (0.05: the hand-2 half "
+        "about 5 % heavier)",
+    ),
     "membrane_stiffness": ("membrane_stiffness", "membrane stiffness E t (N/m)"),
     "bending_stiffness": ("bending_stiffness", "bending stiffness D (N m)"),
     "damping": ("damping", "stiffness-proportional (Rayleigh) damping coefficient (s)"),
