@@ -193,21 +193,30 @@ def _refine(results: dict) -> None:
     problem = problem_from_string(_paper_fold_text())
     plan = planners.solve(problem, fold=False)
     with local_cluster(2) as client:
-        surrogate = default_surrogate(problem, Runner(client=client))
-        t0 = time.perf_counter()
-        r = refine(
-            problem,
-            plan,
-            PhysicsExecutor(horizon_s=0.0),
-            iterations=10,
-            law="surrogate",
-            surrogate=surrogate,
-        )
-        results["refine_s"] = time.perf_counter() - t0
-    results["refine_iterations"] = float(len(r.iterations))
-    results["refine_surrogate_runs"] = float(r.settings["surrogate_runs"])
-    results["refine_start_rms_m"] = r.iterations[0].rms_m
-    results["refine_best_rms_m"] = r.best.rms_m
+        runner = Runner(client=client)
+        surrogate = default_surrogate(problem, runner)
+        for members, name in ((1, "refine"), (ENSEMBLE, "refine_ensemble")):
+            t0 = time.perf_counter()
+            r = refine(
+                problem,
+                plan,
+                # one run in this process; an ensemble's members on the workers
+                PhysicsExecutor(
+                    horizon_s=0.0, ensemble=members, runner=runner if members > 1 else None
+                ),
+                iterations=10,
+                law="surrogate",
+                surrogate=surrogate,
+            )
+            results[f"{name}_s"] = time.perf_counter() - t0
+            results[f"{name}_iterations"] = float(len(r.iterations))
+            results[f"{name}_surrogate_runs"] = float(r.settings["surrogate_runs"])
+            results[f"{name}_start_rms_m"] = r.iterations[0].rms_m
+            results[f"{name}_best_rms_m"] = r.best.rms_m  # of the members' mean
+
+
+#: Members of each execution in ``refine_ensemble_s`` (``foldopt refine --ensemble``).
+ENSEMBLE = 4
 
 
 def _batch_jobs(count: int, rows: int = 10, link_m: float = 0.04) -> list:
@@ -350,6 +359,32 @@ def _fold(results: dict) -> None:
     results["fold_evaluations_per_min_serial"] = 8 * 60.0 / serial_s
     results["fold_evaluations_per_min_2_workers"] = 8 * 60.0 / parallel_s
     results["fold_parallel_speedup"] = serial_s / parallel_s
+
+
+@bench("robust_fold")
+def _robust_fold(results: dict) -> None:
+    """``foldopt fold problems/fold.toml`` with its default budget and seed, as a user runs it
+    (2 local workers): its wall time, physics runs and the robustness its ``fold.json``
+    certifies (the judge's trials). Minutes: the longest benchmark."""
+    import json
+    import tempfile
+    import warnings
+
+    from foldopt import api
+    from foldopt.errors import FoldoptWarning
+
+    warnings.simplefilter("ignore", FoldoptWarning)
+    path = Path(__file__).resolve().parents[1] / "problems" / "fold.toml"
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        outcome = api.fold_to_folder(path, Path(tmp) / "fold", progress=False)
+        results["robust_fold_s"] = time.perf_counter() - t0
+        summary = json.loads((Path(tmp) / "fold" / "fold.json").read_text())
+    results["robust_fold_runs"] = float(outcome.runs_this_call)
+    robust = summary.get("robustness") or {}
+    results["robust_fold_success_rate"] = float(robust.get("success_rate", float("nan")))
+    low, high = robust.get("interval") or (float("nan"), float("nan"))
+    results["robust_fold_interval_low"], results["robust_fold_interval_high"] = low, high
 
 
 def _fold_candidates(count: int, seed: int = 0) -> tuple:
@@ -581,6 +616,16 @@ DESCRIPTIONS = {
     "refine_surrogate_runs": "runs of the surrogate cloth (one batch of finite differences)",
     "refine_start_rms_m": "physics hand 1 profile error at the stop of the unrefined plan (m)",
     "refine_best_rms_m": "the same for refine's best plan (m)",
+    "robust_fold_s": "foldopt fold problems/fold.toml, default budget and seed, 2 workers (s)",
+    "robust_fold_runs": "the physics runs it made (search, robust stage, confirmation, trials)",
+    "robust_fold_success_rate": "the judge's success rate fold.json certifies",
+    "robust_fold_interval_low": "its 95 % interval, low end",
+    "robust_fold_interval_high": "its 95 % interval, high end",
+    "refine_ensemble_s": "the same refine with each execution an ensemble of 4 (2 workers)",
+    "refine_ensemble_iterations": "its executions (iteration 0 included)",
+    "refine_ensemble_surrogate_runs": "its surrogate runs",
+    "refine_ensemble_start_rms_m": "the members' mean profile error at the stop, unrefined (m)",
+    "refine_ensemble_best_rms_m": "the same for its best plan (m)",
     "fit_physics_s": "fit-physics, membrane stiffness on one trial (6 x 6 cloth, 0.15 s swing, "
     "1 mm marker noise), 2 local Dask workers (cluster start not included)",
     "fit_physics_runs": "physics runs that fit used",

@@ -6,7 +6,10 @@ model's full grid with the other triangulation (``mesh = "grid"``) at 0.25 ms, o
 material than the judge's and outside the perturbation set:
 
 - ``towel``: 2.5 times the mass, 3 times the membrane and bending stiffness;
-- ``light``: half the mass, a fifth of the bending stiffness.
+- ``light``: half the mass, a fifth of the bending stiffness;
+
+each with a left-right difference the loop does not model (``mass_skew`` :data:`SKEW`: the
+hand-2 half about 5 % heavier; ``--skew 0`` for none).
 
 From a copy of a ``foldopt fold`` folder (default ``out/fold``; its ``[physics] mass`` set to
 the stand-in's, as a user who weighs the cloth would), each trial runs the folder's
@@ -42,12 +45,23 @@ STANDINS = {
     "light": {"mass": 0.5, "bending_stiffness": 0.2},
 }
 
+#: The stand-ins' left-right difference (``[physics] mass_skew``).
+SKEW = 0.05
 
-def standin_problem(problem, name: str):
+
+def standin_problem(problem, name: str, skew: float = SKEW):
     """The problem with the stand-in's cloth as its ``[physics]``."""
     p = problem.physics
     changed = {KEYS[k][0]: getattr(p, KEYS[k][0]) * f for k, f in STANDINS[name].items()}
-    physics = replace(p, **changed, engine="mujoco", mesh="grid", grid=None, timestep_s=2.5e-4)
+    physics = replace(
+        p,
+        **changed,
+        mass_skew=skew,
+        engine="mujoco",
+        mesh="grid",
+        grid=None,
+        timestep_s=2.5e-4,
+    )
     return replace(problem, physics=physics)
 
 
@@ -79,12 +93,14 @@ def main(argv=None) -> None:
     ap.add_argument("--trials", type=int, default=8)
     ap.add_argument("--success", type=int, default=20)
     ap.add_argument("--work", type=Path, default=Path("/tmp/learn"))
+    ap.add_argument("--skew", type=float, default=SKEW, help="the stand-in's mass_skew")
+    ap.add_argument("--start-only", action="store_true", help="the start's success only")
     args = ap.parse_args(argv)
     work = args.work / args.standin
     shutil.rmtree(work, ignore_errors=True)
     shutil.copytree(args.fold, work)
     problem = load_problem(work / "problem.toml")
-    standin = standin_problem(problem, args.standin)
+    standin = standin_problem(problem, args.standin, args.skew)
     # the user weighs the cloth: the folder's problem states the stand-in's mass
     mass = problem.physics.mass_kg * STANDINS[args.standin].get("mass", 1.0)
     text = (work / "problem.toml").read_text()
@@ -96,7 +112,7 @@ def main(argv=None) -> None:
         traj = read_trajectory(work / "trajectory.csv")
         rows.append(("start", None, success(standin, traj, args.success, client), 0.0))
         print(f"start: {rows[-1][2][0]}/{args.success}", flush=True)
-        for k in range(1, args.trials + 1):
+        for k in range(1, 0 if args.start_only else args.trials + 1):
             path = args.work / f"{args.standin}-trial-{k}.csv"
             record_trial(standin, traj, path, seed=k)
             t0 = time.perf_counter()
@@ -113,7 +129,10 @@ def main(argv=None) -> None:
                 f"update {wall:.0f} s",
                 flush=True,
             )
-    print(f"\n{args.standin} stand-in ({STANDINS[args.standin]}), from {args.fold}\n")
+    print(
+        f"\n{args.standin} stand-in ({STANDINS[args.standin]}, mass_skew {args.skew}), "
+        f"from {args.fold}\n"
+    )
     print(
         "| after | trial: closest (mm), speed (m/s), graspable | calibrated | motion | "
         "stand-in success | update (s) |"

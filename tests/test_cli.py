@@ -269,9 +269,11 @@ def test_refine_on_the_physics_writes_the_best_plan(tmp_path):
     plan = json.loads((out / "plan.json").read_text())
     assert plan["limits_ok"] and plan["refine"]["iteration"] == best
     assert {"refine.png", "trajectory.csv", "refine"} <= {p.name for p in out.iterdir()}
-    # the refined plan re-run 4 times from perturbed starts, as the loop measures it
+    # each execution the default ensemble of 4 (seeds 0-3); the refined plan re-run 4 times
+    # from fresh perturbed starts (seeds 4-7), as the loop measures it
+    assert all(e["members"] == 4 for e in entries)
     check = history["check"]
-    assert check["runs"] == 4 and check["error"] is None and check["seeds"] == [1, 2, 3, 4]
+    assert check["runs"] == 4 and check["error"] is None and check["seeds"] == [4, 5, 6, 7]
     rms = check["physics_profile_rms_m"]
     assert rms["count"] == 4 and 0 < rms["min"] <= rms["median"] <= rms["max"]
     assert len(check["each_rms_m"]) == 4 and check["spread_rms_m"]["min"] >= 0

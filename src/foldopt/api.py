@@ -260,7 +260,7 @@ def refine_to_folder(
     progress: bool = False,
     surrogate=None,
     check: int | None = None,
-    ensemble: int = 1,
+    ensemble: int | None = None,
     sensitivity: str = "surrogate",
 ):
     """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
@@ -274,8 +274,9 @@ def refine_to_folder(
     cluster, one worker per CPU). With a physics executor, the refined plan is then re-run
     ``check`` times from perturbed settled states (:mod:`foldopt.refine.check`; default
     ``CHECK_RUNS``, 0: not). The defaults are those of :class:`~foldopt.refine.RefineSettings`;
-    the gain's floor ``min_gain`` is its default, or ``gain`` if that is smaller. With
-    ``ensemble`` = K > 1 each execution on the default physics is an ensemble of K members from
+    the gain's floor ``min_gain`` is its default, or ``gain`` if that is smaller. Each
+    execution on the default physics is an ensemble of ``ensemble`` members (default
+    :data:`~foldopt.refine.settings.ENSEMBLE`; 1 with ``markers`` or a given executor) from
     perturbed settled states, and the loop measures, and chooses its best by, their mean.
     ``sensitivity`` (the ``surrogate`` law's, one of
     :data:`~foldopt.refine.settings.SENSITIVITIES`): ``"surrogate"``, the cheaper cloth;
@@ -298,7 +299,7 @@ def refine_to_folder(
     check = CHECK_RUNS if check is None else check
     if check and markers is None:
         check_runs(check)
-    executor = _default_executor(executor, markers, ensemble)
+    executor, ensemble = _default_executor(executor, markers, ensemble)
     source = _sensitivity(sensitivity, settings.law, surrogate, ensemble)
     with _surrogate_for(problem, settings.law, surrogate, progress, source, ensemble) as (
         opened,
@@ -392,26 +393,32 @@ def _surrogate_for(
             yield opened, default_surrogate(problem, opened, progress)
 
 
-def _default_executor(executor, markers, ensemble: int = 1):
-    """``executor``; without it and without ``markers``, the physics with the problem's
-    ``[physics]`` (an ensemble of ``ensemble`` members an execution).
+def _default_executor(executor, markers, ensemble: int | None = None):
+    """``(executor, members)``: ``executor``; without it and without ``markers``, the physics
+    with the problem's ``[physics]``, an ensemble of ``ensemble`` members an execution
+    (default :data:`~foldopt.refine.settings.ENSEMBLE`; 1 for a recorded trial or a given
+    executor, whose ensemble is its own).
 
     Raises:
         SolverError: An ensemble with a recorded trial (one trial is one execution) or with a
-            given executor (its own ensemble is its own).
+            given executor.
     """
     from .errors import SolverError
+    from .refine.settings import ENSEMBLE
     from .util import is_count
 
+    own = markers is not None or executor is not None
+    if ensemble is None:
+        ensemble = 1 if own else ENSEMBLE
     if not is_count(ensemble, 1):
         raise SolverError(f"refine: --ensemble must be an integer >= 1, got {ensemble!r}")
-    if ensemble > 1 and (markers is not None or executor is not None):
+    if ensemble > 1 and own:
         raise SolverError("refine: an ensemble runs on the physics, not on a recorded trial")
     if executor is None and markers is None:
         from .execution import PhysicsExecutor
 
         executor = PhysicsExecutor(ensemble=ensemble)
-    return executor
+    return executor, ensemble
 
 
 def with_fold_of(problem, plan: Plan) -> Plan:

@@ -18,7 +18,7 @@ from .errors import FoldoptError
 from .execution.jobs import DEFAULT_PERTURB_M
 from .identify.physics.parameters import DEFAULT_BUDGET, DEFAULT_FIT, KEYS
 from .refine.check import CHECK_RUNS
-from .refine.settings import LAWS, SENSITIVITIES, RefineSettings
+from .refine.settings import ENSEMBLE, LAWS, SENSITIVITIES, RefineSettings
 
 
 def _cmd_simulate(args) -> None:
@@ -181,7 +181,8 @@ def _learn_fold(args) -> None:
         "--iterations": args.iterations != RefineSettings.iterations,
         "--tol": args.tol != 1e3 * RefineSettings.tol_m,
         "--check": args.check is not None,
-        "--ensemble": args.ensemble != 1,
+        "--ensemble": args.ensemble is not None,
+        "--sensitivity": args.sensitivity != SENSITIVITIES[0],
     }
     given = [name for name, set_ in plan_only.items() if set_]
     if given:
@@ -441,11 +442,10 @@ COMMANDS = (
             _arg(
                 "--ensemble",
                 type=_count,
-                default=1,
                 metavar="K",
                 help="each execution K runs from perturbed settled states "
-                f"({DEFAULT_PERTURB_M:g} m RMS): the loop measures their mean (default 1; "
-                "the physics only)",
+                f"({DEFAULT_PERTURB_M:g} m RMS): the loop measures their mean (default "
+                f"{ENSEMBLE} on the physics; a recorded trial is one)",
             ),
             _arg(
                 "--sensitivity",

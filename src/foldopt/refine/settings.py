@@ -17,6 +17,12 @@ LAWS = ("ilc", "identify", "shift", "surrogate")
 #: numbers), so that the finite differences are of the ensemble's mean
 #: (:func:`~foldopt.refine.surrogate.physics_surrogate`).
 SENSITIVITIES = ("surrogate", "physics")
+#: Members of each execution on the physics by default (``foldopt refine --ensemble``; a
+#: recorded trial is one). Measured (docs/refine.md, 10 executions, the surrogate law, the
+#: plan re-run on 8 fresh members after the loop, their mean's error): paper_fold 11.8 mm
+#: with single executions against 7.7 mm with ensembles of 4, small_cloth 6.2 against 5.0,
+#: limit_bound 8.2 against 5.3; each execution 2-26 s on 2 cores.
+ENSEMBLE = 4
 
 
 @dataclass(frozen=True)
