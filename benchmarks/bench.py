@@ -187,6 +187,7 @@ def _refine(results: dict) -> None:
     from foldopt.execution import PhysicsExecutor, Runner, local_cluster
     from foldopt.problem import problem_from_string
     from foldopt.refine import refine
+    from foldopt.refine.settings import ENSEMBLE
     from foldopt.refine.surrogate import default_surrogate
 
     warnings.simplefilter("ignore", FoldoptWarning)
@@ -213,10 +214,6 @@ def _refine(results: dict) -> None:
             results[f"{name}_surrogate_runs"] = float(r.settings["surrogate_runs"])
             results[f"{name}_start_rms_m"] = r.iterations[0].rms_m
             results[f"{name}_best_rms_m"] = r.best.rms_m  # of the members' mean
-
-
-#: Members of each execution in ``refine_ensemble_s`` (``foldopt refine --ensemble``).
-ENSEMBLE = 4
 
 
 def _batch_jobs(count: int, rows: int = 10, link_m: float = 0.04) -> list:
@@ -382,7 +379,8 @@ def _robust_fold(results: dict) -> None:
         summary = json.loads((Path(tmp) / "fold" / "fold.json").read_text())
     results["robust_fold_runs"] = float(outcome.runs_this_call)
     robust = summary.get("robustness") or {}
-    results["robust_fold_success_rate"] = float(robust.get("success_rate", float("nan")))
+    rate = robust.get("success_rate")  # None without trials
+    results["robust_fold_success_rate"] = float("nan") if rate is None else float(rate)
     low, high = robust.get("interval") or (float("nan"), float("nan"))
     results["robust_fold_interval_low"], results["robust_fold_interval_high"] = low, high
 

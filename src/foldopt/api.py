@@ -299,22 +299,26 @@ def refine_to_folder(
     check = CHECK_RUNS if check is None else check
     if check and markers is None:
         check_runs(check)
-    executor, ensemble = _default_executor(executor, markers, ensemble)
-    source = _sensitivity(sensitivity, settings.law, surrogate, ensemble)
-    with _surrogate_for(problem, settings.law, surrogate, progress, source, ensemble) as (
-        opened,
-        surrogate,
-    ):
+    members = _members(executor, markers, ensemble)
+    source = _sensitivity(sensitivity, settings.law, surrogate)
+    default_physics = executor is None and markers is None
+    with _refine_runner(default_physics or source is not None) as opened:
+        if default_physics:
+            from .execution import PhysicsExecutor
+
+            executor = PhysicsExecutor(ensemble=members, runner=opened)
+        if source is not None:
+            surrogate = _default_surrogate(problem, source, executor, opened, progress)
         if markers is None:
             result, out_plan = refine_and_check(
                 problem, plan, executor, settings, surrogate, check, opened, progress, plan_dir
             )
+            if source is not None:
+                result = replace(result, settings={**result.settings, "sensitivity": source})
         else:
             result, out_plan, pending = refine_from_trial(
                 problem, plan, plan_dir, Path(markers), settings, surrogate
             )
-    if source is not None:
-        result = replace(result, settings={**result.settings, "sensitivity": source})
     _write_refined(plan_dir, problem, problem_path, out_plan, result, pending)
     return result
 
@@ -354,7 +358,7 @@ def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result
         keep_problem(stage, problem_path)
 
 
-def _sensitivity(sensitivity: str, law: str, surrogate, ensemble: int) -> str | None:
+def _sensitivity(sensitivity: str, law: str, surrogate) -> str | None:
     """Where the ``surrogate`` law's sensitivity comes from, checked (None: another law, or a
     given surrogate).
 
@@ -372,36 +376,45 @@ def _sensitivity(sensitivity: str, law: str, surrogate, ensemble: int) -> str | 
 
 
 @contextlib.contextmanager
-def _surrogate_for(
-    problem, law: str, surrogate, progress: bool = False, source=None, ensemble: int = 1
-):
-    """``(runner, surrogate)`` for the length of a refine: the ``surrogate`` law's default
-    surrogate (``source`` ``"surrogate"``: :func:`~foldopt.refine.surrogate.surrogate_cloth`;
-    ``"physics"``: :func:`~foldopt.refine.surrogate.physics_surrogate` with ``ensemble``
-    members; a bar over its batch of runs with ``progress``) on a local cluster (one worker per
-    CPU) and that opened :class:`~foldopt.execution.Runner`; else ``(None, surrogate)``."""
-    if law != "surrogate" or surrogate is not None:
-        yield None, surrogate
+def _refine_runner(needed: bool):
+    """One opened :class:`~foldopt.execution.Runner` (a local cluster, one worker per CPU,
+    started once) for the length of a refine's default physics and surrogate; None if
+    neither is the default."""
+    if not needed:
+        yield None
         return
     from .execution import Runner
-    from .refine.surrogate import default_surrogate, physics_surrogate
 
     with Runner().open() as opened:
-        if source == "physics":
-            yield opened, physics_surrogate(ensemble, opened, progress)
-        else:
-            yield opened, default_surrogate(problem, opened, progress)
+        yield opened
 
 
-def _default_executor(executor, markers, ensemble: int | None = None):
-    """``(executor, members)``: ``executor``; without it and without ``markers``, the physics
-    with the problem's ``[physics]``, an ensemble of ``ensemble`` members an execution
-    (default :data:`~foldopt.refine.settings.ENSEMBLE`; 1 for a recorded trial or a given
-    executor, whose ensemble is its own).
+def _default_surrogate(problem, source: str, executor, runner, progress: bool):
+    """The ``surrogate`` law's sensitivity source ``source``: ``"surrogate"``, the cheaper
+    cloth (:func:`~foldopt.refine.surrogate.default_surrogate`); ``"physics"``, the executions'
+    own physics executor with its ensemble, seeds and overrides, the stop only (or, for a
+    recorded trial, the problem's physics,
+    :func:`~foldopt.refine.surrogate.physics_surrogate`); its runs on ``runner`` unless the
+    executor names its own place."""
+    from .execution import PhysicsExecutor
+    from .refine.surrogate import default_surrogate, physics_surrogate
+
+    if source == "surrogate":
+        return default_surrogate(problem, runner, progress)
+    if isinstance(executor, PhysicsExecutor):
+        place = runner if executor.runner.is_default else executor.runner
+        return executor.but(horizon_s=0.0, keep_from_stop=False, runner=place, progress=progress)
+    return physics_surrogate(1, runner, progress)
+
+
+def _members(executor, markers, ensemble: int | None) -> int:
+    """The members of each execution on the default physics: ``ensemble``, default
+    :data:`~foldopt.refine.settings.ENSEMBLE` (1 for a recorded trial or a given executor, whose
+    ensemble is its own).
 
     Raises:
-        SolverError: An ensemble with a recorded trial (one trial is one execution) or with a
-            given executor.
+        SolverError: Not an integer >= 1, or an ensemble with a recorded trial (one trial is
+            one execution) or with a given executor.
     """
     from .errors import SolverError
     from .refine.settings import ENSEMBLE
@@ -414,11 +427,7 @@ def _default_executor(executor, markers, ensemble: int | None = None):
         raise SolverError(f"refine: --ensemble must be an integer >= 1, got {ensemble!r}")
     if ensemble > 1 and own:
         raise SolverError("refine: an ensemble runs on the physics, not on a recorded trial")
-    if executor is None and markers is None:
-        from .execution import PhysicsExecutor
-
-        executor = PhysicsExecutor(ensemble=ensemble)
-    return executor, ensemble
+    return ensemble
 
 
 def with_fold_of(problem, plan: Plan) -> Plan:

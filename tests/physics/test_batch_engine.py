@@ -91,6 +91,18 @@ def test_mirror_symmetric_motion_gives_a_mirror_symmetric_cloth(members):
 def test_a_mass_skew_mirrors_into_the_opposite_skew(members):
     # As in the MuJoCo engine's test: masses 1 + s (2 y / W - 1), so under the symmetric
     # swing the run with skew s mirrored is the run with skew -s, to rounding, and lopsided.
+    # The skew is in the integrated forces, not only in the settled start: the batch's force
+    # constants carry the skewed cloth's masses.
+    from foldopt.physics.batch_engine import _constants
+    from foldopt.physics.mesh import simulated_grid
+
+    def masses(skew):
+        s = PhysicsSettings(mass_skew=skew)
+        return _constants(simulated_grid(N, N, LINK, s), s)[0].mass
+
+    skewed = MujocoCloth(N, N, LINK, np.zeros(3), PhysicsSettings(mass_skew=0.2))
+    np.testing.assert_allclose(masses(0.2), skewed.vert_mass, rtol=1e-12)
+    assert np.abs(masses(0.2) - masses(0.0)).max() > 0.1 * masses(0.0).max()
     member = members[0][0]
     runs = {s: batch([member], PhysicsSettings(mass_skew=s))[0] for s in (0.2, -0.2)}
     mirrored = _mirror(runs[0.2].cloth, START[1] + WIDTH / 2)

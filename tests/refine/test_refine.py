@@ -585,9 +585,30 @@ def test_the_physics_sensitivity_is_the_finite_differences_of_what_the_loop_meas
         np.testing.assert_allclose(sens.jacobian[:, i], change.ravel(), rtol=0, atol=1e-12)
     assert np.abs(sens.jacobian).max() > 1e-4  # a unit step moves the stop (m)
     api.refine_to_folder(
-        tmp_path / "plan", iterations=1, check=0, ensemble=2, sensitivity="physics"
+        tmp_path / "plan", iterations=2, check=0, ensemble=2, sensitivity="physics"
     )
     summary = json.loads((tmp_path / "plan" / "refine.json").read_text())
     assert summary["sensitivity"] == "physics"
+    assert summary["surrogate_runs"] == 2 * (2 * STEPS + 1)  # the step was taken through it
     with pytest.raises(SolverError, match="--sensitivity must be one of"):
         api.refine_to_folder(tmp_path / "plan", check=0, sensitivity="model")
+
+
+def test_a_lucky_draw_is_told_by_the_figure_the_loop_chose_by():
+    """A single execution's figure against the fresh re-runs' median; an ensemble's mean
+    against the fresh members' mean (each member is farther from the target than their mean:
+    on hook 68 mm each against 56 mm for the mean, where the loop's best mean was 52 mm)."""
+    from types import SimpleNamespace
+
+    from foldopt.refine import Check, warn_if_lucky
+
+    check = Check((4, 5), np.array([0.066, 0.070]), np.array([0.02, 0.02]), 1e-6, None, 0.0556)
+    for members, lucky in ((4, False), (1, True)):
+        best = SimpleNamespace(rms_m=0.052, measured=SimpleNamespace(members=members))
+        result = SimpleNamespace(check=check, best=best)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            warn_if_lucky("plan", result, 0.005)
+        assert bool(caught) == lucky, members
+    assert "their mean 55.6 mm" in check.line()
+    assert "their mean n/a" in Check((1, 2), np.zeros(2), np.zeros(2), 1e-6).line()

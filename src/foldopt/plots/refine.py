@@ -29,6 +29,16 @@ def refinement(result, path: Path):
         ax.plot([x] * check.runs, 1e3 * check.rms_m, "_", color="tab:red", ms=10)
         ax.vlines(x, 1e3 * check.rms_m.min(), 1e3 * check.rms_m.max(), color="tab:red", lw=1)
         ax.plot([], [], "_", color="tab:red", label=f"best, re-run x {check.runs}")
+        if check.mean_rms_m is not None and best.measured.members > 1:
+            ax.plot(
+                [x],
+                [1e3 * check.mean_rms_m],
+                "D",
+                color="tab:red",
+                ms=5,
+                mfc="none",
+                label="their mean",
+            )
     ax.set_xlabel("execution")
     ax.set_ylabel("executed profile at the stop vs target (mm)")
     ax.set_title(f"refine ({result.law}): {result.stop_reason}", fontsize=10)

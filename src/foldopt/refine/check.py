@@ -84,9 +84,13 @@ class Check:
         return (
             f"check: the refined plan re-run {self.runs} times (settled state perturbed "
             f"{self.perturb_m:g} m): {1e3 * r['median']:.1f} mm RMS [{1e3 * r['min']:.1f}, "
-            f"{1e3 * r['max']:.1f}]; their mean {1e3 * (self.mean_rms_m or 0.0):.1f} mm; each "
-            f"re-run {1e3 * s['median']:.1f} mm RMS from their mean (median)"
+            f"{1e3 * r['max']:.1f}]; their mean {_mm(self.mean_rms_m)}; each re-run "
+            f"{1e3 * s['median']:.1f} mm RMS from their mean (median)"
         )
+
+
+def _mm(value: float | None) -> str:
+    return "n/a" if value is None else f"{1e3 * value:.1f} mm"
 
 
 def check_runs(runs) -> None:
@@ -168,13 +172,20 @@ def refine_and_check(
 
 def warn_if_lucky(where, result, tol_m: float) -> None:
     """Warn when the refined plan's re-runs are worse than its execution by more than the
-    tolerance: the loop's figure was a lucky draw of a chaotic stop."""
+    tolerance: the loop's figure was a lucky draw of a chaotic stop. The same figure on both
+    sides: a single execution against the re-runs' median, an ensemble's mean against the
+    re-runs' mean."""
     c, best = result.check, result.best
-    if c.error is None and c.median_rms_m - best.rms_m > tol_m:
+    if c.error is not None:
+        return
+    ensemble = best.measured.members > 1 and c.mean_rms_m is not None
+    figure, what = (c.mean_rms_m, "their mean") if ensemble else (c.median_rms_m, "median")
+    if figure - best.rms_m > tol_m:
         warnings.warn(
             f"{where}: the best execution's {1e3 * best.rms_m:.1f} mm is a lucky draw of a "
-            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * c.median_rms_m:.1f} mm "
-            f"(median; {1e3 * c.rms_m.min():.1f}-{1e3 * c.rms_m.max():.1f}; refine.json, check)",
+            f"chaotic stop: its plan re-run {c.runs} times gives {1e3 * figure:.1f} mm "
+            f"({what}; each {1e3 * c.rms_m.min():.1f}-{1e3 * c.rms_m.max():.1f}; refine.json, "
+            "check)",
             FoldoptWarning,
             stacklevel=2,
         )
