@@ -280,9 +280,9 @@ def refine_to_folder(
     perturbed settled states, and the loop measures, and chooses its best by, their mean.
     ``sensitivity`` (the ``surrogate`` law's, one of
     :data:`~foldopt.refine.settings.SENSITIVITIES`): ``"surrogate"``, the cheaper cloth;
-    ``"physics"``, finite differences of the executed physics itself, as an ensemble of
-    ``ensemble`` members from the executions' perturbed starts
-    (:func:`~foldopt.refine.surrogate.physics_surrogate`); ignored with a given ``surrogate``.
+    ``"physics"``, finite differences of the executions' own physics, as their ensemble from
+    their perturbed starts (:func:`~foldopt.refine.surrogate.physics_surrogate`); ignored with
+    a given ``surrogate``.
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
@@ -308,7 +308,13 @@ def refine_to_folder(
 
             executor = PhysicsExecutor(ensemble=members, runner=opened)
         if source is not None:
-            surrogate = _default_surrogate(problem, source, executor, opened, progress)
+            from .refine.surrogate import default_surrogate, physics_surrogate
+
+            surrogate = (
+                physics_surrogate(executor, opened, progress)
+                if source == "physics"
+                else default_surrogate(problem, opened, progress)
+            )
         if markers is None:
             result, out_plan = refine_and_check(
                 problem, plan, executor, settings, surrogate, check, opened, progress, plan_dir
@@ -387,24 +393,6 @@ def _refine_runner(needed: bool):
 
     with Runner().open() as opened:
         yield opened
-
-
-def _default_surrogate(problem, source: str, executor, runner, progress: bool):
-    """The ``surrogate`` law's sensitivity source ``source``: ``"surrogate"``, the cheaper
-    cloth (:func:`~foldopt.refine.surrogate.default_surrogate`); ``"physics"``, the executions'
-    own physics executor with its ensemble, seeds and overrides, the stop only (or, for a
-    recorded trial, the problem's physics,
-    :func:`~foldopt.refine.surrogate.physics_surrogate`); its runs on ``runner`` unless the
-    executor names its own place."""
-    from .execution import PhysicsExecutor
-    from .refine.surrogate import default_surrogate, physics_surrogate
-
-    if source == "surrogate":
-        return default_surrogate(problem, runner, progress)
-    if isinstance(executor, PhysicsExecutor):
-        place = runner if executor.runner.is_default else executor.runner
-        return executor.but(horizon_s=0.0, keep_from_stop=False, runner=place, progress=progress)
-    return physics_surrogate(1, runner, progress)
 
 
 def _members(executor, markers, ensemble: int | None) -> int:

@@ -574,9 +574,9 @@ def test_the_physics_sensitivity_is_the_finite_differences_of_what_the_loop_meas
     api.solve_to_folder(path, tmp_path / "plan")
     problem = load_problem(path)
     traj = read_plan(problem, tmp_path / "plan").trajectory
-    sens = sensitivity(problem, traj, physics_surrogate(ensemble=2))
-    assert sens.runs == 2 * (2 * STEPS + 1) and sens.jacobian.shape[1] == 2 * STEPS
     executor = PhysicsExecutor(ensemble=2)  # the loop's, with the fold horizon
+    sens = sensitivity(problem, traj, physics_surrogate(executor))
+    assert sens.runs == 2 * (2 * STEPS + 1) and sens.jacobian.shape[1] == 2 * STEPS
     target = problem.target_profile
     base = measure(problem, executor.execute(problem, traj), target).profile
     for i in (0, STEPS):  # a slider step and a wrist step

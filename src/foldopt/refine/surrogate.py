@@ -92,14 +92,19 @@ def default_surrogate(problem: Problem, runner=None, progress: bool = False):
     )
 
 
-def physics_surrogate(ensemble: int = 1, runner=None, progress: bool = False):
-    """The executed physics as the surrogate: a :class:`~foldopt.execution.PhysicsExecutor`
-    on the problem's own ``[physics]``, ``ensemble`` members a trajectory (member k from the
-    settled state perturbed with seed k, as every execution's member k), the stop profile only
-    (no fold horizon), its runs on ``runner``."""
+def physics_surrogate(executor=None, runner=None, progress: bool = False):
+    """The executed physics as the surrogate: ``executor`` (a
+    :class:`~foldopt.execution.PhysicsExecutor`: its ensemble, seeds and overrides, so that
+    member k of every trajectory starts as the executions' member k) for the stop profile only
+    (no fold horizon), its runs on ``runner`` unless the executor names its own place; anything
+    else (a recorded trial's executor, None) stands for the problem's own ``[physics]``, one run
+    a trajectory."""
     from ..execution import PhysicsExecutor
 
-    return PhysicsExecutor(ensemble=ensemble, horizon_s=0.0, runner=runner, progress=progress)
+    if not isinstance(executor, PhysicsExecutor):
+        executor = PhysicsExecutor()
+    place = runner if executor.runner.is_default else executor.runner
+    return executor.but(horizon_s=0.0, keep_from_stop=False, runner=place, progress=progress)
 
 
 def smooth_steps(t: np.ndarray, n: int = STEPS) -> np.ndarray:
