@@ -26,7 +26,6 @@ import numpy as np
 from foldopt.execution import PhysicsExecutor, Runner, local_cluster
 from foldopt.foldsearch import family_of, goal_of
 from foldopt.foldsearch.confirm import trials_of
-from foldopt.foldsearch.family import PARAMETERS
 from foldopt.foldsearch.perturb import sample_perturbations, success_rate
 from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
@@ -43,7 +42,7 @@ def motions(folder: Path, robust: Path | None):
     picks = [("near miss 1", misses[0]), ("near miss 2", misses[1])]
     picks.append(("far miss", max(ok, key=lambda r: r["score"])))
     for label, rec in picks:
-        params = np.array([rec["params"][k] for k in PARAMETERS], float)
+        params = np.array([rec["params"][k] for k in fam.parameters], float)
         out.append((f"{label} (search #{rec['index']})", fam.trajectory(params)))
     if robust is not None:
         out.append(("fold_robust's fold", read_trajectory(robust / "trajectory.csv")))

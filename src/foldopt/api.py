@@ -14,7 +14,7 @@ from . import plots
 from .errors import FoldoptWarning, ProblemError
 from .plan import Plan
 from .problem import load_problem
-from .refine.settings import RefineSettings
+from .refine.settings import SENSITIVITIES, RefineSettings
 from .simulate import Simulation, simulate
 from .trajectory import read_trajectory, write_trajectory
 from .util import atomic_write_text, staged_output, write_json, write_npz
@@ -261,7 +261,7 @@ def refine_to_folder(
     surrogate=None,
     check: int | None = None,
     ensemble: int | None = None,
-    sensitivity: str = "surrogate",
+    sensitivity: str | None = None,
 ):
     """``foldopt refine``: refine a plan folder against the physics, or one step from a trial.
 
@@ -279,10 +279,11 @@ def refine_to_folder(
     :data:`~foldopt.refine.settings.ENSEMBLE`; 1 with ``markers`` or a given executor) from
     perturbed settled states, and the loop measures, and chooses its best by, their mean.
     ``sensitivity`` (the ``surrogate`` law's, one of
-    :data:`~foldopt.refine.settings.SENSITIVITIES`): ``"surrogate"``, the cheaper cloth;
-    ``"physics"``, finite differences of the executions' own physics, as their ensemble from
-    their perturbed starts (:func:`~foldopt.refine.surrogate.physics_surrogate`); ignored with
-    a given ``surrogate``.
+    :data:`~foldopt.refine.settings.SENSITIVITIES`): ``"surrogate"``, the cheaper cloth
+    (default); ``"physics"``, finite differences of the executions' own physics, as their
+    ensemble from their perturbed starts (:func:`~foldopt.refine.surrogate.physics_surrogate`);
+    ignored with a given ``surrogate``. With ``markers`` and a history, the history's
+    (recorded in ``refine.json``); another one given is an error.
 
     Raises:
         ProblemError: No such folder, no plan in it, or a problem without a target.
@@ -300,7 +301,7 @@ def refine_to_folder(
     if check and markers is None:
         check_runs(check)
     members = _members(executor, markers, ensemble)
-    source = _sensitivity(sensitivity, settings.law, surrogate)
+    source = _sensitivity(sensitivity, settings.law, surrogate, markers and plan_dir)
     default_physics = executor is None and markers is None
     with _refine_runner(default_physics or source is not None) as opened:
         if default_physics:
@@ -319,12 +320,12 @@ def refine_to_folder(
             result, out_plan = refine_and_check(
                 problem, plan, executor, settings, surrogate, check, opened, progress, plan_dir
             )
-            if source is not None:
-                result = replace(result, settings={**result.settings, "sensitivity": source})
         else:
             result, out_plan, pending = refine_from_trial(
                 problem, plan, plan_dir, Path(markers), settings, surrogate
             )
+        if source is not None:
+            result = replace(result, settings={**result.settings, "sensitivity": source})
     _write_refined(plan_dir, problem, problem_path, out_plan, result, pending)
     return result
 
@@ -364,15 +365,21 @@ def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result
         keep_problem(stage, problem_path)
 
 
-def _sensitivity(sensitivity: str, law: str, surrogate) -> str | None:
+def _sensitivity(sensitivity: str | None, law: str, surrogate, history: Path | None) -> str | None:
     """Where the ``surrogate`` law's sensitivity comes from, checked (None: another law, or a
-    given surrogate).
+    given surrogate): ``sensitivity``, or the one the markers workflow's ``history`` folder
+    recorded, else the default.
 
     Raises:
-        SolverError: Not one of :data:`~foldopt.refine.settings.SENSITIVITIES`.
+        SolverError: Not one of :data:`~foldopt.refine.settings.SENSITIVITIES`, or another than
+            the history's.
     """
     from .errors import SolverError
-    from .refine.settings import SENSITIVITIES
+    from .refine.trial import history_sensitivity
+
+    if history is not None:
+        sensitivity = history_sensitivity(history, sensitivity)
+    sensitivity = SENSITIVITIES[0] if sensitivity is None else sensitivity
 
     if sensitivity not in SENSITIVITIES:
         raise SolverError(

@@ -182,7 +182,7 @@ def _learn_fold(args) -> None:
         "--tol": args.tol != 1e3 * RefineSettings.tol_m,
         "--check": args.check is not None,
         "--ensemble": args.ensemble is not None,
-        "--sensitivity": args.sensitivity != SENSITIVITIES[0],
+        "--sensitivity": args.sensitivity is not None,
     }
     given = [name for name, set_ in plan_only.items() if set_]
     if given:
@@ -450,10 +450,10 @@ COMMANDS = (
             _arg(
                 "--sensitivity",
                 choices=SENSITIVITIES,
-                default=SENSITIVITIES[0],
+                default=None,
                 help="the surrogate law's sensitivity: surrogate (a cheaper physics cloth, the "
                 "default) or physics (finite differences of the executed physics, as an "
-                "ensemble of --ensemble members)",
+                "ensemble of --ensemble members); with --markers, default the history's",
             ),
             _arg("--problem", help="problem file (default: the one plan.json names)"),
             _QUIET,

@@ -166,32 +166,36 @@ def file_digest(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def motion_params(params) -> np.ndarray:
-    """Motion-family parameters as an array (:data:`~foldopt.foldsearch.PARAMETERS` order),
-    from such an array or a dict by name (as ``fold.json`` writes them).
+def motion_params(params, names: tuple[str, ...] | None = None) -> np.ndarray:
+    """Motion-family parameters as an array (in the order of ``names``, the family's
+    parameters; default :data:`~foldopt.foldsearch.PARAMETERS`), from such an array or a dict
+    by name (as ``fold.json`` writes them).
 
     Raises:
         DataError: A parameter missing or not a number.
     """
     from .foldsearch import PARAMETERS
 
+    names = PARAMETERS if names is None else names
     try:
         if isinstance(params, dict):
-            values = np.array([float(params[k]) for k in PARAMETERS])
+            values = np.array([float(params[k]) for k in names])
         else:
             values = np.asarray(params, float).ravel()
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"motion parameters {params!r}: {exc}") from None
-    if values.size != len(PARAMETERS) or not np.isfinite(values).all():
-        raise DataError(f"motion parameters {params!r}: need {len(PARAMETERS)} finite numbers")
+    if values.size != len(names) or not np.isfinite(values).all():
+        raise DataError(f"motion parameters {params!r}: need {len(names)} finite numbers")
     return values
 
 
-def named_params(params: np.ndarray) -> dict:
-    """Motion-family parameters by name (as ``fold.json`` writes them)."""
+def named_params(params: np.ndarray, names: tuple[str, ...] | None = None) -> dict:
+    """Motion-family parameters by name (as ``fold.json`` writes them; ``names`` as in
+    :func:`motion_params`)."""
     from .foldsearch import PARAMETERS
 
-    return {k: float(v) for k, v in zip(PARAMETERS, params, strict=True)}
+    names = PARAMETERS if names is None else names
+    return {k: float(v) for k, v in zip(names, params, strict=True)}
 
 
 def measure_trial(problem, trajectory, markers: Path):
@@ -317,8 +321,9 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
     )
 
 
-def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettings) -> dict:
-    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed, its file's
+def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettings, names) -> dict:
+    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed (parameters
+    ``names``), its file's
     SHA-256, the physics the search ran on after it (``physics``: the identified values, the
     others the problem's) and the whole fit (``fit``), the update's rule and perturbation set
     (the rest of ``update`` is the caller's)."""
@@ -332,7 +337,7 @@ def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettin
         "speed_mps": capture.speed_mps,
         "dwell_s": capture.dwell_s,
         "graspable": bool(capture.graspable),
-        "motion": named_params(executed),
+        "motion": named_params(executed, names),
         "physics": {k: float(getattr(cal.physics, KEYS[k][0])) for k in fit.values},
         "fit": {
             "values": {k: float(v) for k, v in fit.values.items()},
@@ -357,7 +362,7 @@ def _refuse_repeat(trial, state: FoldState) -> None:
 def _recorded(problem, family, state: FoldState) -> list:
     """(marker file, the trajectory it executed) of each earlier trial."""
     executed = [
-        family.trajectory(motion_params(e["motion"])).with_grasp(problem.robot)
+        family.trajectory(motion_params(e["motion"], family.parameters)).with_grasp(problem.robot)
         for e in state.trials
     ]
     return list(zip(state.markers, executed, strict=True))
@@ -425,14 +430,16 @@ def refine_fold(
     else:
         params, nxt = np.asarray(state.params, float), traj
     runs = outcome.runs_this_call + len(own) + fit.runs_used
-    entry = _entry(len(state.trials) + 1, trial, capture, state.params, fit, cal, settings)
+    entry = _entry(
+        len(state.trials) + 1, trial, capture, state.params, fit, cal, settings, family.parameters
+    )
     entry["update"] |= {
         "kept": not switch,
         "current_success": current["success_rate"],
         "current_interval": list(current["interval"]),
         "best_success": None if best is None else best["success_rate"],
         "best_interval": None if best is None else list(best["interval"]),
-        "motion": named_params(params),
+        "motion": named_params(params, family.parameters),
         "runs": runs,
         "calibration_s": calibrated_at - started,
         "search_s": searched_at - calibrated_at,

@@ -38,27 +38,28 @@ def _fold_folder_state(folder: Path):
     summary_path = folder / "fold.json"
     if not summary_path.exists():
         raise ProblemError(f"{folder}: not a fold folder (no fold.json; from foldopt fold)")
+    from .api import PROBLEM_COPY
+
+    problem = load_problem(folder / PROBLEM_COPY)
+    family = family_of(problem)
     try:
         summary = json.loads(summary_path.read_text())
-        params = motion_params(current_params(summary))
+        params = motion_params(current_params(summary), family.parameters)
         entries = list(summary.get("trials", []))
     except (OSError, ValueError, KeyError, TypeError, DataError):
         raise DataError(f"{summary_path}: not a fold summary with the best motion") from None
     earlier = []
     for n, e in enumerate(entries, 1):
         try:
-            motion_params(e["motion"])
+            motion_params(e["motion"], family.parameters)
             float(e["closest_m"]), bool(e["graspable"]), dict(e["update"])
             earlier.append(folder / "trials" / str(e["markers"]))
         except (KeyError, TypeError, ValueError, DataError) as exc:
             raise DataError(f"{summary_path}: trial {n}: a malformed entry ({exc!r})") from None
         if not earlier[-1].exists():
             raise DataError(f"{summary_path}: trial {n}: {earlier[-1].name} is not in trials/")
-    from .api import PROBLEM_COPY
-
-    problem = load_problem(folder / PROBLEM_COPY)
     trajectory = read_trajectory(folder / "trajectory.csv")
-    held = family_of(problem).trajectory(params).with_grasp(problem.robot)
+    held = family.trajectory(params).with_grasp(problem.robot)
     if held.q.shape != trajectory.q.shape or np.abs(held.q - trajectory.q).max() > 1e-6:
         raise DataError(
             f"{folder / 'trajectory.csv'}: not the motion {summary_path} names (learning.params "
@@ -91,6 +92,7 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
     import shutil
 
     from .api import plan_folder
+    from .foldsearch import family_of
     from .foldsearch.report import found_motion, plan_record
     from .learn import named_params, refine_fold
 
@@ -103,7 +105,7 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
     summary["trials"] = [*entries, update.entry]
     cal = update.problem
     summary["learning"] = {
-        "params": named_params(update.params),
+        "params": named_params(update.params, family_of(problem).parameters),
         "kept": update.kept,
         "physics": update.entry["physics"],
         "perturb": update.entry["update"]["perturb"],

@@ -402,6 +402,28 @@ def test_markers_workflow_with_the_surrogate_law(tmp_path):
     assert all(it.plan.limits.ok for it in r.iterations)
 
 
+def test_a_markers_update_keeps_its_historys_sensitivity(tmp_path):
+    """The sensitivity is the history's: a later trial without ``--sensitivity`` goes on with
+    it, another one is refused before anything runs, a history without one takes the given."""
+    from foldopt.refine.trial import history_sensitivity
+
+    path, out = _problem_file(tmp_path)
+    assert history_sensitivity(out, None) is None  # no history yet: the default
+    assert history_sensitivity(out, "physics") == "physics"
+    (out / "refine.json").write_text(json.dumps({"sensitivity": "physics", "next": {}}))
+    assert history_sensitivity(out, None) == "physics"
+    assert history_sensitivity(out, "physics") == "physics"
+    before = (out / "refine.json").read_text()
+    with pytest.raises(SolverError, match="use --sensitivity physics") as err:
+        api.refine_to_folder(out, markers=tmp_path / "never-read.csv", sensitivity="surrogate")
+    assert "\n" not in str(err.value) and (out / "refine.json").read_text() == before
+    (out / "refine.json").write_text(json.dumps({"law": "identify", "next": {}}))
+    assert history_sensitivity(out, "surrogate") == "surrogate"
+    (out / "refine.json").write_text("[1, 2")
+    with pytest.raises(DataError, match="not a refine history"):
+        history_sensitivity(out, None)
+
+
 @pytest.mark.parametrize(
     ("rows", "cols", "grid"),
     [(20, 20, (10, 10)), (12, 12, (6, 6)), (17, 16, (17, 16)), (21, 11, (11, 6))],

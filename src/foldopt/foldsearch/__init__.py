@@ -19,7 +19,7 @@
 
 from .capture import Capture, CaptureGoal, capture, goal_of
 from .confirm import trials_of
-from .family import PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
+from .family import FAMILIES, PARAMETERS, InfeasibleMotionError, MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import FACTORS, Perturbation, sample_perturbations, success_rate
 from .search import SearchOutcome, fold_search, fold_search_on, search_cloth
@@ -27,6 +27,7 @@ from .start import start_from, start_of, start_point
 
 __all__ = [
     "FACTORS",
+    "FAMILIES",
     "PARAMETERS",
     "Capture",
     "CaptureGoal",

@@ -24,8 +24,18 @@ speeds and accelerations that average the continuous ones); the only way out of 
 T beyond the problem's fixed duration or ``max``: :class:`InfeasibleMotionError`, found before any
 physics runs.
 
-The search works on the unit cube: :meth:`MotionFamily.from_unit` maps ``u in [0, 1]^8`` to the
+The search works on the unit cube: :meth:`MotionFamily.from_unit` maps ``u in [0, 1]^n`` to the
 parameters within :attr:`MotionFamily.lower`, :attr:`MotionFamily.upper`.
+
+**With a return** (``[search] family = "pull-swing-return"``, :data:`FAMILIES`): a second wrist
+knot. After the first wrist move and a pause of ``wrist_return_delay_s``, the wrists move rest
+to rest on to ``wrist_return_rad`` (at ``wrist_speed``, both ramps at ``wrist_return_accel``
+times the limit), for example back against the swing while the cloth rolls over. The wrist's
+time is then the first move, the pause and the second, placed in the slack by ``wrist_timing``
+as before, and T is the longer of the slider's and this. With ``wrist_return_rad`` =
+``wrist_end_rad`` the motion is the pull-and-swing one exactly (a move of no distance takes
+no time, and no pause before it): the family contains the other, and a start motion of the other
+(:func:`~foldopt.foldsearch.start.start_of`) starts it so.
 """
 
 from __future__ import annotations
@@ -36,10 +46,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import FoldoptError, ProblemError
+from ..problem.schema import FAMILY_NAMES
 from ..robot import Limits
 from ..trajectory import Trajectory
 
-__all__ = ["PARAMETERS", "InfeasibleMotionError", "MotionFamily", "Move", "family_of"]
+__all__ = [
+    "FAMILIES",
+    "PARAMETERS",
+    "RETURN_PARAMETERS",
+    "InfeasibleMotionError",
+    "MotionFamily",
+    "Move",
+    "family_of",
+]
 
 #: The family's parameters, in order (positions in m and rad; the rest are ratios of a limit,
 #: or the wrist's timing in [0, 1]).
@@ -53,6 +72,19 @@ PARAMETERS: tuple[str, ...] = (
     "wrist_accel",
     "wrist_timing",
 )
+
+#: The second wrist knot's parameters (module docstring), after :data:`PARAMETERS`.
+RETURN_PARAMETERS: tuple[str, ...] = (
+    "wrist_return_rad",
+    "wrist_return_accel",
+    "wrist_return_delay_s",
+)
+#: The families (``[search] family``) and their parameters, in order.
+FAMILIES: dict[str, tuple[str, ...]] = dict(
+    zip(FAMILY_NAMES, (PARAMETERS, PARAMETERS + RETURN_PARAMETERS), strict=True)
+)
+#: Longest pause (s) between the wrist's two moves.
+MAX_RETURN_DELAY_S = 0.2
 
 #: Smallest ratio of a limit a move may use: slower moves are not what a dynamic fold is made of,
 #: and a ratio near 0 would make a move's time unbounded.
@@ -142,7 +174,9 @@ class MotionFamily:
         sample_rate_hz: Sample rate of the emitted trajectories (Hz).
         duration_s: A fixed T (s), or None for a free one within ``[min_s, max_s]``.
         min_s, max_s: Bounds of a free T (s).
-        lower, upper: Bounds of the parameters, (8,) in :data:`PARAMETERS` order.
+        lower, upper: Bounds of the parameters, in :attr:`parameters` order.
+        parameters: The parameters' names (:data:`FAMILIES`): :data:`PARAMETERS`, or those and
+            :data:`RETURN_PARAMETERS`.
     """
 
     start: np.ndarray
@@ -153,11 +187,17 @@ class MotionFamily:
     max_s: float | None
     lower: np.ndarray
     upper: np.ndarray
+    parameters: tuple[str, ...] = PARAMETERS
 
     @property
     def dimension(self) -> int:
         """Number of parameters."""
-        return len(PARAMETERS)
+        return len(self.parameters)
+
+    @property
+    def has_return(self) -> bool:
+        """Whether the wrists have a second knot (:data:`RETURN_PARAMETERS`)."""
+        return self.parameters[len(PARAMETERS) :] == RETURN_PARAMETERS
 
     @property
     def longest_s(self) -> float:
@@ -185,7 +225,7 @@ class MotionFamily:
         return (p - self.lower) / span
 
     def moves(self, params) -> tuple[Move, Move]:
-        """The slider's and the wrist's moves (both hands alike)."""
+        """The slider's and the wrist's (first) moves (both hands alike)."""
         p = self.check(params)
         lim = self.limits
         slider = Move(
@@ -202,6 +242,22 @@ class MotionFamily:
         )
         return slider, wrist
 
+    def wrist_return(self, params) -> tuple[float, Move]:
+        """The pause (s) after the wrist's first move and its second move (a move of no
+        distance without the return)."""
+        p = self.check(params)
+        if not self.has_return:
+            return 0.0, Move(0.0, 1.0, 1.0, 1.0)
+        accel = p[9] * self.limits.acceleration[1]
+        second = Move(p[8] - p[4], p[5] * self.limits.velocity[1], accel, accel)
+        return float(p[10]), second
+
+    def wrist_time_s(self, params) -> float:
+        """The wrist's time (s) from the start of its first move to the end of its last."""
+        _, wrist = self.moves(params)
+        delay, second = self.wrist_return(params)
+        return wrist.duration_s + (delay + second.duration_s if second.distance else 0.0)
+
     def check(self, params) -> np.ndarray:
         """``params`` as an (8,) array, within the bounds.
 
@@ -212,14 +268,14 @@ class MotionFamily:
         if p.shape != (self.dimension,) or not np.isfinite(p).all():
             raise ProblemError(
                 f"motion family: need {self.dimension} finite parameters "
-                f"({', '.join(PARAMETERS)}), got {np.asarray(params).tolist()}"
+                f"({', '.join(self.parameters)}), got {np.asarray(params).tolist()}"
             )
         tol = 1e-9 * np.maximum(1.0, np.abs(self.upper - self.lower))
         bad = np.nonzero((p < self.lower - tol) | (p > self.upper + tol))[0]
         if bad.size:
             k = int(bad[0])
             raise ProblemError(
-                f"motion family: {PARAMETERS[k]} = {p[k]:.6g} is outside "
+                f"motion family: {self.parameters[k]} = {p[k]:.6g} is outside "
                 f"[{self.lower[k]:.6g}, {self.upper[k]:.6g}]"
             )
         return np.clip(p, self.lower, self.upper)
@@ -230,9 +286,9 @@ class MotionFamily:
         Raises:
             InfeasibleMotionError: T beyond the fixed duration or ``max``.
         """
-        slider, wrist = self.moves(params)
+        slider, _ = self.moves(params)
         dt = 1.0 / self.sample_rate_hz
-        need = max(slider.duration_s, wrist.duration_s, dt)
+        need = max(slider.duration_s, self.wrist_time_s(params), dt)
         T = math.ceil(max(need, self.shortest_s) / dt - 1e-9) * dt
         if self.longest_s + 1e-9 < T:
             raise InfeasibleMotionError(
@@ -251,21 +307,27 @@ class MotionFamily:
             InfeasibleMotionError: The motion does not fit the duration.
         """
         slider, wrist = self.moves(params)
+        delay, second = self.wrist_return(params)
         T = self.duration_of(params)
         n = int(round(T * self.sample_rate_hz))
         t = np.arange(n + 1) / self.sample_rate_hz
         s = self.start[0] + slider.displacement(t - (T - slider.duration_s))
-        w_start = float(self.check(params)[7]) * max(T - wrist.duration_s, 0.0)
+        w_start = float(self.check(params)[7]) * max(T - self.wrist_time_s(params), 0.0)
         w = self.start[1] + wrist.displacement(t - w_start)
+        if second.distance:
+            w = w + second.displacement(t - w_start - wrist.duration_s - delay)
         q = np.column_stack([s, w, s, w])
         return Trajectory(t, np.clip(q, self.limits.lower, self.limits.upper))
+
+    def named(self, params) -> dict[str, float | None]:
+        """The parameters by name (as ``fold.json`` writes them)."""
+        p = np.asarray(params, float).ravel()
+        return {name: float(v) for name, v in zip(self.parameters, p, strict=True)}
 
     def describe(self, params) -> dict:
         """The parameters by name, with T (s) when the motion fits (else None)."""
         p = self.check(params)
-        out: dict[str, float | None] = {
-            name: float(v) for name, v in zip(PARAMETERS, p, strict=True)
-        }
+        out: dict[str, float | None] = self.named(p)
         try:
             out["duration_s"] = self.duration_of(p)
         except InfeasibleMotionError:
@@ -274,11 +336,12 @@ class MotionFamily:
 
 
 def family_of(problem, lower: dict | None = None, upper: dict | None = None) -> MotionFamily:
-    """The motion family of a problem: its robot's limits, ``[start] grasp``, ``[motion]``.
+    """The motion family of a problem: its robot's limits, ``[start] grasp``, ``[motion]``,
+    ``[search] family``.
 
     The sliders may end anywhere within their range, the wrists anywhere within theirs; ratios
-    lie in ``[MIN_RATIO, 1]``, the timing in [0, 1]. ``lower`` / ``upper`` narrow a bound by
-    parameter name.
+    lie in ``[MIN_RATIO, 1]``, the timing in [0, 1], the return's pause in
+    ``[0, MAX_RETURN_DELAY_S]``. ``lower`` / ``upper`` narrow a bound by parameter name.
 
     Raises:
         ProblemError: No ``[start] grasp`` (a fold problem has no target to start from), a
@@ -295,11 +358,15 @@ def family_of(problem, lower: dict | None = None, upper: dict | None = None) -> 
     lo = np.array([lim.lower[0], MIN_RATIO, MIN_RATIO, MIN_RATIO, lim.lower[1]] + [MIN_RATIO] * 2)
     hi = np.array([lim.upper[0], 1.0, 1.0, 1.0, lim.upper[1], 1.0, 1.0])
     lo, hi = np.r_[lo, 0.0], np.r_[hi, 1.0]
+    names = FAMILIES[problem.search.family]
+    if names != PARAMETERS:
+        lo = np.r_[lo, lim.lower[1], MIN_RATIO, 0.0]
+        hi = np.r_[hi, lim.upper[1], 1.0, MAX_RETURN_DELAY_S]
     for given, bound, which in ((lower, lo, "lower"), (upper, hi, "upper")):
         for name, value in (given or {}).items():
-            if name not in PARAMETERS:
+            if name not in names:
                 raise ProblemError(f"{problem.source}: {which} bound of unknown parameter {name!r}")
-            k = PARAMETERS.index(name)
+            k = names.index(name)
             default_lo, default_hi = lo[k], hi[k]
             if not (default_lo <= value <= default_hi):
                 raise ProblemError(
@@ -309,7 +376,7 @@ def family_of(problem, lower: dict | None = None, upper: dict | None = None) -> 
             bound[k] = float(value)
     if np.any(lo >= hi):
         k = int(np.nonzero(lo >= hi)[0][0])
-        raise ProblemError(f"{problem.source}: bounds of {PARAMETERS[k]} leave nothing to search")
+        raise ProblemError(f"{problem.source}: bounds of {names[k]} leave nothing to search")
     m = problem.motion
     return MotionFamily(
         start=start,
@@ -320,4 +387,5 @@ def family_of(problem, lower: dict | None = None, upper: dict | None = None) -> 
         max_s=m.max_s,
         lower=lo,
         upper=hi,
+        parameters=names,
     )

@@ -15,16 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, ProblemError
-from .family import PARAMETERS, MotionFamily
+from .family import PARAMETERS, RETURN_PARAMETERS, MotionFamily
 
-__all__ = ["default_start", "start_from", "start_of", "start_point"]
+__all__ = ["default_start", "no_return", "start_from", "start_of", "start_point"]
 
 
 def default_start(family: MotionFamily) -> np.ndarray:
     """The search's start point in the unit cube: the paper's fold motion in outline.
 
     The sliders pull back towards the body (-x) by 0.35 m, or as far as their range lets them;
-    the wrists swing to the far end of their range; the ramps are moderate, the stop hard.
+    the wrists swing to the far end of their range; the ramps are moderate, the stop hard; no
+    return (:func:`no_return`).
     """
     start = family.start
     p = np.array(
@@ -41,24 +42,41 @@ def default_start(family: MotionFamily) -> np.ndarray:
             0.5,
         ]
     )
+    p = np.r_[p, list(no_return(family, p).values())] if family.has_return else p
     return family.to_unit(np.clip(p, family.lower, family.upper))
 
 
+def no_return(family: MotionFamily, params) -> dict[str, float]:
+    """The return parameters (:data:`~foldopt.foldsearch.family.RETURN_PARAMETERS`) that
+    make a return-family motion the pull-and-swing motion of ``params`` (its first eight):
+    the second knot at the first's angle (a move of no distance), moderate ramps, no pause."""
+    p = np.asarray(params, float)
+    accel = float(np.clip(0.3, family.lower[9], family.upper[9]))
+    return dict(zip(RETURN_PARAMETERS, (float(p[4]), accel, 0.0), strict=True))
+
+
 def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError) -> np.ndarray:
-    """The unit-cube point of a start motion given by its eight parameters by name
-    (:data:`~foldopt.foldsearch.family.PARAMETERS`; ``duration_s`` and other extra keys, as an
-    earlier ``fold.json`` holds them, are ignored).
+    """The unit-cube point of a start motion given by its parameters by name
+    (``family.parameters``; ``duration_s`` and other extra keys, as an earlier ``fold.json``
+    holds them, are ignored). A return family's start may give only the eight of
+    :data:`~foldopt.foldsearch.family.PARAMETERS` (a pull-and-swing fold): then it has no
+    return (:func:`no_return`).
 
     Raises:
         ``error`` (ProblemError): A parameter missing, not a finite number, or outside this
             problem's family (another problem's limits); the message names ``where``.
     """
     params = dict(params)
-    missing = [name for name in PARAMETERS if name not in params]
+    missing = [name for name in family.parameters if name not in params]
+    if family.has_return and set(missing) == set(RETURN_PARAMETERS):
+        first = [params[name] for name in PARAMETERS]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in first):
+            params |= no_return(family, first)
+            missing = []
     if missing:
         raise error(f"{where}: the start motion lacks {', '.join(missing)}")
     values = []
-    for name, lo, hi in zip(PARAMETERS, family.lower, family.upper, strict=True):
+    for name, lo, hi in zip(family.parameters, family.lower, family.upper, strict=True):
         v = params[name]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise error(f"{where}: start parameter {name} = {v!r} is not a finite number")

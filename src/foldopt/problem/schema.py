@@ -20,6 +20,10 @@ from .perturb import PerturbSettings
 
 REQUIRED = object()
 
+#: The fold search's motion families (``[search] family``; their parameters:
+#: :data:`foldopt.foldsearch.family.FAMILIES`).
+FAMILY_NAMES = ("pull-swing", "pull-swing-return")
+
 
 @dataclass(frozen=True)
 class Key:
@@ -388,6 +392,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "independent cross-check, in fold.json's cross_check); 0: none",
             _non_negative,
         ),
+        "family": Key(
+            "str",
+            FAMILY_NAMES[0],
+            "fold search: the motion family: pull-swing (eight parameters), or pull-swing-return "
+            "(and a second wrist knot: wrist_return_rad, wrist_return_accel, "
+            "wrist_return_delay_s; foldopt.foldsearch.family)",
+            choices=FAMILY_NAMES,
+        ),
         "robust_sigma": Key(
             "float", 0.08, "fold search: CMA-ES initial step of the robust stage", _positive
         ),
@@ -403,9 +415,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "start": Key(
             "table",
             None,
-            "fold search: start motion {slider_end_m = ..., ...}, all eight parameters of "
-            "foldopt.foldsearch.family (its first candidate); default the paper's motion in "
-            "outline",
+            "fold search: start motion {slider_end_m = ..., ...}, all parameters of the "
+            "family (its first candidate; a pull-swing-return search may start from the "
+            "eight of pull-swing: no return); default the paper's motion in outline",
         ),
     },
     "perturb": _perturb_keys(),

@@ -7,7 +7,7 @@ from typing import Any
 
 from ..physics.settings import PhysicsSettings
 from .perturb import PerturbSettings
-from .schema import SCHEMA
+from .schema import FAMILY_NAMES, SCHEMA
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,7 @@ class SearchSettings:
     restarts: int = 1
     confirm_draws: int | None = None  # None: robust
     cross_check: int = 0
+    family: str = FAMILY_NAMES[0]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))

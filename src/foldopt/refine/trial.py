@@ -21,6 +21,33 @@ from .loop import Refinement, start_loop
 from .settings import RefineSettings
 
 
+def history_sensitivity(plan_dir: Path, given: str | None) -> str | None:
+    """The sensitivity a markers update uses: the one its history in ``refine.json`` recorded
+    (``sensitivity``, from its first update), else ``given`` (None: the default).
+
+    Raises:
+        DataError: A history that cannot be read.
+        SolverError: ``given`` is another than the history's.
+    """
+    from ..errors import DataError, SolverError
+
+    history_path = Path(plan_dir) / "refine.json"
+    if not history_path.exists():
+        return given
+    try:
+        recorded = json.loads(history_path.read_text()).get("sensitivity")
+    except (OSError, ValueError, AttributeError):
+        raise DataError(f"{history_path}: not a refine history") from None
+    if recorded is None:
+        return given
+    if given is not None and given != recorded:
+        raise SolverError(
+            f"{history_path}: this history's steps use --sensitivity {recorded}; "
+            f"--sensitivity {given} would change it in the middle (start a new plan folder)"
+        )
+    return str(recorded)
+
+
 def refine_from_trial(
     problem: Problem,
     plan: Plan,
