@@ -887,3 +887,19 @@ def test_a_restart_budget_below_one_generation_is_refused():
     text = FRESH.replace("robust_budget = 400", "robust_budget = 60")  # 30 each; 8 x 5 = 40
     with pytest.raises(ProblemError, match=r"30 for each of 2 restarts.*one generation"):
         fold_search(problem_from_string(text), FragileStandIn(), FragileStandIn(), progress=False)
+
+
+def test_restarts_start_from_folds_and_from_the_best_again_when_fewer():
+    from foldopt.foldsearch.robust import _starts
+
+    def ev(i, score, graspable):
+        unit = (i / 10,) * 8
+        cap = {"graspable": graspable}
+        return Evaluation(i, "search", 0, unit, {}, "ok", score, 1, capture=cap)
+
+    fold, other_fold, miss = ev(1, 0.8, True), ev(2, 0.9, True), ev(3, 1.1, False)
+    ranked = [fold, ev(1, 0.8, True), miss, other_fold]  # a repeat of the best is one
+    starts = _starts(ranked, 3)
+    assert [s[0] for s in starts] == [0.1, 0.2, 0.1]  # the second fold, the best again; no miss
+    assert [s[0] for s in _starts([fold, miss], 2)] == [0.1, 0.1]
+    assert [s[0] for s in _starts([miss, ev(4, 2.0, False)], 2)] == [0.3, 0.4]  # no fold

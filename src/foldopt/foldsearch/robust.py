@@ -2,7 +2,8 @@
 
 The stage starts from the search stage's best and runs ``[search] restarts`` CMA-ES runs, each
 with its share of ``robust_budget`` and its own seed, the first from the search's best and
-restart r from its r-th best distinct candidate. A candidate runs on the nominal cloth and on
+restart r from its r-th best distinct candidate that was graspable (the best when fewer were;
+any, when none was: :func:`_starts`). A candidate runs on the nominal cloth and on
 ``[search] robust = K`` perturbed ones (:mod:`~foldopt.foldsearch.perturb`), and scores the mean
 of ``max(score, ROBUST_FLOOR)`` over them (:class:`~foldopt.foldsearch.runner.CandidateRunner`;
 the screen of ``robust_screen`` applies). Which perturbed cloths:
@@ -107,12 +108,17 @@ def pooled_ranking(evaluations: list[Evaluation]) -> list[Pooled]:
 
 
 def _starts(search_ranked: list[Evaluation], restarts: int) -> list[np.ndarray]:
-    """Restart r's start: the r-th best distinct search candidate (the best when fewer)."""
+    """Restart r's start: the r-th best distinct search candidate that was graspable (the
+    best of them when fewer: the restart then differs by its seed, its CMA-ES stream and its
+    draws), or the r-th best distinct candidate when none was. (A restart from a candidate
+    that was no fold spent its whole share on cloths none of its motions caught: fold_batch
+    from the shipped fold, restart 2, 0 of 360 runs.)"""
     distinct: list[Evaluation] = []
     for ev in search_ranked:
         if all(not same_unit(ev.unit, d.unit) for d in distinct):
             distinct.append(ev)
-    return [np.array(distinct[min(r, len(distinct) - 1)].unit) for r in range(restarts)]
+    folds = [ev for ev in distinct if ev.graspable] or distinct
+    return [np.array(folds[r if r < len(folds) else 0].unit) for r in range(restarts)]
 
 
 def robust_stage(problem, executor, outcome, search_ranked, perturbations, progress, on_stage):

@@ -1,0 +1,91 @@
+"""A robust fold with every seed: ``foldopt fold`` once per ``[search] seed``, as a user runs it.
+
+For each seed the problem file is copied with ``[search] seed`` set (nothing else changed) and
+``foldopt fold COPY -o OUT/seed-N`` runs in a process of its own (``--workers``, ``--start`` as
+given). Printed, one row per seed (issue #25's table): the physics runs, the wall time, the
+fold's figures on the nominal cloth, the judge's success rate with its 95 % interval and the
+cross-check's (``fold.json``'s ``robustness`` and ``cross_check``). Not a test:
+
+    python benchmarks/fold_seeds.py problems/fold_batch.toml --seeds 1 2 3 --workers 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def with_seed(text: str, seed: int) -> str:
+    """The problem file's text with ``[search] seed = seed`` (added, or replacing its own)."""
+    lines = text.splitlines()
+    try:
+        start = next(i for i, line in enumerate(lines) if line.strip() == "[search]")
+    except StopIteration:
+        return f"{text.rstrip()}\n\n[search]\nseed = {seed}\n"
+    end = next(
+        (i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")),
+        len(lines),
+    )
+    body = [line for line in lines[start + 1 : end] if not re.match(r"\s*seed\s*=", line)]
+    return "\n".join([*lines[: start + 1], f"seed = {seed}", *body, *lines[end:]]) + "\n"
+
+
+def rate(record: dict | None) -> str:
+    """``k/n = p % (lo-hi %)`` of a ``fold.json`` success record."""
+    if not record:
+        return "n/a"
+    k, n, (lo, hi) = record["successes"], record["trials"], record["interval"]
+    return f"{k}/{n} = {100 * record['success_rate']:.0f} % ({100 * lo:.0f}-{100 * hi:.0f} %)"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("problem", type=Path)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--out", type=Path, default=Path("out/fold_seeds"))
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--start", type=Path, default=None)
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows, judge = [], "n/a"
+    for seed in args.seeds:
+        copy = args.out / f"{args.problem.stem}-seed-{seed}.toml"
+        copy.write_text(with_seed(args.problem.read_text(), seed))
+        out = args.out / f"seed-{seed}"
+        cmd = [sys.executable, "-m", "foldopt", "fold", str(copy), "-o", str(out), "-q"]
+        cmd += [] if args.workers is None else ["--workers", str(args.workers)]
+        cmd += [] if args.start is None else ["--start", str(args.start)]
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if done.returncode:
+            rows.append(f"| {seed} | failed: {done.stderr.strip().splitlines()[-1]} |")
+            continue
+        summary = json.loads((out / "fold.json").read_text())
+        best = summary["best"]
+        fold = (
+            f"{'graspable' if best.get('graspable') else 'not graspable'}: "
+            f"{1e3 * best.get('closest_m', float('nan')):.1f} mm at "
+            f"{best.get('speed_mps', float('nan')):.2f} m/s"
+        )
+        runs = summary["search"]["runs_this_call"]
+        own = summary["robustness"]["engine"]
+        rows.append(
+            f"| {seed} | {runs} | {wall:.0f} s | {fold} | {rate(summary.get('robustness'))} | "
+            f"{rate(summary.get('cross_check'))} |"
+        )
+        judge = f"{own.get('name')} {own.get('timestep_s')} s {own.get('grid')}"
+        print(rows[-1], flush=True)
+    print(f"\n{args.problem}, seeds {args.seeds}; the judge: {judge}\n")
+    print("| seed | physics runs | wall | best fold (nominal) | judge | cross-check |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
