@@ -805,6 +805,8 @@ def test_the_robust_search_on_fresh_draws_finds_the_robust_fold():
         ("cross_check = -1", "cross_check"),
         ("confirm_draws = 0", "confirm_draws"),
         ("robust_fresh = 1", "robust_fresh"),
+        ("robust_cap = 0.9", "robust_cap"),
+        ('family = "flick"', "family"),
     ],
 )
 def test_bad_robust_search_keys_are_one_line_errors_naming_the_key(line, key):
@@ -903,3 +905,16 @@ def test_restarts_start_from_folds_and_from_the_best_again_when_fewer():
     assert [s[0] for s in starts] == [0.1, 0.2, 0.1]  # the second fold, the best again; no miss
     assert [s[0] for s in _starts([fold, miss], 2)] == [0.1, 0.1]
     assert [s[0] for s in _starts([miss, ev(4, 2.0, False)], 2)] == [0.3, 0.4]  # no fold
+
+
+def test_the_robust_score_is_the_floored_and_capped_mean():
+    from foldopt.foldsearch.runner import robust_score
+
+    scores = [0.2, 0.9, 1.4, 6.0]  # a hit with a margin, a hit, a near miss, a far miss
+    assert robust_score(scores) == pytest.approx((0.5 + 0.9 + 1.4 + 6.0) / 4)
+    assert robust_score(scores, 2.0) == pytest.approx((0.5 + 0.9 + 1.4 + 2.0) / 4)
+    # capped, two hits and two far misses rank above one hit and three near misses
+    assert robust_score([0.8, 0.8, 9.0, 9.0], 1.5) < robust_score([0.8, 1.4, 1.4, 1.4], 1.5)
+    assert robust_score([0.8, 0.8, 9.0, 9.0]) > robust_score([0.8, 1.4, 1.4, 1.4])
+    problem = problem_from_string(SEARCH.replace("trials = 0", "trials = 0\nrobust_cap = 2.5"))
+    assert problem.search.robust_cap == 2.5

@@ -5,8 +5,10 @@ with its share of ``robust_budget`` and its own seed, the first from the search'
 restart r from its r-th best distinct candidate that was graspable (the best when fewer were;
 any, when none was: :func:`_starts`). A candidate runs on the nominal cloth and on
 ``[search] robust = K`` perturbed ones (:mod:`~foldopt.foldsearch.perturb`), and scores the mean
-of ``max(score, ROBUST_FLOOR)`` over them (:class:`~foldopt.foldsearch.runner.CandidateRunner`;
-the screen of ``robust_screen`` applies). Which perturbed cloths:
+of ``max(score, ROBUST_FLOOR)`` over them, each at most ``[search] robust_cap`` if set
+(:func:`~foldopt.foldsearch.runner.robust_score`; run by
+:class:`~foldopt.foldsearch.runner.CandidateRunner`; the screen of ``robust_screen`` applies).
+Which perturbed cloths:
 
 - **fresh draws** (``[search] robust_fresh = true``, the default): K new draws for every
   generation of every restart, shared by the generation's candidates (common random numbers

@@ -31,6 +31,7 @@ __all__ = [
     "evaluation_of",
     "failed",
     "rank_key",
+    "robust_score",
     "same_unit",
 ]
 
@@ -39,6 +40,15 @@ __all__ = [
 FAILED_SCORE = 1e3
 #: Robust mode: a run whose score is below this counts as this (caught with a margin).
 ROBUST_FLOOR = 0.5
+
+
+def robust_score(scores, cap: float | None = None) -> float:
+    """A candidate's robust score from its runs' scores: their mean, each raised to
+    :data:`ROBUST_FLOOR` (a margin beyond it is not paid for) and, with ``cap`` (``[search]
+    robust_cap``, >= 1), lowered to it (a far miss counts as a near one, so that the mean ranks
+    by how many runs are caught rather than by how far the worst miss is)."""
+    high = math.inf if cap is None else cap
+    return float(np.mean(np.clip(scores, ROBUST_FLOOR, high)))
 
 
 def rank_key(ev: Evaluation) -> tuple:
@@ -269,7 +279,7 @@ class CandidateRunner:
             item,
             stage,
             status="ok",
-            score=float(np.mean(np.maximum(scores, ROBUST_FLOOR))) if robust else scores[0],
+            score=robust_score(scores, self.problem.search.robust_cap) if robust else scores[0],
             runs=len(entries),
             capture=captures[0].as_dict(),
             members=tuple(scores) if robust else (),

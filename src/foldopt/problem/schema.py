@@ -400,6 +400,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
             "wrist_return_delay_s; foldopt.foldsearch.family)",
             choices=FAMILY_NAMES,
         ),
+        "robust_cap": Key(
+            "float",
+            None,
+            "fold search: robust stage: each run's score counts at most this (>= 1) in a "
+            "candidate's mean score, so that the mean ranks by the runs caught rather than by "
+            "the farthest miss; default uncapped",
+            _at_least_one,
+            attr="robust_cap",
+        ),
         "robust_sigma": Key(
             "float", 0.08, "fold search: CMA-ES initial step of the robust stage", _positive
         ),

@@ -58,6 +58,7 @@ class SearchSettings:
     confirm_draws: int | None = None  # None: robust
     cross_check: int = 0
     family: str = FAMILY_NAMES[0]
+    robust_cap: float | None = None  # None: the robust score's runs uncapped
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grid", tuple(int(n) for n in self.grid))
