@@ -122,6 +122,12 @@ def test_a_pull_and_swing_start_starts_the_return_family_without_a_return(famili
     )
     with pytest.raises(ProblemError, match="lacks wrist_return_accel"):
         start_of(ret, given_ | {"wrist_return_rad": 0.0}, "here")
+    # a fold with a return does not start the family without one (it would drop the return)
+    with_return = given_ | {"wrist_return_rad": 0.0, "wrist_return_accel": 0.3}
+    with pytest.raises(ProblemError, match="has a second wrist knot"):
+        start_of(base, with_return | {"wrist_return_delay_s": 0.0}, "here")
+    no_knot = given_ | {"wrist_return_rad": -0.8, "wrist_return_accel": 0.3}
+    assert np.allclose(base.from_unit(start_of(base, no_knot, "here")), p[:8])
 
 
 def test_a_bad_family_is_a_one_line_error_naming_the_key():

@@ -58,7 +58,8 @@ def no_return(family: MotionFamily, params) -> dict[str, float]:
 def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError) -> np.ndarray:
     """The unit-cube point of a start motion given by its parameters by name
     (``family.parameters``; ``duration_s`` and other extra keys, as an earlier ``fold.json``
-    holds them, are ignored). A return family's start may give only the eight of
+    holds them, are ignored; a second wrist knot is refused where the family has none). A
+    return family's start may give only the eight of
     :data:`~foldopt.foldsearch.family.PARAMETERS` (a pull-and-swing fold): then it has no
     return (:func:`no_return`).
 
@@ -75,6 +76,12 @@ def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError)
             missing = []
     if missing:
         raise error(f"{where}: the start motion lacks {', '.join(missing)}")
+    back = params.get(RETURN_PARAMETERS[0], params["wrist_end_rad"])
+    if not family.has_return and back != params["wrist_end_rad"]:
+        raise error(
+            f"{where}: the start motion has a second wrist knot ({RETURN_PARAMETERS[0]} = "
+            f'{back!r}), which this family has not: set [search] family = "pull-swing-return"'
+        )
     values = []
     for name, lo, hi in zip(family.parameters, family.lower, family.upper, strict=True):
         v = params[name]
