@@ -63,18 +63,19 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         done = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.perf_counter() - t0
+        last = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
         if done.returncode:
-            rows.append(f"| {seed} | failed: {done.stderr.strip().splitlines()[-1]} |")
+            rows.append(f"| {seed} | | {wall:.0f} s | failed: {last} | | |")
             continue
         summary = json.loads((out / "fold.json").read_text())
-        best = summary["best"]
+        best = summary["best"] or {}
         fold = (
             f"{'graspable' if best.get('graspable') else 'not graspable'}: "
             f"{1e3 * best.get('closest_m', float('nan')):.1f} mm at "
             f"{best.get('speed_mps', float('nan')):.2f} m/s"
         )
         runs = summary["search"]["runs_this_call"]
-        own = summary["robustness"]["engine"]
+        own = (summary.get("robustness") or {}).get("engine") or {}
         rows.append(
             f"| {seed} | {runs} | {wall:.0f} s | {fold} | {rate(summary.get('robustness'))} | "
             f"{rate(summary.get('cross_check'))} |"

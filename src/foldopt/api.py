@@ -295,13 +295,13 @@ def refine_to_folder(
 
     plan_dir, problem_path, problem = _refine_problem(plan_dir, problem_path)
     settings = RefineSettings.with_gain(gain, law=law, iterations=iterations, tol_m=tol_m)
-    plan = read_plan(problem, plan_dir)
-    pending = None
+    plan, pending = read_plan(problem, plan_dir), None
     check = CHECK_RUNS if check is None else check
     if check and markers is None:
         check_runs(check)
     members = _members(executor, markers, ensemble)
-    source = _sensitivity(sensitivity, settings.law, surrogate, markers and plan_dir)
+    history = plan_dir if markers is not None else None
+    source = _sensitivity(sensitivity, settings.law, surrogate, history)
     default_physics = executor is None and markers is None
     with _refine_runner(default_physics or source is not None) as opened:
         if default_physics:
@@ -368,17 +368,18 @@ def _write_refined(plan_dir: Path, problem, problem_path, out_plan: Plan, result
 def _sensitivity(sensitivity: str | None, law: str, surrogate, history: Path | None) -> str | None:
     """Where the ``surrogate`` law's sensitivity comes from, checked (None: another law, or a
     given surrogate): ``sensitivity``, or the one the markers workflow's ``history`` folder
-    recorded, else the default.
+    recorded, else the default; the law is the history's where it has one.
 
     Raises:
         SolverError: Not one of :data:`~foldopt.refine.settings.SENSITIVITIES`, or another than
             the history's.
     """
     from .errors import SolverError
-    from .refine.trial import history_sensitivity
+    from .refine.trial import history_sources
 
     if history is not None:
-        sensitivity = history_sensitivity(history, sensitivity)
+        recorded_law, sensitivity = history_sources(history, sensitivity)
+        law = recorded_law or law
     sensitivity = SENSITIVITIES[0] if sensitivity is None else sensitivity
 
     if sensitivity not in SENSITIVITIES:

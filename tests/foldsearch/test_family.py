@@ -54,18 +54,15 @@ def test_the_families_parameters(families):
     assert np.array_equal(ret.lower[:8], base.lower) and np.array_equal(ret.upper[:8], base.upper)
 
 
-@given(
-    st.lists(st.floats(0, 1), min_size=8, max_size=8),
-    st.floats(0, 1),
-    st.floats(0, 1),
-)
+@given(st.lists(st.floats(0, 1), min_size=8, max_size=8), st.floats(0, 1), st.floats(0, 1))
 @settings(max_examples=40, deadline=None)
 def test_a_return_to_where_the_wrist_is_is_the_pull_and_swing_motion(families, unit, a, d):
-    """Contains the other family exactly: a second knot at the first's angle moves nothing
-    and takes no time, whatever its ramps and pause."""
+    """Contains the other family exactly: a second knot at the first's angle, without a pause,
+    moves nothing and takes no time, whatever its ramps; a pause only lengthens the wrist's
+    time (T continuous in the parameters)."""
     base, ret = families
     p = base.from_unit(unit)
-    q = np.r_[p, p[4], ret.from_unit(np.r_[unit, 0.0, a, d])[9:]]
+    q = np.r_[p, p[4], ret.from_unit(np.r_[unit, 0.0, a, 0.0])[9], 0.0]
     try:
         expected = base.trajectory(p)
     except InfeasibleMotionError:
@@ -74,6 +71,10 @@ def test_a_return_to_where_the_wrist_is_is_the_pull_and_swing_motion(families, u
         return
     got = ret.trajectory(q)
     assert np.array_equal(got.t, expected.t) and np.array_equal(got.q, expected.q)
+    paused = np.r_[q[:10], 0.2 * d]
+    assert ret.wrist_time_s(paused) == pytest.approx(ret.wrist_time_s(q) + 0.2 * d, abs=1e-12)
+    nearly = np.r_[q[:8], q[8] + 1e-9, q[9], 0.0]  # a return of 1 nrad: T does not jump
+    assert ret.wrist_time_s(nearly) == pytest.approx(ret.wrist_time_s(q), abs=1e-3)
 
 
 @given(st.lists(st.floats(0, 1), min_size=11, max_size=11))
@@ -120,6 +121,8 @@ def test_a_pull_and_swing_start_starts_the_return_family_without_a_return(famili
     assert ret.from_unit(default_start(ret))[8] == pytest.approx(
         ret.from_unit(default_start(ret))[4]
     )
+    with pytest.raises(ProblemError, match="wrist_end_rad = 'up' is not a finite number"):
+        start_of(ret, given_ | {"wrist_end_rad": "up"}, "here")
     with pytest.raises(ProblemError, match="lacks wrist_return_accel"):
         start_of(ret, given_ | {"wrist_return_rad": 0.0}, "here")
     # a fold with a return does not start the family without one (it would drop the return)

@@ -404,24 +404,50 @@ def test_markers_workflow_with_the_surrogate_law(tmp_path):
 
 def test_a_markers_update_keeps_its_historys_sensitivity(tmp_path):
     """The sensitivity is the history's: a later trial without ``--sensitivity`` goes on with
-    it, another one is refused before anything runs, a history without one takes the given."""
-    from foldopt.refine.trial import history_sensitivity
+    it, another one is refused before anything runs, a history without one takes the given;
+    the law is the history's."""
+    from foldopt.refine.trial import history_sources
 
     path, out = _problem_file(tmp_path)
-    assert history_sensitivity(out, None) is None  # no history yet: the default
-    assert history_sensitivity(out, "physics") == "physics"
-    (out / "refine.json").write_text(json.dumps({"sensitivity": "physics", "next": {}}))
-    assert history_sensitivity(out, None) == "physics"
-    assert history_sensitivity(out, "physics") == "physics"
+    assert history_sources(out, None) == (None, None)  # no history yet: the defaults
+    assert history_sources(out, "physics") == (None, "physics")
+    (out / "refine.json").write_text(
+        json.dumps({"law": "surrogate", "sensitivity": "physics", "next": {}})
+    )
+    assert history_sources(out, None) == ("surrogate", "physics")
+    assert history_sources(out, "physics") == ("surrogate", "physics")
     before = (out / "refine.json").read_text()
     with pytest.raises(SolverError, match="use --sensitivity physics") as err:
         api.refine_to_folder(out, markers=tmp_path / "never-read.csv", sensitivity="surrogate")
     assert "\n" not in str(err.value) and (out / "refine.json").read_text() == before
     (out / "refine.json").write_text(json.dumps({"law": "identify", "next": {}}))
-    assert history_sensitivity(out, "surrogate") == "surrogate"
+    assert history_sources(out, "surrogate") == ("identify", "surrogate")
+    (out / "refine.json").write_text(json.dumps({"law": "surrogate", "sensitivity": 1}))
+    with pytest.raises(DataError, match="refine.json: unknown sensitivity 1"):
+        history_sources(out, None)
     (out / "refine.json").write_text("[1, 2")
     with pytest.raises(DataError, match="not a refine history"):
-        history_sensitivity(out, None)
+        history_sources(out, None)
+
+
+def test_a_markers_update_records_its_sensitivity_and_law(tmp_path):
+    """The first update on the default surrogate (a coarser physics cloth) records where its
+    sensitivity came from; a later update with another law given goes on with the history's."""
+    from foldopt import load_problem
+
+    path, out = _problem_file(tmp_path)
+    problem = load_problem(path)
+    reality = ModelExecutor({"lam": 0.9 * problem.cloth.lam_s_per_m, "sag": 0.2})
+    first = _trial(problem, out, reality, tmp_path / "trial0.csv")
+    api.refine_to_folder(out, markers=first, law="surrogate")
+    saved = json.loads((out / "refine.json").read_text())
+    assert saved["law"] == "surrogate" and saved["sensitivity"] == "surrogate"
+    assert saved["surrogate_runs"] == 21
+    second = _trial(problem, out, reality, tmp_path / "trial1.csv")
+    r = api.refine_to_folder(out, markers=second, law="ilc")  # the history's law goes on
+    saved = json.loads((out / "refine.json").read_text())
+    assert r.law == "surrogate" and saved["sensitivity"] == "surrogate"
+    assert [e["iteration"] for e in saved["iterations"]] == [0, 1]
 
 
 @pytest.mark.parametrize(

@@ -30,12 +30,14 @@ parameters within :attr:`MotionFamily.lower`, :attr:`MotionFamily.upper`.
 **With a return** (``[search] family = "pull-swing-return"``, :data:`FAMILIES`): a second wrist
 knot. After the first wrist move and a pause of ``wrist_return_delay_s``, the wrists move rest
 to rest on to ``wrist_return_rad`` (at ``wrist_speed``, both ramps at ``wrist_return_accel``
-times the limit), for example back against the swing while the cloth rolls over. The wrist's
-time is then the first move, the pause and the second, placed in the slack by ``wrist_timing``
-as before, and T is the longer of the slider's and this. With ``wrist_return_rad`` =
-``wrist_end_rad`` the motion is the pull-and-swing one exactly (a move of no distance takes
-no time, and no pause before it): the family contains the other, and a start motion of the other
-(:func:`~foldopt.foldsearch.start.start_of`) starts it so.
+times the limit), for example part of the way back before the stop. The wrist's time is then
+the first move, the pause and the second, placed in the slack by ``wrist_timing`` as before,
+and T is the longer of the slider's and this (so the wrists, as the sliders, end by the stop;
+a longer wrist time makes the sliders wait at the start). With ``wrist_return_rad`` =
+``wrist_end_rad`` and no pause the motion is the pull-and-swing one exactly (a move of no
+distance takes no time): the family contains the other, and a start motion of the other
+(:func:`~foldopt.foldsearch.start.start_of`) starts it so. (The pause counts with a return of
+no distance too, so that T is continuous in the parameters.)
 """
 
 from __future__ import annotations
@@ -256,10 +258,10 @@ class MotionFamily:
         """The wrist's time (s) from the start of its first move to the end of its last."""
         _, wrist = self.moves(params)
         delay, second = self.wrist_return(params)
-        return wrist.duration_s + (delay + second.duration_s if second.distance else 0.0)
+        return wrist.duration_s + delay + second.duration_s
 
     def check(self, params) -> np.ndarray:
-        """``params`` as an (8,) array, within the bounds.
+        """``params`` as an array of :attr:`dimension` numbers, within the bounds.
 
         Raises:
             ProblemError: Wrong length, NaN, or a value outside the bounds.
@@ -314,8 +316,7 @@ class MotionFamily:
         s = self.start[0] + slider.displacement(t - (T - slider.duration_s))
         w_start = float(self.check(params)[7]) * max(T - self.wrist_time_s(params), 0.0)
         w = self.start[1] + wrist.displacement(t - w_start)
-        if second.distance:
-            w = w + second.displacement(t - w_start - wrist.duration_s - delay)
+        w = w + second.displacement(t - w_start - wrist.duration_s - delay)
         q = np.column_stack([s, w, s, w])
         return Trajectory(t, np.clip(q, self.limits.lower, self.limits.upper))
 

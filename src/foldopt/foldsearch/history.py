@@ -34,8 +34,8 @@ class Evaluation:
         stage: ``"search"`` (the coarse cloth), ``"confirm"`` (the problem's cloth).
         generation: CMA-ES generation (search stage), or the rank confirmed (confirm stage).
         unit: The point of the unit cube (the optimiser's variables).
-        params: The motion's parameters by name (:data:`~foldopt.foldsearch.family.PARAMETERS`)
-            and ``duration_s``.
+        params: The motion's parameters by name (its family's,
+            :attr:`~foldopt.foldsearch.family.MotionFamily.parameters`) and ``duration_s``.
         status: One of :data:`STATUSES`.
         score: The score the optimiser saw (:mod:`~foldopt.foldsearch.capture`; a penalty above
             every real score for ``infeasible`` and ``failed``).

@@ -14,16 +14,18 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
    penalty, and the search goes on. The stage stops when the next
    generation would take it beyond ``[search] budget`` runs, or when CMA-ES stops.
 2. **robust** (``[search] robust = K > 0``): CMA-ES again, from the search's best distinct
-   candidates (``[search] restarts`` runs, each with its share of ``robust_budget``), each
+   candidates that were graspable (``[search] restarts`` runs, each with its share of
+   ``robust_budget``; :mod:`~foldopt.foldsearch.robust` says which start where), each
    candidate run on the nominal cloth and K perturbed ones: by default K **fresh draws** of the
    perturbation set for every generation, the incumbent re-run on each, candidates ranked by
    their pooled success (:mod:`~foldopt.foldsearch.robust`, which has the rules; with
    ``robust_fresh = false``, K fixed cloths). Its score is the mean over the K + 1 runs of
    ``max(score, ROBUST_FLOOR)`` (a run caught with a margin counts as caught: the optimiser is
-   not paid for trading one run's miss for another's margin). With ``[search] robust_screen =
-   S`` a generation runs every candidate on the nominal cloth first, and only those whose
-   nominal score is at most S (best first, as many as the budget leaves room for) on the K
-   perturbed ones: a candidate far from a fold costs one run, not K + 1. A screened-out
+   not paid for trading one run's miss for another's margin), each at most ``[search]
+   robust_cap`` if set (:func:`~foldopt.foldsearch.runner.robust_score`). With ``[search]
+   robust_screen = S`` a generation runs every candidate on the nominal cloth first, and only
+   those whose nominal score is at most S (best first, as many as the budget leaves room for)
+   on the K perturbed ones: a candidate far from a fold costs one run, not K + 1. A screened-out
    candidate is scored by its nominal run (above S; one near a fold but cut for the budget, S
    at best), its unrun cloths counted as not graspable; a candidate run on every cloth by its
    robust score capped at S (the mean itself in ``extra["robust_mean"]``), so that one near a

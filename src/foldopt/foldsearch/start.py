@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, ProblemError
-from .family import PARAMETERS, RETURN_PARAMETERS, MotionFamily
+from .family import RETURN_PARAMETERS, MotionFamily
 
 __all__ = ["default_start", "no_return", "start_from", "start_of", "start_point"]
 
@@ -70,10 +70,10 @@ def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError)
     params = dict(params)
     missing = [name for name in family.parameters if name not in params]
     if family.has_return and set(missing) == set(RETURN_PARAMETERS):
-        first = [params[name] for name in PARAMETERS]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in first):
-            params |= no_return(family, first)
-            missing = []
+        wrist_end = params["wrist_end_rad"]  # a bad value is reported below, by its name
+        knot = wrist_end if isinstance(wrist_end, (int, float)) else family.lower[4]
+        params = no_return(family, [0.0] * 4 + [knot]) | params
+        missing = []
     if missing:
         raise error(f"{where}: the start motion lacks {', '.join(missing)}")
     back = params.get(RETURN_PARAMETERS[0], params["wrist_end_rad"])

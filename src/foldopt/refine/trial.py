@@ -21,31 +21,36 @@ from .loop import Refinement, start_loop
 from .settings import RefineSettings
 
 
-def history_sensitivity(plan_dir: Path, given: str | None) -> str | None:
-    """The sensitivity a markers update uses: the one its history in ``refine.json`` recorded
-    (``sensitivity``, from its first update), else ``given`` (None: the default).
+def history_sources(plan_dir: Path, given: str | None) -> tuple[str | None, str | None]:
+    """The law and the sensitivity a markers update goes on with: those its history in
+    ``refine.json`` recorded (``law``; ``sensitivity``, from its first update), else None and
+    ``given`` (None: the default).
 
     Raises:
-        DataError: A history that cannot be read.
+        DataError: A history that cannot be read, or records an unknown sensitivity.
         SolverError: ``given`` is another than the history's.
     """
     from ..errors import DataError, SolverError
+    from .settings import SENSITIVITIES
 
     history_path = Path(plan_dir) / "refine.json"
     if not history_path.exists():
-        return given
+        return None, given
     try:
-        recorded = json.loads(history_path.read_text()).get("sensitivity")
+        state = json.loads(history_path.read_text())
+        law, recorded = state.get("law"), state.get("sensitivity")
     except (OSError, ValueError, AttributeError):
         raise DataError(f"{history_path}: not a refine history") from None
+    if recorded is not None and recorded not in SENSITIVITIES:
+        raise DataError(f"{history_path}: unknown sensitivity {recorded!r}")
     if recorded is None:
-        return given
+        return law, given
     if given is not None and given != recorded:
         raise SolverError(
             f"{history_path}: this history's steps use --sensitivity {recorded}; "
             f"--sensitivity {given} would change it in the middle (start a new plan folder)"
         )
-    return str(recorded)
+    return law, recorded
 
 
 def refine_from_trial(
