@@ -36,3 +36,34 @@ def test_sizes_reports_what_is_over_a_limit(tmp_path, capsys):
         f"{tmp_path / 'm.py'}: module 14 lines (> 13)",
         f"{tmp_path / 'm.py'}:5: long 10 lines (> 9)",
     ]
+
+
+def test_fold_seeds_sets_the_seed_in_search_and_only_there():
+    import tomllib
+
+    seeds = _load("fold_seeds")
+    text = (BENCHMARKS.parent / "problems" / "fold_batch.toml").read_text()
+    given, changed = tomllib.loads(text), tomllib.loads(seeds.with_seed(text, 4))
+    assert changed["search"]["seed"] == 4
+
+    def but_seed(table):
+        return {k: v for k, v in table.items() if k != "seed"}
+
+    assert but_seed(changed["search"]) == but_seed(given["search"])
+    assert but_seed(changed) | {"search": 0} == but_seed(given) | {"search": 0}
+    bare = tomllib.loads(seeds.with_seed("[cloth]\nrows = 3\n", 2))
+    assert bare == {"cloth": {"rows": 3}, "search": {"seed": 2}}
+    record = {"successes": 3, "trials": 4, "success_rate": 0.75, "interval": [0.3, 0.95]}
+    assert seeds.rate(record) == "3/4 = 75 % (30-95 %)" and seeds.rate(None) == "n/a"
+
+
+def test_python_m_foldopt_is_the_command():
+    import subprocess
+    import sys
+
+    from foldopt import __version__
+
+    done = subprocess.run(
+        [sys.executable, "-m", "foldopt", "--version"], capture_output=True, text=True
+    )
+    assert done.returncode == 0 and __version__ in done.stdout
