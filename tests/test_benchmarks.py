@@ -39,7 +39,10 @@ def test_sizes_reports_what_is_over_a_limit(tmp_path, capsys):
 
 
 def test_fold_seeds_sets_the_seed_in_search_and_only_there():
-    import tomllib
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
 
     seeds = _load("fold_seeds")
     text = (BENCHMARKS.parent / "problems" / "fold_batch.toml").read_text()
