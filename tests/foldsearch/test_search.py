@@ -794,6 +794,11 @@ def test_the_robust_search_on_fresh_draws_finds_the_robust_fold():
     # the winner was chosen on new draws: the confirmations ran (none taken over)
     conf = out.history.of_stage("confirm")
     assert conf and all(e.runs == 1 + 12 and "taken_over_from" not in e.extra for e in conf)
+    # the search's start (its first candidate, not among the best) was confirmed beside them
+    start = out.history.of_stage("search")[0].unit
+    assert len(conf) == problem.search.confirm + 1
+    assert sum(np.allclose(e.unit, start, atol=1e-12) for e in conf) == 1
+    assert not np.allclose(out.best.unit, start)  # and lost to the robust fold
     lim = problem.robot.limits
     assert all(check_limits(tr, lim).ok for tr in ex.trajectories)
 

@@ -1,7 +1,8 @@
 """The fold search's last stages: confirmation of the best candidates, and trials of the best.
 
 **confirm**: the ``[search] confirm`` best distinct candidates on the *confirm executor* (the
-problem's ``[physics]`` cloth; with the robust stage's perturbations too); the best of them is
+problem's ``[physics]`` cloth; with the robust stage's perturbations too), and after a robust
+stage on fresh draws the search's start too when it is not among them; the best of them is
 the result. When the confirm executor *is* the search executor, a candidate's search runs are
 taken over as its confirmation, without running (the rules in
 :mod:`~foldopt.foldsearch.search`). **trials**: the result under ``[search] trials`` fresh draws
@@ -61,15 +62,19 @@ def confirm_and_try(
     runners,
     same=False,
     cross_executor=None,
+    given: Evaluation | None = None,
 ) -> None:
     """The confirm, trial and cross-check stages (module docstring), into ``outcome``;
     ``same``: the confirm executor is the search's (its evaluations are taken over, not run
-    again); ``cross_executor``: the cross-check's (None: none). Each runner made is appended
-    to ``runners``."""
+    again); ``cross_executor``: the cross-check's (None: none); ``given``: the search's start,
+    confirmed beside the best when it is not among them, so that the result is no worse than
+    it on the confirmation's own draws. Each runner made is appended to ``runners``."""
     s, history, family = problem.search, outcome.history, outcome.family
     if on_stage:
         on_stage("confirm")
     chosen = _distinct(ranked, s.confirm)
+    if given is not None and all(not same_unit(given.unit, c.unit) for c in chosen):
+        chosen.append(given)
     runner = CandidateRunner(problem, executor, history, outcome.goal, perturbations, None)
     runner.keep = True
     runners.append(runner)

@@ -70,7 +70,7 @@ from .family import MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import sample_perturbations
 from .robust import robust_stage
-from .runner import FAILED_SCORE, CandidateRunner, rank_key
+from .runner import FAILED_SCORE, CandidateRunner, rank_key, same_unit
 from .start import default_start, start_from, start_of, start_point
 
 # goal_of, trials_of, FAILED_SCORE and the start points are defined in capture, confirm, runner
@@ -212,7 +212,7 @@ def fold_search(
             seed = s.seed + 31337
             confirm_draws = sample_perturbations(count, seed, ranges=problem.perturb.ranges)
     if ranked:
-        same = confirm_executor is search_executor and not (s.robust and s.robust_fresh)
+        fresh = bool(s.robust and s.robust_fresh)
         confirm_and_try(
             problem,
             confirm_executor,
@@ -222,8 +222,9 @@ def fold_search(
             progress,
             on_stage,
             runners,
-            same,
+            confirm_executor is search_executor and not fresh,
             cross_executor,
+            _given(history, x0) if fresh else None,
         )
     outcome.runs_this_call = sum(r.runs for r in runners)
     outcome.wall_time_s = time.perf_counter() - started
@@ -331,6 +332,14 @@ def _checked_x0(family: MotionFamily, x0) -> np.ndarray:
     if x0.shape != (family.dimension,) or not np.all((x0 >= 0) & (x0 <= 1)):
         raise ProblemError(f"x0 must be {family.dimension} numbers in [0, 1], got {x0.tolist()}")
     return x0
+
+
+def _given(history: History, x0: np.ndarray) -> Evaluation | None:
+    """The search stage's evaluation of the start ``x0`` (its first candidate), if it ran."""
+    for ev in history.of_stage("search"):
+        if ev.status == "ok" and same_unit(ev.unit, x0):
+            return ev
+    return None
 
 
 def _search_stage(problem, executor, outcome, x0, progress, on_stage, runners) -> list:
