@@ -164,6 +164,17 @@ def _cmd_refine(args) -> None:
         print(r.check.line())
 
 
+def _engine_words(engine: dict | None) -> str:
+    """`` on the batch engine (10 x 10, float32)``, `` on the mujoco engine (10 x 10, 0.5 ms
+    step)``: where a success rate was measured (its ``fold.json`` record's ``engine``)."""
+    if not engine or "grid" not in engine:
+        return ""
+    grid = " x ".join(map(str, engine["grid"]))
+    if "precision" in engine:  # the batch engine: its substeps converged, not the step
+        return f" on the {engine['name']} engine ({grid}, {engine['precision']})"
+    return f" on the {engine['name']} engine ({grid}, {1e3 * engine['timestep_s']:g} ms step)"
+
+
 def _learn_fold(args) -> None:
     """``refine`` on a fold folder: one update of the learning loop from a trial."""
     from . import api
@@ -217,12 +228,14 @@ def _cmd_fold(args) -> None:
     )
     best = out.best.capture
     verdict = "graspable fold" if out.found else "NO graspable fold"
-    r = out.robustness
-    rate = (
-        f"; success {r['successes']}/{r['trials']} under the perturbation set "
+    rate = "".join(
+        f"; {what} {r['successes']}/{r['trials']} {where}{_engine_words(r.get('engine'))} "
         f"(95 % interval {100 * r['interval'][0]:.0f}-{100 * r['interval'][1]:.0f} %)"
+        for what, where, r in (
+            ("success", "under the perturbation set", out.robustness),
+            ("cross-check", "of the same draws", out.cross_check),
+        )
         if r.get("trials")
-        else ""
     )
     print(
         f"fold: {verdict}: free edge within {1e3 * best['closest_m']:.1f} mm of the grasp line "

@@ -419,6 +419,9 @@ def test_foldopt_fold_writes_a_plan_that_verify_runs(tmp_path, capsys):
     assert main(["fold", str(problem), "-o", str(out), "--workers", "0", "-q"]) == 0
     printed = capsys.readouterr().out
     assert "physics runs" in printed
+    # the success rate names the cloth it was measured on (TINY: MuJoCo, its [physics] grid)
+    grid = " x ".join(map(str, problem_from_string(problem.read_text()).physics.grid or (4, 4)))
+    assert f"success 0/1 under the perturbation set on the mujoco engine ({grid}," in printed
     names = {
         "trajectory.csv",
         "plan.json",
