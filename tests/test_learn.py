@@ -222,3 +222,30 @@ def test_the_command_line_refuses_a_fold_folder_without_a_trial_or_with_a_wrong_
         assert res.returncode == 1 and len(lines) == 1, res.stderr
         assert lines[0].startswith("foldopt: error: ") and message in lines[0]
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+
+
+def test_a_folder_of_the_return_family_is_read_with_its_parameters(tmp_path):
+    """A fold folder whose problem searches ``pull-swing-return``: its motion is read by that
+    family's eleven parameters, and a trajectory that is not that motion is refused."""
+    from foldopt.learn_folder import _fold_folder_state
+
+    text = FOLD + 'family = "pull-swing-return"\n'
+    problem = problem_from_string(text)
+    fam = family_of(problem)
+    params = fam.from_unit(np.r_[np.full(8, 0.5), 0.3, 0.5, 0.25])
+    traj = fam.trajectory(params).with_grasp(problem.robot)
+    folder = _fold_folder(tmp_path / "fold", text, traj, params[:8])
+    best = {"params": fam.named(params)}
+    (folder / "fold.json").write_text(json.dumps({"best": best}))
+    _, _, state = _fold_folder_state(folder)
+    assert state.params == pytest.approx(params) and state.params.size == 11
+    # the trajectory without the return is not the motion fold.json names
+    no_return = fam.trajectory(np.r_[params[:8], params[4], 0.5, 0.0]).with_grasp(problem.robot)
+    write_trajectory(no_return, folder / "trajectory.csv")
+    with pytest.raises(DataError, match="not the motion"):
+        _fold_folder_state(folder)
+    # a summary that lacks a return parameter is refused
+    del best["params"]["wrist_return_rad"]
+    (folder / "fold.json").write_text(json.dumps({"best": best}))
+    with pytest.raises(DataError, match="not a fold summary with the best motion"):
+        _fold_folder_state(folder)
