@@ -229,8 +229,9 @@ def _cmd_fold(args) -> None:
     best = out.best.capture
     verdict = "graspable fold" if out.found else "NO graspable fold"
     rate = "".join(
-        f"; {what} {r['successes']}/{r['trials']} {where}{_engine_words(r.get('engine'))} "
-        f"(95 % interval {100 * r['interval'][0]:.0f}-{100 * r['interval'][1]:.0f} %)"
+        f"; {what} {r['successes']}/{r['trials']} (95 % interval "
+        f"{100 * r['interval'][0]:.0f}-{100 * r['interval'][1]:.0f} %) {where}"
+        f"{_engine_words(r.get('engine'))}"
         for what, where, r in (
             ("success", "under the perturbation set", out.robustness),
             ("cross-check", "of the same draws", out.cross_check),

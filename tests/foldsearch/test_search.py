@@ -421,7 +421,8 @@ def test_foldopt_fold_writes_a_plan_that_verify_runs(tmp_path, capsys):
     assert "physics runs" in printed
     # the success rate names the cloth it was measured on (TINY: MuJoCo, its [physics] grid)
     grid = " x ".join(map(str, problem_from_string(problem.read_text()).physics.grid or (4, 4)))
-    assert f"success 0/1 under the perturbation set on the mujoco engine ({grid}," in printed
+    assert "success 0/1 (95 % interval 0-79 %) under the perturbation set on the mujoco " in printed
+    assert f"engine ({grid}, 0.5 ms step)" in printed
     names = {
         "trajectory.csv",
         "plan.json",
