@@ -706,7 +706,14 @@ def test_a_start_motion_in_the_problem_file():
 
 
 @pytest.mark.parametrize(
-    "name", ["fold.toml", "fold_robust.toml", "fold_small.toml", "fold_batch.toml"]
+    "name",
+    [
+        "fold.toml",
+        "fold_robust.toml",
+        "fold_small.toml",
+        "fold_batch.toml",
+        "fold_small_batch.toml",
+    ],
 )
 def test_the_shipped_fold_problems_load_and_their_start_fits(name):
     from pathlib import Path
