@@ -855,6 +855,12 @@ def test_a_robust_search_on_fresh_draws_resumes_to_the_same_result(tmp_path):
     assert second.calls == whole.history.runs - recorded  # nothing recorded is run again
     np.testing.assert_array_equal(resumed.best_params, whole.best_params)
     assert resumed.robustness == whole.robustness
+    # resumed once more when all is done: nothing runs, the start's confirmation included
+    third = FragileStandIn()
+    again = fold_search(problem, third, third, History.load(path), progress=False)
+    assert third.calls == 0 and again.robustness == whole.robustness
+    start = whole.history.of_stage("search")[0].unit
+    assert any(np.allclose(e.unit, start) for e in again.history.of_stage("confirm"))
 
 
 def test_the_cross_check_runs_the_first_trials_on_its_own_executor():

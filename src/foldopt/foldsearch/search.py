@@ -33,7 +33,8 @@ Stages, each recorded in the :class:`~foldopt.foldsearch.history.History` as it 
 3. **confirm**: the ``[search] confirm`` best distinct candidates (of the robust stage if it
    ran) on the *confirm executor* (the problem's ``[physics]`` cloth; with the robust stage's
    K fixed cloths too, or, after fresh draws, ``[search] confirm_draws`` new ones that no
-   candidate was scored on); the best of them is the result. When the confirm executor *is* the
+   candidate was scored on, and then the search's start too when it is not among them); the
+   best of them is the result. When the confirm executor *is* the
    search executor (the search ran on the problem's cloth), the physics is deterministic and
    a confirmation would repeat the search's runs: they are taken over without running, with
    their uncapped robust score (a screened-out candidate, run on the nominal cloth only, is run
