@@ -67,6 +67,24 @@ knots = {knots}
 
 
 # a 6 x 6 cloth, a 0.1 s motion, a 0.05 s fold horizon, a 0.05 s settle: ~0.3 s per run
+#: A fold problem of the paper's cloth: the capture goal, a free duration, a start grasp.
+FOLD_TOML = """
+[cloth]
+rows = 20
+cols = 20
+link = 0.02
+lam = 1.05
+[motion]
+duration = "free"
+min = 0.15
+max = 0.6
+[start]
+grasp = [0.2, -0.2]
+[fold]
+goal = "capture"
+"""
+
+
 SWING_TOML = """
 [cloth]
 rows = 6

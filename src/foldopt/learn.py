@@ -60,7 +60,6 @@ __all__ = [
     "file_digest",
     "measure_trial",
     "motion_params",
-    "named_params",
     "refine_fold",
 ]
 
@@ -189,15 +188,6 @@ def motion_params(params, names: tuple[str, ...] | None = None) -> np.ndarray:
     return values
 
 
-def named_params(params: np.ndarray, names: tuple[str, ...] | None = None) -> dict:
-    """Motion-family parameters by name (as ``fold.json`` writes them; ``names`` as in
-    :func:`motion_params`)."""
-    from .foldsearch import PARAMETERS
-
-    names = PARAMETERS if names is None else names
-    return {k: float(v) for k, v in zip(names, params, strict=True)}
-
-
 def measure_trial(problem, trajectory, markers: Path):
     """The recorded trial ``markers`` of ``trajectory``: its execution and its fold's capture.
 
@@ -321,9 +311,9 @@ def calibrated(problem, fit, settings: LearnSettings, seed: int):
     )
 
 
-def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettings, names) -> dict:
-    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed (parameters
-    ``names``), its file's
+def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettings, family) -> dict:
+    """A trial's ``fold.json`` entry: its fold's figures, the motion it executed (by
+    ``family``'s parameter names), its file's
     SHA-256, the physics the search ran on after it (``physics``: the identified values, the
     others the problem's) and the whole fit (``fit``), the update's rule and perturbation set
     (the rest of ``update`` is the caller's)."""
@@ -337,7 +327,7 @@ def _entry(index: int, trial, capture, executed, fit, cal, settings: LearnSettin
         "speed_mps": capture.speed_mps,
         "dwell_s": capture.dwell_s,
         "graspable": bool(capture.graspable),
-        "motion": named_params(executed, names),
+        "motion": family.named(executed),
         "physics": {k: float(getattr(cal.physics, KEYS[k][0])) for k in fit.values},
         "fit": {
             "values": {k: float(v) for k, v in fit.values.items()},
@@ -430,16 +420,14 @@ def refine_fold(
     else:
         params, nxt = np.asarray(state.params, float), traj
     runs = outcome.runs_this_call + len(own) + fit.runs_used
-    entry = _entry(
-        len(state.trials) + 1, trial, capture, state.params, fit, cal, settings, family.parameters
-    )
+    entry = _entry(len(state.trials) + 1, trial, capture, state.params, fit, cal, settings, family)
     entry["update"] |= {
         "kept": not switch,
         "current_success": current["success_rate"],
         "current_interval": list(current["interval"]),
         "best_success": None if best is None else best["success_rate"],
         "best_interval": None if best is None else list(best["interval"]),
-        "motion": named_params(params, family.parameters),
+        "motion": family.named(params),
         "runs": runs,
         "calibration_s": calibrated_at - started,
         "search_s": searched_at - calibrated_at,

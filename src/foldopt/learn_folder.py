@@ -94,7 +94,7 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
     from .api import plan_folder
     from .foldsearch import family_of
     from .foldsearch.report import found_motion, plan_record
-    from .learn import named_params, refine_fold
+    from .learn import refine_fold
 
     folder = plan_folder(folder)
     problem, summary, state = _fold_folder_state(folder)
@@ -105,7 +105,7 @@ def learn_fold_folder(folder, markers, runner=None, settings=None, progress: boo
     summary["trials"] = [*entries, update.entry]
     cal = update.problem
     summary["learning"] = {
-        "params": named_params(update.params, family_of(problem).parameters),
+        "params": family_of(problem).named(update.params),
         "kept": update.kept,
         "physics": update.entry["physics"],
         "perturb": update.entry["update"]["perturb"],

@@ -19,21 +19,8 @@ from foldopt.foldsearch.family import RETURN_PARAMETERS
 from foldopt.foldsearch.start import default_start
 from foldopt.trajectory import check_limits
 
-FOLD = """
-[cloth]
-rows = 20
-cols = 20
-link = 0.02
-lam = 1.05
-[motion]
-duration = "free"
-min = 0.15
-max = 0.6
-[start]
-grasp = [0.2, -0.2]
-[fold]
-goal = "capture"
-"""
+from ..helpers import FOLD_TOML as FOLD
+
 RETURN = FOLD + '[search]\nfamily = "pull-swing-return"\n'
 
 

@@ -32,6 +32,8 @@ from foldopt.foldsearch import (
 from foldopt.foldsearch.family import Move
 from foldopt.trajectory import check_limits
 
+from ..helpers import FOLD_TOML as FOLD
+
 WIDTH = 0.38  # m, the grasp line of the paper's cloth
 
 
@@ -120,21 +122,6 @@ def test_capture_bad_input():
 
 
 # ---------------------------------------------------------------------- the motion family
-FOLD = """
-[cloth]
-rows = 20
-cols = 20
-link = 0.02
-lam = 1.05
-[motion]
-duration = "free"
-min = 0.15
-max = 0.6
-[start]
-grasp = [0.2, -0.2]
-[fold]
-goal = "capture"
-"""
 
 
 @pytest.fixture(scope="module")

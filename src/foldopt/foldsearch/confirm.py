@@ -62,18 +62,24 @@ def confirm_and_try(
     runners,
     same=False,
     cross_executor=None,
-    given: Evaluation | None = None,
+    start=None,
 ) -> None:
     """The confirm, trial and cross-check stages (module docstring), into ``outcome``;
     ``same``: the confirm executor is the search's (its evaluations are taken over, not run
-    again); ``cross_executor``: the cross-check's (None: none); ``given``: the search's start,
-    confirmed beside the best when it is not among them, so that the result is no worse than
-    it on the confirmation's own draws. Each runner made is appended to ``runners``."""
+    again); ``cross_executor``: the cross-check's (None: none); ``start``: the search's start
+    (a point of the unit cube), confirmed beside the best when it is not among them, so that
+    the result is no worse than it on the confirmation's own draws. Each runner made is
+    appended to ``runners``."""
     s, history, family = problem.search, outcome.history, outcome.family
     if on_stage:
         on_stage("confirm")
     chosen = _distinct(ranked, s.confirm)
-    if given is not None and all(not same_unit(given.unit, c.unit) for c in chosen):
+    given = None if start is None else _recorded(history, "search", start)
+    if (
+        given is not None
+        and given.status == "ok"
+        and all(not same_unit(given.unit, c.unit) for c in chosen)
+    ):
         chosen.append(given)
     runner = CandidateRunner(problem, executor, history, outcome.goal, perturbations, None)
     runner.keep = True

@@ -71,7 +71,7 @@ from .family import MotionFamily, family_of
 from .history import Evaluation, History
 from .perturb import sample_perturbations
 from .robust import robust_stage
-from .runner import FAILED_SCORE, CandidateRunner, rank_key, same_unit
+from .runner import FAILED_SCORE, CandidateRunner, rank_key
 from .start import default_start, start_from, start_of, start_point
 
 # goal_of, trials_of, FAILED_SCORE and the start points are defined in capture, confirm, runner
@@ -225,7 +225,7 @@ def fold_search(
             runners,
             confirm_executor is search_executor and not fresh,
             cross_executor,
-            _given(history, x0) if fresh else None,
+            x0 if fresh else None,
         )
     outcome.runs_this_call = sum(r.runs for r in runners)
     outcome.wall_time_s = time.perf_counter() - started
@@ -333,14 +333,6 @@ def _checked_x0(family: MotionFamily, x0) -> np.ndarray:
     if x0.shape != (family.dimension,) or not np.all((x0 >= 0) & (x0 <= 1)):
         raise ProblemError(f"x0 must be {family.dimension} numbers in [0, 1], got {x0.tolist()}")
     return x0
-
-
-def _given(history: History, x0: np.ndarray) -> Evaluation | None:
-    """The search stage's evaluation of the start ``x0`` (its first candidate), if it ran."""
-    for ev in history.of_stage("search"):
-        if ev.status == "ok" and same_unit(ev.unit, x0):
-            return ev
-    return None
 
 
 def _search_stage(problem, executor, outcome, x0, progress, on_stage, runners) -> list:

@@ -42,17 +42,17 @@ def default_start(family: MotionFamily) -> np.ndarray:
             0.5,
         ]
     )
-    p = np.r_[p, list(no_return(family, p).values())] if family.has_return else p
+    p = np.r_[p, list(no_return(family, p[4]).values())] if family.has_return else p
     return family.to_unit(np.clip(p, family.lower, family.upper))
 
 
-def no_return(family: MotionFamily, params) -> dict[str, float]:
+def no_return(family: MotionFamily, wrist_end_rad: float) -> dict[str, float]:
     """The return parameters (:data:`~foldopt.foldsearch.family.RETURN_PARAMETERS`) that
-    make a return-family motion the pull-and-swing motion of ``params`` (its first eight):
-    the second knot at the first's angle (a move of no distance), moderate ramps, no pause."""
-    p = np.asarray(params, float)
+    make a return-family motion its pull-and-swing motion, whose first wrist knot is at
+    ``wrist_end_rad``: the second knot there too (a move of no distance), moderate ramps, no
+    pause."""
     accel = float(np.clip(0.3, family.lower[9], family.upper[9]))
-    return dict(zip(RETURN_PARAMETERS, (float(p[4]), accel, 0.0), strict=True))
+    return dict(zip(RETURN_PARAMETERS, (float(wrist_end_rad), accel, 0.0), strict=True))
 
 
 def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError) -> np.ndarray:
@@ -72,7 +72,7 @@ def start_of(family: MotionFamily, params: dict, where: str, error=ProblemError)
     if family.has_return and set(missing) == set(RETURN_PARAMETERS):
         wrist_end = params["wrist_end_rad"]  # a bad value is reported below, by its name
         knot = wrist_end if isinstance(wrist_end, (int, float)) else family.lower[4]
-        params = no_return(family, [0.0] * 4 + [knot]) | params
+        params = no_return(family, knot) | params
         missing = []
     if missing:
         raise error(f"{where}: the start motion lacks {', '.join(missing)}")
