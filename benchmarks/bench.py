@@ -427,7 +427,8 @@ from foldopt.execution import PhysicsExecutor, Runner
 sys.path.insert(0, {here!r})
 from bench import _fold_candidates
 problem, trajs = _fold_candidates(8)
-ex = PhysicsExecutor({{"engine": "batch", "precision": "float32"}}, runner=Runner.serial())
+settings = {{"engine": "batch", "precision": "float32"}}
+ex = PhysicsExecutor(settings, runner=Runner.serial(), keep_from_stop={keep})
 ex.execute_many(problem, trajs[:2])
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 runs = ex.execute_many(problem, [trajs[k % 8] for k in range({members})])
@@ -471,14 +472,15 @@ def _batch(results: dict) -> None:
     results["mujoco_runs_per_s_2_workers"] = mujoco_rate
     results["batch_over_mujoco"] = rate32 / mujoco_rate
     results["batch_over_mujoco_20x20"] = rate_full / mujoco_full_rate
-    script = _PEAK.format(here=str(Path(__file__).resolve().parent), members=1024)
-    done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True
-    )
-    held, before, peak = map(float, done.stdout.split()[-3:])
-    results["batch_peak_mb"] = peak
+    for keep, name in ((True, "batch_peak_mb"), (False, "batch_peak_full_mb")):
+        script = _PEAK.format(here=str(Path(__file__).resolve().parent), members=1024, keep=keep)
+        done = subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, check=True
+        )
+        held, before, peak = map(float, done.stdout.split()[-3:])
+        results[name] = peak
+        results[name.replace("peak", "results")] = held
     results["batch_peak_over_start_mb"] = peak - before
-    results["batch_results_mb"] = held
     results["batch_peak_beyond_results_mb"] = peak - held
 
 
@@ -641,10 +643,13 @@ DESCRIPTIONS = {
     "mujoco_runs_per_s_2_workers": "MuJoCo engine, 16 of them on 2 local workers (10 x 10)",
     "batch_over_mujoco": "batch (both cores) / MuJoCo (2 workers), same candidates, same run",
     "batch_over_mujoco_20x20": "the same on 20 x 20 (MuJoCo one process)",
-    "batch_peak_mb": "peak resident memory (MB) of a process running 1024 members (10 x 10)",
-    "batch_peak_over_start_mb": "that peak less the process's peak before the 1024",
-    "batch_results_mb": "the 1024 results' own arrays (MB: cloth, hands, times)",
-    "batch_peak_beyond_results_mb": "the peak less the results: the engine and the process",
+    "batch_peak_mb": "peak resident memory (MB) of a process running 1024 fold runs (10 x 10) "
+    "as the fold search's executor does (each run keeps the samples from the stop on)",
+    "batch_results_mb": "those 1024 results' own arrays (MB: cloth, hands, times)",
+    "batch_peak_full_mb": "the same 1024 runs keeping every sample (motion and fold)",
+    "batch_results_full_mb": "their results' own arrays (MB)",
+    "batch_peak_over_start_mb": "the full runs' peak less the process's peak before the 1024",
+    "batch_peak_beyond_results_mb": "the full runs' peak less their results: engine and process",
     "fit_lambda_s": "fit lambda on one 0.4 s trial of 20 x 20 markers at 1 kHz (model-made, "
     "0.5 mm noise)",
 }

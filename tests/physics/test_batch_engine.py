@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 from foldopt.errors import PhysicsError
-from foldopt.physics import PhysicsSettings, resolve_engine, simulate_cloth
+from foldopt.physics import PhysicsRun, PhysicsSettings, resolve_engine, simulate_cloth
 from foldopt.physics import batch_forces as bf
 from foldopt.physics.batch_engine import (
     Member,
     run_states,
     simulate_batch,
-    simulate_batch_cloth,
 )
+from foldopt.physics.batch_jobs import simulate_batch_cloth
 from foldopt.physics.mujoco_model import MujocoCloth
 
 from ..helpers import START, min_jerk_hands
@@ -146,6 +146,33 @@ def test_members_of_other_durations_run_together_each_as_alone(members):
     np.testing.assert_allclose(out[1].cloth, alone.cloth, rtol=0, atol=1e-12)
 
 
+def test_members_that_end_early_leave_the_batch_each_run_as_alone(monkeypatch):
+    # 20 members, 17 of them short: the chunk runs 24 columns wide, then, once the short ones
+    # have ended, the 3 long ones in 4; every member's run is still bit for bit its own alone
+    from foldopt.physics import batch_engine
+
+    dt = 0.002  # 150 sample intervals (5 segments) for the long runs, 75 for the short
+    long_t, long_pos = swing()
+    short_t, short_pos = min_jerk_hands(N, LINK, 0.05, MOVE, start=START)
+    ms = [Member(long_t, long_pos, 1e-6, k) for k in range(3)]
+    ms += [Member(short_t, short_pos, 1e-6, 10 + k) for k in range(17)]
+    widths = []
+    real = batch_engine._jitted()
+
+    def recorded(q, x, *args):
+        widths.append(x.shape[-1])
+        return real(q, x, *args)
+
+    monkeypatch.setattr(batch_engine, "_jitted", lambda: recorded)
+    runs = batch(ms, sample_dt_s=dt)
+    monkeypatch.undo()
+    assert widths == [24, 24, 24, 4, 4]
+    for k in (0, 2, 3, 19):
+        (alone,) = batch([ms[k]], sample_dt_s=dt)
+        assert runs[k].t.size == alone.t.size == (151 if k < 3 else 76)
+        assert np.array_equal(runs[k].cloth, alone.cloth)
+
+
 def test_bad_members_are_one_line_errors_naming_the_member():
     t, pos = swing()
     bad = pos.copy()
@@ -159,6 +186,13 @@ def test_bad_members_are_one_line_errors_naming_the_member():
         batch([])
     with pytest.raises(PhysicsError, match="must be Member"):
         batch([(t, pos)])
+    with pytest.raises(PhysicsError, match=r"^batch member 1: keep_every must be an integer"):
+        batch([Member(t, pos), Member(t, pos, keep_every=0)])
+    with pytest.raises(PhysicsError, match=r"^batch member 0: keep_from_s must be a finite"):
+        batch([Member(t, pos, keep_from_s=float("nan"))])
+    late = batch([Member(t, pos), Member(t, pos, keep_from_s=t[-1] + 1.0)])  # that member's
+    assert isinstance(late[1], PhysicsError) and "after the run's end" in str(late[1])
+    assert isinstance(late[0], PhysicsRun)
 
 
 def test_float32_runs_the_same_cloth_to_its_rounding(members):
@@ -255,9 +289,11 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
     """Through a PhysicsExecutor on ``engine = "batch"``: the trajectories' jobs reach the
     engine in one call here (its batched form), in one call per worker on a Dask cluster, and
     every member's run is the one the engine gives it alone, a member of another end time
-    among them."""
+    among them; a job that keeps only some samples gets those of its full run (the engine
+    makes them as its chunk ends: the batch never holds its full runs)."""
     from foldopt.execution import PhysicsJob, Runner, local_cluster
-    from foldopt.physics import batch_engine
+    from foldopt.physics import batch_jobs
+    from foldopt.physics.run import kept_samples
 
     ms, _ = members
     settings = PhysicsSettings(settle_s=0.05)
@@ -267,24 +303,29 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
     ]
     t, pos = min_jerk_hands(N, LINK, 0.1, MOVE, dt=DT, start=START)  # another end time
     jobs.append(PhysicsJob(N, N, LINK, t, pos, settings, HORIZON, DT, engine="batch"))
+    jobs.append(replace(jobs[0], keep_from_s=T_MOVE, keep_every=3))
     calls = []
-    real = batch_engine.simulate_batch
+    real = batch_jobs.simulate_batch
 
     def counted(rows, cols, link_m, batch, *args, **kwargs):
         calls.append(len(batch))
         return real(rows, cols, link_m, batch, *args, **kwargs)
 
-    monkeypatch.setattr(batch_engine, "simulate_batch", counted)
+    monkeypatch.setattr(batch_jobs, "simulate_batch", counted)
     serial = Runner.serial().run(jobs, progress=False)
     assert calls == [len(jobs)]
-    monkeypatch.setattr(batch_engine, "simulate_batch", real)
+    monkeypatch.setattr(batch_jobs, "simulate_batch", real)
     with local_cluster(2) as client:
         parallel = Runner(client=client).run(jobs, progress=False)
     for job, a, b in zip(jobs, serial, parallel, strict=True):
         assert a.ok and b.ok, (a.describe(), b.describe())
         alone = simulate_batch_cloth(N, N, LINK, job.hand_t, job.hand_pos, settings, HORIZON, DT)
-        assert np.array_equal(a.run.cloth, alone.cloth)
-        assert np.array_equal(b.run.cloth, alone.cloth)
+        kept = kept_samples(alone.t, job.keep_from_s, job.keep_every)
+        assert kept.size < alone.t.size or job.keep_every == 1
+        for run in (a.run, b.run):
+            assert np.array_equal(run.t, alone.t[kept])
+            assert np.array_equal(run.cloth, alone.cloth[kept])
+            assert np.array_equal(run.hands, alone.hands[kept])
 
 
 MATERIAL = dict(

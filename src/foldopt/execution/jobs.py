@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import FoldoptError, PhysicsError
 from ..physics.engines import ENGINE_NAMES, is_engine_name, resolve_engine
+from ..physics.run import kept_samples
 from ..physics.settings import PhysicsRun, PhysicsSettings
 from ..util import is_count
 
@@ -212,14 +213,10 @@ def _reduce(run: PhysicsRun, job: PhysicsJob) -> PhysicsRun:
     """The samples of ``run`` the job asked for (all of them by default)."""
     if job.keep_from_s == 0.0 and job.keep_every == 1:
         return run
-    first = int(np.searchsorted(run.t, job.keep_from_s - 1e-9))
-    if first >= run.t.size:
-        raise PhysicsError(
-            f"PhysicsJob.keep_from_s = {job.keep_from_s} s is after the run's end {run.t[-1]} s"
-        )
-    idx = np.arange(first, run.t.size, job.keep_every)
-    if idx[-1] != run.t.size - 1:
-        idx = np.append(idx, run.t.size - 1)
+    try:
+        idx = kept_samples(run.t, job.keep_from_s, job.keep_every)
+    except PhysicsError as exc:
+        raise PhysicsError(f"PhysicsJob.{exc}") from None
     return replace(
         run,
         t=run.t[idx],
@@ -282,9 +279,11 @@ def batched_form(engine: str):
     return getattr(resolve_engine(engine), "batched", None)
 
 
-def _member(job: PhysicsJob) -> dict:
-    """The engine's keyword arguments for one job."""
-    return {
+def _member(job: PhysicsJob, keeps: bool = False) -> dict:
+    """The engine's keyword arguments for one job (with ``keeps``, the samples to send back:
+    ``keep_from_s``, ``keep_every``)."""
+    kept = {"keep_from_s": job.keep_from_s, "keep_every": job.keep_every} if keeps else {}
+    return kept | {
         "rows": job.rows,
         "cols": job.cols,
         "link_m": job.link_m,
@@ -313,10 +312,14 @@ def _failed(job, index, worker, exc: BaseException, wall: float, cpu: float) -> 
 
 
 def _run_together(batched, jobs, indices, worker: str) -> list[RunOutcome]:
-    """Jobs of one batched engine in one call; each member's time its share of the call's."""
+    """Jobs of one batched engine in one call; each member's time its share of the call's.
+    An engine whose batched form says ``keeps_samples`` is given each job's samples to keep
+    and makes each run with only those (a batch then never holds its full runs); the others'
+    runs are reduced here."""
     start, cpu = time.perf_counter(), time.process_time()
+    keeps = bool(getattr(batched, "keeps_samples", False))
     try:
-        entries = list(batched([_member(job) for job in jobs]))
+        entries = list(batched([_member(job, keeps) for job in jobs]))
         if len(entries) != len(jobs):
             raise PhysicsError(f"batched engine returned {len(entries)} runs for {len(jobs)}")
     except Exception as exc:  # the call's error is every member's; the batch goes on
@@ -331,7 +334,17 @@ def _run_together(batched, jobs, indices, worker: str) -> list[RunOutcome]:
             if not isinstance(entry, PhysicsRun):
                 raise PhysicsError(f"physics engine {job.engine!r} returned {type(entry).__name__}")
             out.append(
-                RunOutcome(index, job, _reduce(entry, job), None, None, True, wall, worker, cpu)
+                RunOutcome(
+                    index,
+                    job,
+                    entry if keeps else _reduce(entry, job),
+                    None,
+                    None,
+                    True,
+                    wall,
+                    worker,
+                    cpu,
+                )
             )
         except Exception as exc:  # this member's error
             out.append(_failed(job, index, worker, exc, wall, cpu))

@@ -46,7 +46,11 @@ to 4 or 16 members, or above 16 to a power of two or 1.5 times one (copies of th
 :func:`_bucket`), and to the chunk's largest ``n`` (substeps of zero length, which move
 nothing), and integrated :data:`SEGMENT` sample intervals per compiled call (the last segment
 padded with intervals of zero length), so that the compiled shapes depend only on the number
-of members (rounded up) and substeps.
+of members (rounded up) and substeps. Between segments, the members whose runs have ended
+leave: the others move into a smaller bucket, so that a batch of runs of different durations
+costs about their sum, not its size times the longest (fold.toml's candidates, 0.15-0.5 s
+motions: 69 % of the padded work was theirs). Each member's run is made (its kept samples,
+:func:`~foldopt.physics.run.kept_samples`, on the model's grid) as its chunk ends.
 
 Arithmetic in float64 (:func:`foldopt.physics.batch_forces.enable_float64`), or float32 with
 ``PhysicsSettings.precision = "float32"`` (twice as fast on a CPU). The integration is one
@@ -84,7 +88,7 @@ from . import batch_forces as bf
 from .batch_material import material_free, settle_material
 from .batch_material import ratios as member_ratios
 from .mesh import simulated_grid, to_model_grid
-from .run import DIVERGE_M, check_inputs, checked_settings, hands_at, sample_times
+from .run import DIVERGE_M, check_inputs, checked_settings, hands_at, kept_samples, sample_times
 from .settings import PhysicsRun, PhysicsSettings, check_perturbation
 
 __all__ = [
@@ -92,7 +96,6 @@ __all__ = [
     "material_free",
     "settle_material",
     "simulate_batch",
-    "simulate_batch_cloth",
     "stable_substeps",
     "stiffest_modes",
 ]
@@ -126,6 +129,8 @@ class Member:
         seed: Seed of the perturbation.
         settings: The member's own settings (None: the call's); they may differ from the
             call's only in the material (:data:`~foldopt.physics.batch_forces.RATIOS`).
+        keep_from_s, keep_every: The samples its run keeps (:func:`~foldopt.physics.run.
+            kept_samples`; default all), picked as its chunk ends.
     """
 
     hand_t: np.ndarray
@@ -133,6 +138,8 @@ class Member:
     perturb_m: float = 0.0
     seed: int | None = None
     settings: PhysicsSettings | None = None
+    keep_from_s: float = 0.0
+    keep_every: int = 1
 
 
 def _compile_cache() -> None:
@@ -270,23 +277,18 @@ def _padded_intervals(gaps: list[np.ndarray]) -> int:
     return SEGMENT * math.ceil(max(1, max(g.size for g in gaps)) / SEGMENT)
 
 
-def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps):
-    """:func:`run_states` for the members ``chunk``, member m with ``substeps[m]`` substeps an
-    interval: the grid joints (S, G, 3, width) (in ``dtype``; S a multiple of :data:`SEGMENT`,
-    width :func:`_bucket`)."""
-    import jax.numpy as jnp
-
+def _chunk_inputs(forces, times, corners, dt_max, chunk, substeps):
+    """The integration's inputs for the members ``chunk`` (one column each): substeps h
+    (S, n, k), MuJoCo steps (S, k) and corner paths (S, n + 1, C, 3, k) over S padded sample
+    intervals (:func:`_padded_intervals`), n the chunk's largest ``substeps``; the intervals
+    past a member's end (and its substeps past its own) of zero length."""
     gaps = [np.diff(times[m]) for m in chunk]
-    intervals = _padded_intervals(gaps)
-    width = _bucket(len(chunk))
-    chunk_in = chunk + [chunk[-1]] * (width - len(chunk))
-    gaps += [gaps[-1]] * (width - len(chunk))
-    n = max(substeps[m] for m in chunk)
+    intervals, n = _padded_intervals(gaps), max(substeps[m] for m in chunk)
     held = len(forces.free) - int(forces.free.sum())
-    h = np.zeros((intervals, n, width))
-    mj_dt = np.ones((intervals, width))
-    path = np.empty((intervals, n + 1, held, 3, width))
-    for k, (m, g) in enumerate(zip(chunk_in, gaps, strict=True)):
+    h = np.zeros((intervals, n, len(chunk)))
+    mj_dt = np.ones((intervals, len(chunk)))
+    path = np.empty((intervals, n + 1, held, 3, len(chunk)))
+    for k, (m, g) in enumerate(zip(chunk, gaps, strict=True)):
         t, own = times[m], substeps[m]
         h[: g.size, :own, k] = (g / own)[:, None]
         mj_dt[: g.size, k] = g / np.maximum(1, np.ceil(g / dt_max - 1e-9))
@@ -295,29 +297,64 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
         where = corners(m, np.append(sub.ravel(), t[-1]))
         path[: g.size, :, :, :, k] = where[:-1].reshape(g.size, n + 1, held, 3)
         path[g.size :, :, :, :, k] = where[-1]
+    return h, mj_dt, path
+
+
+def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps):
+    """:func:`run_states` for the members ``chunk``, member m with ``substeps[m]`` substeps an
+    interval: each member's grid joints (S_m, G, 3) (in ``dtype``; S_m its intervals rounded
+    up to a whole :data:`SEGMENT`).
+
+    The members are integrated side by side, :func:`_bucket` columns (copies of the last
+    member pad them), segment by segment; as members end, the rest move into fewer columns
+    (a smaller bucket), so that a short run does not cost a long one's time. A member's
+    arithmetic is the same in any width (module docstring)."""
+    import jax.numpy as jnp
+
+    h, mj_dt, path = _chunk_inputs(forces, times, corners, dt_max, chunk, substeps)
+    ends = np.array([np.diff(times[m]).size for m in chunk])
     f = jnp.float64 if dtype == "float64" else jnp.float32
+    per_member = {key: np.asarray(p[key], float) for key in bf.RATIOS.values()}
+    per_member = {
+        key: np.broadcast_to(r, (len(times),)) if r.size == 1 else r
+        for key, r in per_member.items()
+    }  # always one per member: a scalar compiles otherwise
     q = {key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a) for key, a in p.items()}
-    for key in bf.RATIOS.values():  # always one per member: a scalar compiles otherwise
-        ratio = np.asarray(p[key], float)
-        ratio = np.broadcast_to(ratio, (len(times),)) if ratio.size == 1 else ratio
-        q[key] = jnp.asarray(ratio[np.asarray(chunk_in)], f)
-    if p["base"].ndim == 3:
-        q["base"] = bf.to_cm(jnp.asarray(np.asarray(p["base"])[chunk_in], f))
-    x = bf.to_cm(jnp.asarray(x0[chunk_in], f))
-    v = bf.to_cm(jnp.asarray(v0[chunk_in], f))
-    out = []
-    for lo in range(0, intervals, SEGMENT):
+    members = np.asarray(chunk)
+    cols = np.zeros(0, int)  # the chunk position of each column
+    out: list[list] = [[] for _ in chunk]
+    x = v = None
+    for lo in range(0, h.shape[0], SEGMENT):
+        live = np.flatnonzero(ends > lo) if lo else np.arange(len(chunk))
+        width = _bucket(live.size)
+        if width != cols.size:  # (re)pack the members still running into ``width`` columns
+            new = np.concatenate([live, np.full(width - live.size, live[-1])])
+            if x is None:
+                x = bf.to_cm(jnp.asarray(x0[members[new]], f))
+                v = bf.to_cm(jnp.asarray(v0[members[new]], f))
+            else:  # each member from a column that holds it
+                column = {int(k): c for c, k in reversed(list(enumerate(cols)))}
+                at = np.array([column[int(k)] for k in new])
+                x, v = x[..., at], v[..., at]
+            for key, ratio in per_member.items():
+                q[key] = jnp.asarray(ratio[members[new]], f)
+            if p["base"].ndim == 3:
+                q["base"] = bf.to_cm(jnp.asarray(np.asarray(p["base"])[members[new]], f))
+            cols = new
         part = slice(lo, lo + SEGMENT)
         x, v, grid = _jitted()(
             q,
             x,
             v,
-            jnp.asarray(path[part], f),
-            jnp.asarray(h[part], f),
-            jnp.asarray(mj_dt[part], f),
+            jnp.asarray(path[part][..., cols], f),
+            jnp.asarray(h[part][..., cols], f),
+            jnp.asarray(mj_dt[part][..., cols], f),
         )
-        out.append(grid)
-    return np.concatenate([np.asarray(g) for g in out])  # in the arithmetic's precision
+        grid = np.asarray(grid)  # in the arithmetic's precision
+        column = {int(k): c for c, k in reversed(list(enumerate(cols)))}
+        for k in live:
+            out[k].append(grid[..., column[int(k)]])
+    return [np.concatenate(g) for g in out]
 
 
 def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", substeps_s=None):
@@ -349,11 +386,11 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
     order = sorted(range(len(times)), key=lambda m: (substeps[m], m))  # alike n together
     for lo in range(0, len(order), size):
         chunk = sorted(order[lo : lo + size])
-        grid = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
-        for k, m in enumerate(chunk):
+        grids = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
+        for m, grid in zip(chunk, grids, strict=True):
             first = np.asarray(x0[m], grid.dtype)[forces.grid][None]
-            yield m, np.concatenate([first, grid[: gaps[m].size, ..., k]])
-        del grid
+            yield m, np.concatenate([first, grid[: gaps[m].size]])
+        del grids
 
 
 def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt_s):
@@ -380,10 +417,26 @@ def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt
                     "its settings differ from the batch's in more than the material "
                     f"({', '.join(bf.RATIOS)})"
                 )
-            out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed, own))
+            keep = _checked_keep(m.keep_from_s, m.keep_every)
+            out.append((hand_t, hand_pos, check_perturbation(m.perturb_m), m.seed, own, keep))
         except PhysicsError as exc:
             raise PhysicsError(f"batch member {n}: {exc}") from None
     return out
+
+
+def _checked_keep(keep_from_s, keep_every) -> tuple[float, int]:
+    """A member's (keep_from_s, keep_every), checked."""
+    if not (isinstance(keep_from_s, (int, float)) and math.isfinite(keep_from_s)) or (
+        keep_from_s < 0
+    ):
+        raise PhysicsError(f"keep_from_s must be a finite time >= 0 s, got {keep_from_s!r}")
+    if (
+        isinstance(keep_every, bool)
+        or not isinstance(keep_every, (int, np.integer))
+        or (keep_every < 1)
+    ):
+        raise PhysicsError(f"keep_every must be an integer >= 1, got {keep_every!r}")
+    return float(keep_from_s), int(keep_every)
 
 
 def _starts(cloths, checked, cache, cache_dir):
@@ -396,7 +449,7 @@ def _starts(cloths, checked, cache, cache_dir):
     from .mujoco_engine import _start_state
 
     xs, vs, bases, reused = [], [], [], []
-    for _, hand_pos, perturb_m, seed, own in checked:
+    for _, hand_pos, perturb_m, seed, own, _ in checked:
         own = settle_material(own)
         cloth = cloths(hand_pos[0, 0], own)
         settle = replace(own, engine="mujoco", precision="float64")  # its settle cache key
@@ -413,6 +466,27 @@ def _diverged(x, hands, reach) -> int | None:
     far = np.linalg.norm(x - 0.5 * (hands[:, None, 0] + hands[:, None, 1]), axis=-1).max(axis=1)
     bad = ~(np.isfinite(far) & (far <= reach))
     return int(np.argmax(bad)) if bad.any() else None
+
+
+def _member_run(m, grid, t, checked, shape, sim, size_m, reused) -> PhysicsRun | PhysicsError:
+    """Member m's run from its grid joints (K, G, 3) at its times t (K,): its kept samples on
+    the model's grid ``shape``, or its error if it diverged (a joint more than
+    :data:`~foldopt.physics.run.DIVERGE_M` plus ``size_m`` from the hands)."""
+    import jax
+    import mujoco
+
+    hand_t, hand_pos, *_, own, keep = checked
+    hands = hands_at(t, hand_t, hand_pos)
+    bad = _diverged(grid, hands, DIVERGE_M + size_m)
+    try:
+        if bad is not None:
+            raise PhysicsError(f"batch cloth simulation diverged at t = {t[bad]:.4f} s")
+        k = kept_samples(t, *keep)  # only these are made into the model's grid
+    except PhysicsError as exc:
+        return PhysicsError(f"{exc} (member {m})")
+    cloth = to_model_grid(grid[k].reshape(k.size, sim[0], sim[1], 3), *shape)
+    version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
+    return PhysicsRun(t[k], cloth, hands[k], 0.0, "batch", version, own, reused)
 
 
 def simulate_batch(
@@ -442,9 +516,7 @@ def simulate_batch(
     Raises:
         PhysicsError: On invalid input (for the whole batch).
     """
-    import jax
     import jax.numpy as jnp
-    import mujoco
 
     from .mujoco_engine import _Cloth
 
@@ -477,22 +549,12 @@ def simulate_batch(
         return hands_at(when, checked[m][0], checked[m][1])
 
     substeps = stable_substeps(modes, forces.law.damping_s, ratios, settings.self_collision)
-    version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
     out: list = [None] * len(checked)
     for m, grid in run_states(
         forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
     ):  # each member's run made as its chunk ends: the batch never holds all the grids
-        hand_t, hand_pos, *_, own = checked[m]
-        t = times[m]
-        hands = hands_at(t, hand_t, hand_pos)
-        bad = _diverged(grid, hands, DIVERGE_M + (rows + cols) * float(link_m))
-        if bad is not None:
-            out[m] = PhysicsError(
-                f"batch cloth simulation diverged at t = {t[bad]:.4f} s (member {m})"
-            )
-            continue
-        cloth = to_model_grid(grid.reshape(t.size, sim[0], sim[1], 3), rows, cols)
-        out[m] = PhysicsRun(t, cloth, hands, 0.0, "batch", version, own, reused[m])
+        size_m = (rows + cols) * float(link_m)
+        out[m] = _member_run(m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m])
     wall = time.perf_counter() - start
     return [run if isinstance(run, PhysicsError) else replace(run, wall_time_s=wall) for run in out]
 
@@ -512,89 +574,3 @@ def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):
 
 #: The force constants and stiffest modes of each simulated cloth (grid, link, settings).
 _CONSTANTS: dict[tuple, tuple] = {}
-
-
-def simulate_batch_cloth(
-    rows: int,
-    cols: int,
-    link_m: float,
-    hand_t: np.ndarray,
-    hand_pos: np.ndarray,
-    settings: PhysicsSettings | None = None,
-    horizon_s: float = 0.0,
-    sample_dt_s: float = 0.001,
-    progress: bool = False,
-    *,
-    cache: bool = True,
-    cache_dir: str | os.PathLike | None = None,
-    perturb_m: float = 0.0,
-    seed: int | None = None,
-) -> PhysicsRun:
-    """``simulate_cloth`` (same signature and result) by the batch engine, one member.
-
-    ``progress`` is accepted and ignored (the run is one compiled call).
-
-    Raises:
-        PhysicsError: On invalid input or divergence.
-    """
-    member = Member(hand_t, hand_pos, perturb_m, seed)
-    (run,) = simulate_batch(
-        rows,
-        cols,
-        link_m,
-        [member],
-        settings,
-        horizon_s,
-        sample_dt_s,
-        cache=cache,
-        cache_dir=cache_dir,
-    )
-    if isinstance(run, PhysicsError):
-        raise run
-    return run
-
-
-def _group_key(member: dict) -> tuple:
-    """What the members of one ``simulate_batch`` call share."""
-    return (
-        int(member["rows"]),
-        int(member["cols"]),
-        float(member["link_m"]),
-        material_free(member.get("settings") or PhysicsSettings()),
-        float(member.get("horizon_s", 0.0)),
-        float(member.get("sample_dt_s", 0.001)),
-    )
-
-
-def simulate_members(members: list[dict]) -> list[PhysicsRun | Exception]:
-    """The batched form of the engine (:func:`foldopt.execution.jobs.run_jobs` calls it with
-    every job of this engine): ``members`` are dicts of :func:`simulate_batch_cloth`'s keyword
-    arguments; those that share the grid, settings, horizon and sample step run in one
-    :func:`simulate_batch` call (of any durations). One entry per member, in order: its run,
-    or the error that ended it (a whole call's error for each member of that call)."""
-    groups: dict[tuple, list[int]] = {}
-    for n, m in enumerate(members):
-        groups.setdefault(_group_key(m), []).append(n)
-    out: list[PhysicsRun | Exception | None] = [None] * len(members)
-    for key, indices in groups.items():
-        rows, cols, link_m, settings, horizon_s, sample_dt_s = key
-        batch = [
-            Member(
-                members[n]["hand_t"],
-                members[n]["hand_pos"],
-                float(members[n].get("perturb_m", 0.0)),
-                members[n].get("seed"),
-                members[n].get("settings") or PhysicsSettings(),
-            )
-            for n in indices
-        ]
-        try:
-            runs: list = simulate_batch(rows, cols, link_m, batch, settings, horizon_s, sample_dt_s)
-        except Exception as exc:  # the call's error is each of its members'
-            runs = [exc] * len(indices)
-        for n, run in zip(indices, runs, strict=True):
-            out[n] = run
-    return out  # type: ignore[return-value]
-
-
-simulate_batch_cloth.batched = simulate_members  # type: ignore[attr-defined]

@@ -19,7 +19,7 @@ __all__ = ["ENGINES", "ENGINE_NAMES", "is_engine_name", "resolve_engine"]
 ENGINES = {
     "mujoco": "foldopt.physics.mujoco_engine:simulate_cloth",
     "springs": "foldopt.physics.springs:simulate_springs",
-    "batch": "foldopt.physics.batch_engine:simulate_batch_cloth",
+    "batch": "foldopt.physics.batch_jobs:simulate_batch_cloth",
 }
 #: Their names, in order (``PhysicsSettings.engine`` is one of them).
 ENGINE_NAMES = tuple(ENGINES)

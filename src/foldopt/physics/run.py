@@ -72,6 +72,20 @@ def sample_times(t_end: float, dt: float) -> np.ndarray:
     return t
 
 
+def kept_samples(t: np.ndarray, keep_from_s: float = 0.0, keep_every: int = 1) -> np.ndarray:
+    """Indices of the samples ``t`` (s) a job sends back: those at or after ``keep_from_s``
+    (s), every ``keep_every``-th of them, the last always.
+
+    Raises:
+        PhysicsError: ``keep_from_s`` is after the last sample.
+    """
+    first = int(np.searchsorted(t, keep_from_s - 1e-9))
+    if first >= t.size:
+        raise PhysicsError(f"keep_from_s = {keep_from_s} s is after the run's end {t[-1]} s")
+    idx = np.arange(first, t.size, keep_every)
+    return idx if idx[-1] == t.size - 1 else np.append(idx, t.size - 1)
+
+
 def hands_at(times: np.ndarray, hand_t: np.ndarray, hand_pos: np.ndarray) -> np.ndarray:
     """(n, 2, 3) linear interpolation of the hand path at ``times`` (s), held past the end."""
     out = np.empty((times.size, 2, 3))
