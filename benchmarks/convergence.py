@@ -23,7 +23,7 @@ Optionally (``--trials N``) the success-rate agreement: the fold under N fresh d
 perturbation set on the batch engine (float32) and on MuJoCo at 0.25 ms, graspable per draw.
 
 Runs serially in this process (the batch engine's substep is set by monkeypatching
-``foldopt.physics.batch_engine.SUBSTEP_SAFETY``, which needs the runs in this process).
+``foldopt.physics.batch_integrate.SUBSTEP_SAFETY``, which needs the runs in this process).
 
     python benchmarks/convergence.py --out convergence.md --trials 20
 """
@@ -43,14 +43,14 @@ from foldopt.foldsearch import goal_of
 from foldopt.foldsearch.capture import capture_of_execution
 from foldopt.foldsearch.confirm import trials_of
 from foldopt.foldsearch.perturb import sample_perturbations
-from foldopt.physics import batch_engine, batch_material
+from foldopt.physics import batch_engine, batch_integrate, batch_material
 from foldopt.physics.mesh import simulated_grid
 from foldopt.problem import load_problem
 from foldopt.trajectory import read_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The batch engine's own substep safety, restored after each row.
-DEFAULT_SAFETY = batch_engine.SUBSTEP_SAFETY
+DEFAULT_SAFETY = batch_integrate.SUBSTEP_SAFETY
 REFERENCE = "batch f64, safety 0.2"
 #: (row label, settings overrides, batch substep safety or None for MuJoCo)
 CONFIGS = [
@@ -73,7 +73,7 @@ MATCHED = (
 
 def set_safety(safety: float) -> None:
     """The batch engine's substep as ``safety`` times its stability limit."""
-    batch_engine.SUBSTEP_SAFETY = safety
+    batch_integrate.SUBSTEP_SAFETY = safety
 
 
 def rms_mm(a: np.ndarray, b: np.ndarray) -> float:

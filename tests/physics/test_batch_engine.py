@@ -149,7 +149,7 @@ def test_members_of_other_durations_run_together_each_as_alone(members):
 def test_members_that_end_early_leave_the_batch_each_run_as_alone(monkeypatch):
     # 20 members, 17 of them short: the chunk runs 24 columns wide, then, once the short ones
     # have ended, the 3 long ones in 4; every member's run is still bit for bit its own alone
-    from foldopt.physics import batch_engine
+    from foldopt.physics import batch_integrate
 
     dt = 0.002  # 150 sample intervals (5 segments) for the long runs, 75 for the short
     long_t, long_pos = swing()
@@ -157,13 +157,13 @@ def test_members_that_end_early_leave_the_batch_each_run_as_alone(monkeypatch):
     ms = [Member(long_t, long_pos, 1e-6, k) for k in range(3)]
     ms += [Member(short_t, short_pos, 1e-6, 10 + k) for k in range(17)]
     widths = []
-    real = batch_engine._jitted()
+    real = batch_integrate._jitted()
 
     def recorded(q, x, *args):
         widths.append(x.shape[-1])
         return real(q, x, *args)
 
-    monkeypatch.setattr(batch_engine, "_jitted", lambda: recorded)
+    monkeypatch.setattr(batch_integrate, "_jitted", lambda: recorded)
     runs = batch(ms, sample_dt_s=dt)
     monkeypatch.undo()
     assert widths == [24, 24, 24, 4, 4]
@@ -171,6 +171,36 @@ def test_members_that_end_early_leave_the_batch_each_run_as_alone(monkeypatch):
         (alone,) = batch([ms[k]], sample_dt_s=dt)
         assert runs[k].t.size == alone.t.size == (151 if k < 3 else 76)
         assert np.array_equal(runs[k].cloth, alone.cloth)
+
+
+def test_streams_give_each_member_what_one_stream_gives(monkeypatch):
+    # 32 members of two durations dealt into 2 streams (threads) give, bit for bit, what one
+    # stream gives; an error in one stream is raised once both have stopped
+    from foldopt.physics import batch_integrate
+
+    long_t, long_pos = swing()
+    short_t, short_pos = min_jerk_hands(N, LINK, 0.05, MOVE, start=START)
+    ms = [Member(long_t, long_pos, 1e-6, k) for k in range(12)]
+    ms += [Member(short_t, short_pos, 1e-6, 20 + k) for k in range(20)]
+    runs = {}
+    for streams in (1, 2):
+        monkeypatch.setattr(batch_integrate, "streams_for", lambda members, s=streams: s)
+        runs[streams] = batch(ms)
+    for one, two in zip(runs[1], runs[2], strict=True):
+        assert np.array_equal(one.cloth, two.cloth) and np.array_equal(one.t, two.t)
+    real = batch_integrate._run_chunk
+    seen = []
+
+    def failing(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps):
+        seen.append(chunk)
+        if 0 in chunk:
+            raise FloatingPointError("stream 0 broke")
+        return real(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
+
+    monkeypatch.setattr(batch_integrate, "_run_chunk", failing)
+    with pytest.raises(FloatingPointError, match="stream 0 broke"):
+        batch(ms)
+    assert len(seen) == 2  # both streams ran a chunk
 
 
 def test_bad_members_are_one_line_errors_naming_the_member():
