@@ -12,6 +12,12 @@
   its constants read from the compiled model (for a batched engine).
 - :mod:`~foldopt.physics.springs` (with :mod:`~foldopt.physics.lattice`): a numpy mass-spring
   cloth written from scratch, :func:`simulate_springs`, the same interface.
+- :mod:`~foldopt.physics.batch_engine`: the MuJoCo engine's cloth, many runs at once,
+  integrated explicitly in JAX (``simulate_batch``); its forces
+  (:mod:`~foldopt.physics.batch_forces`, :mod:`~foldopt.physics.batch_contact`), members'
+  materials (:mod:`~foldopt.physics.batch_material`), integration and scheduling
+  (:mod:`~foldopt.physics.batch_integrate`), and its face to the executor's jobs
+  (:mod:`~foldopt.physics.batch_jobs`).
 
 A run of a trajectory goes through :mod:`foldopt.execution` (a
 :class:`~foldopt.execution.PhysicsExecutor`, or a :class:`~foldopt.execution.PhysicsJob` on a
