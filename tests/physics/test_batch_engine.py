@@ -203,6 +203,17 @@ def test_streams_give_each_member_what_one_stream_gives(monkeypatch):
     assert len(seen) == 2  # both streams ran a chunk
 
 
+def test_a_dask_worker_runs_as_many_streams_as_it_has_threads():
+    # a worker of one thread runs one stream (its cluster shares the machine's cores out); a
+    # batch too small for two streams of 16 runs in one anywhere
+    from foldopt.execution import local_cluster
+    from foldopt.physics.batch_integrate import STREAM_MIN, streams_for
+
+    assert streams_for(2 * STREAM_MIN - 1) == 1
+    with local_cluster(1) as client:
+        assert client.submit(streams_for, 8 * STREAM_MIN).result() == 1
+
+
 def test_bad_members_are_one_line_errors_naming_the_member():
     t, pos = swing()
     bad = pos.copy()

@@ -268,16 +268,29 @@ STREAM_MIN = 16
 MAX_STREAMS = 8
 
 
+def _cores() -> int:
+    """The CPU cores this process's batches may use: a Dask worker's threads (the cluster's
+    own share of its machine), else the cores this process may run on."""
+    try:
+        from distributed import get_worker
+
+        return max(1, int(get_worker().state.nthreads))
+    except (ImportError, ValueError, AttributeError):  # not in a Dask worker
+        pass
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def streams_for(members: int) -> int:
-    """Streams a batch of ``members`` runs in: one per CPU core this process may use (at most
-    :data:`MAX_STREAMS`), each of at least :data:`STREAM_MIN` members; one on an accelerator
-    (its one computation fills it)."""
+    """Streams a batch of ``members`` runs in: one per CPU core it may use (:func:`_cores`; a
+    Dask worker's threads), at most :data:`MAX_STREAMS`, each of at least
+    :data:`STREAM_MIN` members; one on an accelerator (its one computation fills it)."""
     import jax
 
     if jax.default_backend() != "cpu":
         return 1
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, min(cores or 1, MAX_STREAMS, members // STREAM_MIN))
+    return max(1, min(_cores(), MAX_STREAMS, members // STREAM_MIN))
 
 
 def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", substeps_s=None):
