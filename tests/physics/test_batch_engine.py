@@ -6,6 +6,7 @@ All on a 6 x 6 cloth (5 cm links): a 0.2 s min-jerk swing and 0.1 s at rest, sam
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import replace
 
 import numpy as np
@@ -19,7 +20,7 @@ from foldopt.physics.batch_engine import (
     run_states,
     simulate_batch,
 )
-from foldopt.physics.batch_jobs import simulate_batch_cloth
+from foldopt.physics.batch_jobs import simulate_batch_cloth, simulate_members
 from foldopt.physics.mujoco_model import MujocoCloth
 
 from ..helpers import START, min_jerk_hands
@@ -147,15 +148,16 @@ def test_members_of_other_durations_run_together_each_as_alone(members):
 
 
 def test_members_that_end_early_leave_the_batch_each_run_as_alone(monkeypatch):
-    # 20 members, 17 of them short: the chunk runs 24 columns wide, then, once the short ones
-    # have ended, the 3 long ones in 4; every member's run is still bit for bit its own alone
+    # 19 members of three durations, interleaved (a member's column is not its index): the
+    # chunk runs 24 columns wide, then, once the short ones have ended, the middle and long
+    # ones in 16, then the long ones in 4; every member's run is bit for bit its own alone
     from foldopt.physics import batch_integrate
 
-    dt = 0.002  # 150 sample intervals (5 segments) for the long runs, 75 for the short
-    long_t, long_pos = swing()
-    short_t, short_pos = min_jerk_hands(N, LINK, 0.05, MOVE, start=START)
-    ms = [Member(long_t, long_pos, 1e-6, k) for k in range(3)]
-    ms += [Member(short_t, short_pos, 1e-6, 10 + k) for k in range(17)]
+    dt = 0.002  # 150 sample intervals (5 segments) long, 110 (4) middle, 75 (3) short
+    paths = {d: min_jerk_hands(N, LINK, d, MOVE, start=START) for d in (T_MOVE, 0.12, 0.05)}
+    kinds = [0.05, T_MOVE, 0.12, 0.05, 0.12, 0.05, T_MOVE, 0.05, 0.12, 0.05, 0.12, 0.05]
+    kinds += [T_MOVE, 0.05, 0.12, 0.05, 0.12, 0.05, 0.05]
+    ms = [Member(*paths[d], 1e-6, k) for k, d in enumerate(kinds)]
     widths = []
     real = batch_integrate._jitted()
 
@@ -166,17 +168,17 @@ def test_members_that_end_early_leave_the_batch_each_run_as_alone(monkeypatch):
     monkeypatch.setattr(batch_integrate, "_jitted", lambda: recorded)
     runs = batch(ms, sample_dt_s=dt)
     monkeypatch.undo()
-    assert widths == [24, 24, 24, 4, 4]
-    for k in (0, 2, 3, 19):
+    assert widths == [24, 24, 24, 16, 4]
+    for k in (0, 1, 2, 6, 14, 18):  # of each duration, early and late in the batch
         (alone,) = batch([ms[k]], sample_dt_s=dt)
-        assert runs[k].t.size == alone.t.size == (151 if k < 3 else 76)
+        assert runs[k].t.size == alone.t.size == round((kinds[k] + HORIZON) / dt) + 1
         assert np.array_equal(runs[k].cloth, alone.cloth)
 
 
 def test_streams_give_each_member_what_one_stream_gives(monkeypatch):
     # 32 members of two durations dealt into 2 streams (threads) give, bit for bit, what one
-    # stream gives; an error in one stream is raised once both have stopped
-    from foldopt.physics import batch_integrate
+    # stream gives; an error in one stream is raised once both have stopped; so is a caller's
+    from foldopt.physics import batch_engine, batch_integrate
 
     long_t, long_pos = swing()
     short_t, short_pos = min_jerk_hands(N, LINK, 0.05, MOVE, start=START)
@@ -197,21 +199,59 @@ def test_streams_give_each_member_what_one_stream_gives(monkeypatch):
             raise FloatingPointError("stream 0 broke")
         return real(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
 
+    before = set(threading.enumerate())
     monkeypatch.setattr(batch_integrate, "_run_chunk", failing)
     with pytest.raises(FloatingPointError, match="stream 0 broke"):
         batch(ms)
     assert len(seen) == 2  # both streams ran a chunk
+    assert set(threading.enumerate()) <= before  # and both have stopped
+    monkeypatch.setattr(batch_integrate, "_run_chunk", real)
+    made = batch_engine._member_run
+
+    def first_only(m, *args):
+        if m != ms_first[0]:
+            raise RuntimeError("the caller stops")
+        return made(m, *args)
+
+    ms_first = []
+    monkeypatch.setattr(batch_engine, "run_states", _recording(batch_engine.run_states, ms_first))
+    monkeypatch.setattr(batch_engine, "_member_run", first_only)
+    monkeypatch.setattr(batch_integrate, "chunk_size", lambda *args: MIN_CHUNK)  # 4 a stream
+    with pytest.raises(RuntimeError, match="the caller stops"):  # after the first run it gets
+        batch(ms)
+    assert set(threading.enumerate()) <= before  # the streams finish their chunks and leave
+
+
+MIN_CHUNK = 4
+
+
+def _recording(states, first: list):
+    """``run_states`` that notes the first member it yields."""
+
+    def wrapped(*args, **kwargs):
+        for m, grid in states(*args, **kwargs):
+            first.append(m) if not first else None
+            yield m, grid
+
+    return wrapped
 
 
 def test_a_dask_worker_runs_as_many_streams_as_it_has_threads():
-    # a worker of one thread runs one stream (its cluster shares the machine's cores out); a
-    # batch too small for two streams of 16 runs in one anywhere
+    # a worker runs as many streams as it has threads (its cluster shares the machine's cores
+    # out), whatever the machine's cores; a batch too small for two streams of 16 runs in one
+    from distributed import Client, LocalCluster
+
     from foldopt.execution import local_cluster
     from foldopt.physics.batch_integrate import STREAM_MIN, streams_for
 
     assert streams_for(2 * STREAM_MIN - 1) == 1
     with local_cluster(1) as client:
         assert client.submit(streams_for, 8 * STREAM_MIN).result() == 1
+    with (
+        LocalCluster(n_workers=1, threads_per_worker=2, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        assert client.submit(streams_for, 8 * STREAM_MIN).result() == 2
 
 
 def test_bad_members_are_one_line_errors_naming_the_member():
@@ -231,6 +271,9 @@ def test_bad_members_are_one_line_errors_naming_the_member():
         batch([Member(t, pos), Member(t, pos, keep_every=0)])
     with pytest.raises(PhysicsError, match=r"^batch member 0: keep_from_s must be a finite"):
         batch([Member(t, pos, keep_from_s=float("nan"))])
+    job = {"rows": N, "cols": N, "link_m": LINK, "hand_t": t, "hand_pos": pos, "keep_every": 2.5}
+    (error,) = simulate_members([job])  # the batched form: not rounded, refused, this member's
+    assert isinstance(error, PhysicsError) and "keep_every must be an integer" in str(error)
     late = batch([Member(t, pos), Member(t, pos, keep_from_s=t[-1] + 1.0)])  # that member's
     assert isinstance(late[1], PhysicsError) and "after the run's end" in str(late[1])
     assert isinstance(late[0], PhysicsRun)
@@ -350,11 +393,14 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
 
     def counted(rows, cols, link_m, batch, *args, **kwargs):
         calls.append(len(batch))
+        kept.append([(m.keep_from_s, m.keep_every) for m in batch])
         return real(rows, cols, link_m, batch, *args, **kwargs)
 
+    kept: list = []
     monkeypatch.setattr(batch_jobs, "simulate_batch", counted)
     serial = Runner.serial().run(jobs, progress=False)
     assert calls == [len(jobs)]
+    assert kept[0][-1] == (T_MOVE, 3) and kept[0][0] == (0.0, 1)  # the engine keeps them
     monkeypatch.setattr(batch_jobs, "simulate_batch", real)
     with local_cluster(2) as client:
         parallel = Runner(client=client).run(jobs, progress=False)

@@ -21,7 +21,7 @@ member's membrane ratio). A vertex has at most :data:`CANDIDATES` contact spring
 coupling two free masses, so by Gershgorin's bound the contacts raise the stiffest mode's
 ``w^2`` by at most ``2 CONTACT_SHARE w_m^2`` along the pairs' lines (the sideways stiffness
 ``k (g / d - 1)`` stays below ``k`` while a pair is farther than half the gap); the substep
-(:func:`foldopt.physics.batch_engine.stable_substeps`) budgets that. At the shipped cloth's
+(:func:`foldopt.physics.batch_integrate.stable_substeps`) budgets that. At the shipped cloth's
 8800 rad/s membrane mode one contact stops a 2 m/s approach within about 0.7 mm, a third of
 the gap.
 

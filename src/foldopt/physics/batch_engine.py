@@ -71,6 +71,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -164,9 +165,8 @@ def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt
 
 def _checked_keep(keep_from_s, keep_every) -> tuple[float, int]:
     """A member's (keep_from_s, keep_every), checked."""
-    if not (isinstance(keep_from_s, (int, float)) and math.isfinite(keep_from_s)) or (
-        keep_from_s < 0
-    ):
+    real = isinstance(keep_from_s, (int, float, np.floating)) and not isinstance(keep_from_s, bool)
+    if not (real and math.isfinite(keep_from_s)) or keep_from_s < 0:
         raise PhysicsError(f"keep_from_s must be a finite time >= 0 s, got {keep_from_s!r}")
     if (
         isinstance(keep_every, bool)
@@ -288,11 +288,15 @@ def simulate_batch(
 
     substeps = stable_substeps(modes, forces.law.damping_s, ratios, settings.self_collision)
     out: list = [None] * len(checked)
-    for m, grid in run_states(
+    states = run_states(
         forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
-    ):  # each member's run made as its chunk ends: the batch never holds all the grids
-        size_m = (rows + cols) * float(link_m)
-        out[m] = _member_run(m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m])
+    )
+    size_m = (rows + cols) * float(link_m)
+    with closing(states):  # an error here stops the streams (each ends its chunk) first
+        for m, grid in states:  # each run made as its chunk ends: never all the grids at once
+            out[m] = _member_run(
+                m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m]
+            )
     wall = time.perf_counter() - start
     return [run if isinstance(run, PhysicsError) else replace(run, wall_time_s=wall) for run in out]
 

@@ -274,9 +274,11 @@ def _cores() -> int:
     try:
         from distributed import get_worker
 
-        return max(1, int(get_worker().state.nthreads))
-    except (ImportError, ValueError, AttributeError):  # not in a Dask worker
-        pass
+        worker = get_worker()
+    except (ImportError, ValueError):  # not in a Dask worker
+        worker = None
+    if worker is not None:  # its threads (one if its version says not: never the machine's)
+        return max(1, int(getattr(getattr(worker, "state", None), "nthreads", 1) or 1))
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
@@ -333,6 +335,7 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
             for m, grid in zip(chunk, grids, strict=True):
                 first = np.asarray(x0[m], grid.dtype)[forces.grid][None]
                 yield m, np.concatenate([first, grid[: gaps[m].size]])
+            del grids, grid  # not held while the next chunk runs
 
     if streams == 1:
         yield from chunks(0)

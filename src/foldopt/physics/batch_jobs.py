@@ -85,8 +85,8 @@ def _member(member: dict) -> Member:
         float(member.get("perturb_m", 0.0)),
         member.get("seed"),
         member.get("settings") or PhysicsSettings(),
-        float(member.get("keep_from_s", 0.0)),
-        int(member.get("keep_every", 1)),
+        member.get("keep_from_s", 0.0),  # checked by simulate_batch, naming the member
+        member.get("keep_every", 1),
     )
 
 
