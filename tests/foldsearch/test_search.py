@@ -700,6 +700,7 @@ def test_a_start_motion_in_the_problem_file():
         "fold_small.toml",
         "fold_batch.toml",
         "fold_small_batch.toml",
+        "fold_long_batch.toml",
     ],
 )
 def test_the_shipped_fold_problems_load_and_their_start_fits(name):
