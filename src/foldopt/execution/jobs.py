@@ -333,19 +333,8 @@ def _run_together(batched, jobs, indices, worker: str) -> list[RunOutcome]:
                 raise entry
             if not isinstance(entry, PhysicsRun):
                 raise PhysicsError(f"physics engine {job.engine!r} returned {type(entry).__name__}")
-            out.append(
-                RunOutcome(
-                    index,
-                    job,
-                    entry if keeps else _reduce(entry, job),
-                    None,
-                    None,
-                    True,
-                    wall,
-                    worker,
-                    cpu,
-                )
-            )
+            run = entry if keeps else _reduce(entry, job)  # a keeping engine kept its samples
+            out.append(RunOutcome(index, job, run, None, None, True, wall, worker, cpu))
         except Exception as exc:  # this member's error
             out.append(_failed(job, index, worker, exc, wall, cpu))
     return out

@@ -68,7 +68,6 @@ interact, so the others are unchanged.
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from contextlib import closing
@@ -78,6 +77,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PhysicsError
+from ..util import is_count
 from . import batch_contact as bc
 from . import batch_forces as bf
 from .batch_integrate import run_states, stable_substeps, stiffest_modes
@@ -85,7 +85,7 @@ from .batch_material import material_free, settle_material
 from .batch_material import ratios as member_ratios
 from .mesh import simulated_grid, to_model_grid
 from .run import DIVERGE_M, check_inputs, checked_settings, hands_at, kept_samples, sample_times
-from .settings import PhysicsRun, PhysicsSettings, check_perturbation
+from .settings import PhysicsRun, PhysicsSettings, check_non_negative, check_perturbation
 
 __all__ = [
     "Member",
@@ -165,16 +165,10 @@ def _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt
 
 def _checked_keep(keep_from_s, keep_every) -> tuple[float, int]:
     """A member's (keep_from_s, keep_every), checked."""
-    real = isinstance(keep_from_s, (int, float, np.floating)) and not isinstance(keep_from_s, bool)
-    if not (real and math.isfinite(keep_from_s)) or keep_from_s < 0:
-        raise PhysicsError(f"keep_from_s must be a finite time >= 0 s, got {keep_from_s!r}")
-    if (
-        isinstance(keep_every, bool)
-        or not isinstance(keep_every, (int, np.integer))
-        or (keep_every < 1)
-    ):
+    keep_from_s = check_non_negative(keep_from_s, "keep_from_s", "s")
+    if not is_count(keep_every, 1):
         raise PhysicsError(f"keep_every must be an integer >= 1, got {keep_every!r}")
-    return float(keep_from_s), int(keep_every)
+    return keep_from_s, int(keep_every)
 
 
 def _starts(cloths, checked, cache, cache_dir):

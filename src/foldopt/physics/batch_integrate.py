@@ -217,16 +217,15 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
     import jax.numpy as jnp
 
     h, mj_dt, path = _chunk_inputs(forces, times, corners, dt_max, chunk, substeps)
-    ends = np.array([np.diff(times[m]).size for m in chunk])
+    ends = np.array([times[m].size - 1 for m in chunk])  # each member's sample intervals
     f = jnp.float64 if dtype == "float64" else jnp.float32
-    per_member = {key: np.asarray(p[key], float) for key in bf.RATIOS.values()}
-    per_member = {
-        key: np.broadcast_to(r, (len(times),)) if r.size == 1 else r
-        for key, r in per_member.items()
-    }  # always one per member: a scalar compiles otherwise
+    per_member = {  # always one per member: a scalar compiles otherwise
+        key: np.broadcast_to(np.asarray(p[key], float), (len(times),)) for key in bf.RATIOS.values()
+    }
     q = {key: (a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a) for key, a in p.items()}
     members = np.asarray(chunk)
     cols = np.zeros(0, int)  # the chunk position of each column
+    column: dict[int, int] = {}  # a column of each chunk position in ``cols``
     out: list[list] = [[] for _ in chunk]
     x = v = None
     for lo in range(0, h.shape[0], SEGMENT):
@@ -238,7 +237,6 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
                 x = bf.to_cm(jnp.asarray(x0[members[new]], f))
                 v = bf.to_cm(jnp.asarray(v0[members[new]], f))
             else:  # each member from a column that holds it
-                column = {int(k): c for c, k in reversed(list(enumerate(cols)))}
                 at = np.array([column[int(k)] for k in new])
                 x, v = x[..., at], v[..., at]
             for key, ratio in per_member.items():
@@ -246,6 +244,7 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
             if p["base"].ndim == 3:
                 q["base"] = bf.to_cm(jnp.asarray(np.asarray(p["base"])[members[new]], f))
             cols = new
+            column = {int(k): c for c, k in reversed(list(enumerate(cols)))}
         part = slice(lo, lo + SEGMENT)
         x, v, grid = _jitted()(
             q,
@@ -256,7 +255,6 @@ def _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps
             jnp.asarray(mj_dt[part][..., cols], f),
         )
         grid = np.asarray(grid)  # in the arithmetic's precision
-        column = {int(k): c for c, k in reversed(list(enumerate(cols)))}
         for k in live:
             out[k].append(grid[..., column[int(k)]])
     return [np.concatenate(g) for g in out]

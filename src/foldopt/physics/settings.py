@@ -293,13 +293,23 @@ class PhysicsRun:
     settle_reused: bool = False
 
 
+def check_non_negative(value, name: str, unit: str) -> float:
+    """``value`` of an engine call's argument ``name`` (in ``unit``), checked: a finite number
+    >= 0.
+
+    Raises:
+        PhysicsError: Anything else.
+    """
+    number = isinstance(value, (int, float, np.integer, np.floating))
+    if isinstance(value, bool) or not number or not (0 <= value < math.inf):
+        raise PhysicsError(f"{name} must be a finite number >= 0 ({unit}), got {value!r}")
+    return float(value)
+
+
 def check_perturbation(perturb_m) -> float:
     """``perturb_m`` (m) of an engine call, checked: a finite number >= 0.
 
     Raises:
         PhysicsError: Anything else.
     """
-    number = isinstance(perturb_m, (int, float, np.integer, np.floating))
-    if isinstance(perturb_m, bool) or not number or not (0 <= perturb_m < math.inf):
-        raise PhysicsError(f"perturb_m must be a finite number >= 0 (m), got {perturb_m!r}")
-    return float(perturb_m)
+    return check_non_negative(perturb_m, "perturb_m", "m")
