@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from foldopt.errors import PhysicsError
-from foldopt.execution import PhysicsJob, Runner, local_cluster
+from foldopt.execution import PhysicsExecutor, PhysicsJob, Runner, local_cluster
 from foldopt.execution.runner import BATCH_MAX, tasks
 from foldopt.physics import PhysicsRun, PhysicsSettings
+from foldopt.problem import problem_from_string
+
+from ..helpers import SWING_TOML, swing
 
 CALLS: list[int] = []  # the batch sizes the stand-in saw (in this process)
 
@@ -163,3 +167,32 @@ def test_a_batched_engine_that_breaks_fails_each_of_its_runs():
     assert all(not o.ok and not o.expected and o.error == "a bug" for o in out)
     with pytest.raises(PhysicsError, match="a bug"):
         out[0].unwrap()
+
+
+def whole_call_batch(members):
+    """frozen_batch's runs, each saying it took 100 s, as a batched engine's runs carry the
+    whole call's time."""
+    return [
+        r if isinstance(r, Exception) else dataclasses.replace(r, wall_time_s=100.0)
+        for r in frozen_batch(members)
+    ]
+
+
+def whole_call_cloth(*args, **kwargs):
+    return frozen_cloth(*args, **kwargs)
+
+
+whole_call_cloth.batched = whole_call_batch  # type: ignore[attr-defined]
+
+
+def test_an_execution_takes_its_share_of_a_batched_call():
+    """A batched member's execution takes its share of the call, not the call's time (a fold
+    search adds its runs' times up: a batch of 64 is not 64 calls)."""
+    problem = problem_from_string(SWING_TOML)
+    ex = PhysicsExecutor(engine=f"{__name__}:whole_call_cloth", runner=Runner.serial())
+    start = time.perf_counter()
+    runs = ex.execute_many(problem, [swing()] * 4)
+    elapsed = time.perf_counter() - start
+    walls = [r.wall_time_s for r in runs]
+    assert all(w > 0 for w in walls) and sum(walls) <= elapsed < 100.0
+    assert all(r.run.wall_time_s == 100.0 for r in runs)  # the engine's own figure stays

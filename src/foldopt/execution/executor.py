@@ -67,7 +67,8 @@ class Execution:
         stop_index: Index of the stop, the motion's last sample.
         source: Where it came from (``"physics"``, ``"model"``, the recording's path).
         engine: The engine (``"mujoco"``...), ``"model"`` or ``"recorded"``.
-        wall_time_s: Wall time (s) it took (0 for a recording).
+        wall_time_s: Wall time (s) it took (0 for a recording; a member of a batched engine's
+            call: its share of the call).
         members: For an ensemble, every member (this one is ``members[0]``); else empty.
         run: The engine's :class:`~foldopt.physics.PhysicsRun` (physics only; its samples as
             the job kept them).
@@ -215,7 +216,10 @@ def physics_job(
     )
 
 
-def _from_run(run: PhysicsRun, stop_index: int) -> Execution:
+def _from_run(run: PhysicsRun, stop_index: int, wall_time_s: float) -> Execution:
+    """An execution of ``run`` taking ``wall_time_s``: its job's time as the jobs layer measured
+    it (for a member of a batched engine, its share of the call), not ``run.wall_time_s`` (a
+    batched engine's whole call, the same for every member)."""
     return Execution(
         t=run.t,
         cloth=run.cloth,
@@ -223,7 +227,7 @@ def _from_run(run: PhysicsRun, stop_index: int) -> Execution:
         stop_index=stop_index,
         source="physics",
         engine=run.engine,
-        wall_time_s=run.wall_time_s,
+        wall_time_s=wall_time_s,
         run=run,
     )
 
@@ -348,7 +352,7 @@ class PhysicsExecutor:
         if outcome.run is None:
             return RunFailedError(outcome.job.name, outcome.describe(), outcome.expected)
         stop = 0 if self.keep_from_stop else int(np.asarray(trajectory.t).size) - 1
-        return _from_run(outcome.run, stop)
+        return _from_run(outcome.run, stop, outcome.wall_time_s)
 
     def execute(self, problem: Problem, trajectory: Trajectory) -> Execution:
         """One trajectory in physics (an ensemble if asked).
