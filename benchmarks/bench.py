@@ -424,6 +424,7 @@ def _batch_rate(problem, trajs, settings: dict, repeat: int = 1) -> tuple[float,
 _PEAK = """
 import resource, sys
 from foldopt.execution import PhysicsExecutor, Runner
+from foldopt.foldsearch.capture import capture_of_execution, goal_of
 sys.path.insert(0, {here!r})
 from bench import _fold_candidates
 problem, trajs = _fold_candidates(8)
@@ -431,9 +432,16 @@ settings = {{"engine": "batch", "precision": "float32"}}
 ex = PhysicsExecutor(settings, runner=Runner.serial(), keep_from_stop={keep})
 ex.execute_many(problem, trajs[:2])
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-runs = ex.execute_many(problem, [trajs[k % 8] for k in range({members})])
+batch = [trajs[k % 8] for k in range({members})]
+if {streamed}:  # as a fold search: each run measured on arrival, none held
+    goal, captures = goal_of(problem), []
+    heard = lambda n, e: captures.append(capture_of_execution(e, goal))
+    ex.execute_many(problem, batch, on_done=heard, keep=False)
+    held = 0.0
+else:
+    runs = ex.execute_many(problem, batch)
+    held = sum(r.cloth.nbytes + r.hands.nbytes + r.t.nbytes for r in runs) / 2**20
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-held = sum(r.cloth.nbytes + r.hands.nbytes + r.t.nbytes for r in runs) / 2**20
 print(held, before / 1024, peak / 1024)
 """
 
@@ -472,14 +480,21 @@ def _batch(results: dict) -> None:
     results["mujoco_runs_per_s_2_workers"] = mujoco_rate
     results["batch_over_mujoco"] = rate32 / mujoco_rate
     results["batch_over_mujoco_20x20"] = rate_full / mujoco_full_rate
-    for keep, name in ((True, "batch_peak_mb"), (False, "batch_peak_full_mb")):
-        script = _PEAK.format(here=str(Path(__file__).resolve().parent), members=1024, keep=keep)
+    forms = (
+        (True, True, "batch_peak_mb"),
+        (True, False, "batch_peak_held_mb"),
+        (False, False, "batch_peak_full_mb"),
+    )
+    for keep, streamed, name in forms:
+        here = str(Path(__file__).resolve().parent)
+        script = _PEAK.format(here=here, members=1024, keep=keep, streamed=streamed)
         done = subprocess.run(
             [sys.executable, "-c", script], capture_output=True, text=True, check=True
         )
         held, before, peak = map(float, done.stdout.split()[-3:])
         results[name] = peak
-        results[name.replace("peak", "results")] = held
+        if not streamed:
+            results[name.replace("peak", "results")] = held
     results["batch_peak_over_start_mb"] = peak - before
     results["batch_peak_beyond_results_mb"] = peak - held
 
@@ -644,8 +659,10 @@ DESCRIPTIONS = {
     "batch_over_mujoco": "batch (both cores) / MuJoCo (2 workers), same candidates, same run",
     "batch_over_mujoco_20x20": "the same on 20 x 20 (MuJoCo one process)",
     "batch_peak_mb": "peak resident memory (MB) of a process running 1024 fold runs (10 x 10) "
-    "as the fold search's executor does (each run keeps the samples from the stop on)",
-    "batch_results_mb": "those 1024 results' own arrays (MB: cloth, hands, times)",
+    "as the fold search does: each run keeps the samples from the stop on and is measured "
+    "(its capture) as it arrives, none held (keep=False)",
+    "batch_peak_held_mb": "the same 1024 runs held (all returned at once)",
+    "batch_results_held_mb": "those 1024 results' own arrays (MB: cloth, hands, times)",
     "batch_peak_full_mb": "the same 1024 runs keeping every sample (motion and fold)",
     "batch_results_full_mb": "their results' own arrays (MB)",
     "batch_peak_over_start_mb": "the full runs' peak less the process's peak before the 1024",

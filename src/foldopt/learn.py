@@ -398,7 +398,7 @@ def refine_fold(
         fit = calibrate(problem, trials, settings, opened, progress)
         calibrated_at = time.perf_counter()
         cal = calibrated(problem, fit, settings, problem.search.seed + len(trials))
-        ex = PhysicsExecutor(runner=opened)
+        ex = PhysicsExecutor(runner=opened, keep_from_stop=True)  # the fold phase is measured
         outcome = fold_search(
             cal,
             ex,

@@ -196,3 +196,84 @@ def test_an_execution_takes_its_share_of_a_batched_call():
     walls = [r.wall_time_s for r in runs]
     assert all(w > 0 for w in walls) and sum(walls) <= elapsed < 100.0
     assert all(r.run.wall_time_s == 100.0 for r in runs)  # the engine's own figure stays
+
+
+def streamed_batch(members):
+    return frozen_batch(members)
+
+
+def streamed_each(members):
+    """frozen_batch's entries one by one, each made as it is asked for (as the batch engine's
+    are, chunk by chunk); a member whose hand path leaves [-10, 10] ends the call there."""
+    CALLS.append(len(members))
+    for n, m in enumerate(members):
+        if np.abs(m["hand_pos"]).max() > 10.0:
+            raise RuntimeError("stand-in: the call broke")
+        try:
+            yield n, frozen_cloth(**m)
+        except PhysicsError as exc:
+            yield n, exc
+
+
+def streamed_cloth(*args, **kwargs):
+    return frozen_cloth(*args, **kwargs)
+
+
+streamed_batch.each = streamed_each  # type: ignore[attr-defined]
+streamed_cloth.batched = streamed_batch  # type: ignore[attr-defined]
+
+
+def test_a_streamed_batch_holds_no_run_once_handed_on():
+    """With ``keep=False`` each outcome goes to the callback as its run is made and nothing
+    keeps it: when run k is heard of, every earlier run is already freed (weak references),
+    and the runs are those of the kept form."""
+    import gc
+    import weakref
+
+    batch = jobs(6, engine=f"{__name__}:streamed_cloth", bad=(2,))
+    refs: list = []
+    alive_at: list[int] = []
+
+    def heard(outcome) -> None:
+        gc.collect()
+        alive_at.append(sum(r() is not None for r in refs))
+        if outcome.ok:
+            refs.append(weakref.ref(outcome.run.cloth))
+
+    CALLS.clear()
+    assert Runner.serial().run(batch, progress=False, on_outcome=heard, keep=False) == []
+    assert CALLS == [6] and alive_at == [0] * 6 and len(refs) == 5
+    kept = Runner.serial().run(batch, progress=False)
+    assert not kept[2].ok and "stand-in diverged" in kept[2].error
+    assert [o.run.t.size for o in kept if o.ok] == [31] * 5
+    with pytest.raises(PhysicsError, match="keep=False needs on_outcome"):
+        Runner.serial().run(batch, progress=False, keep=False)
+
+
+def test_a_streamed_call_that_breaks_fails_only_the_runs_not_yet_made():
+    batch = jobs(5, engine=f"{__name__}:streamed_cloth")
+    broken = dataclasses.replace(batch[3], hand_pos=batch[3].hand_pos + 20.0)
+    out = Runner.serial().run(batch[:3] + [broken] + batch[4:], progress=False)
+    assert [o.ok for o in out] == [True, True, True, False, False]
+    assert all("the call broke" in o.error for o in out[3:])
+
+
+def test_an_executor_that_keeps_nothing_hands_each_execution_on():
+    import gc
+    import weakref
+
+    problem = problem_from_string(SWING_TOML)
+    ex = PhysicsExecutor(engine=f"{__name__}:streamed_cloth", runner=Runner.serial(), ensemble=2)
+    refs: list = []
+    alive_at: list[int] = []
+
+    def heard(n, execution) -> None:
+        gc.collect()
+        alive_at.append(sum(r() is not None for r in refs))
+        refs.append(weakref.ref(execution.cloth))
+        assert len(execution.members) == 2
+
+    assert ex.execute_many(problem, [swing()] * 3, on_done=heard, keep=False) == []
+    assert alive_at == [0, 0, 0]
+    kept = ex.execute_many(problem, [swing()] * 3)
+    assert len(kept) == 3 and all(len(e.members) == 2 for e in kept)

@@ -94,6 +94,22 @@ def test_physics_executor_is_the_engine_run(problem):
     )
 
 
+@pytest.mark.parametrize("engine", ["mujoco", "springs", "batch"])
+def test_keep_from_stop_is_the_run_from_its_stop(problem, engine):
+    """``keep_from_stop`` sends back the fold phase of the same run: the full run's samples
+    from the stop on, the stop its first (so a fold search measures the same fold)."""
+    traj = swing()
+    full = PhysicsExecutor(engine=engine, runner=Runner.serial())
+    ran, cut = full.execute(problem, traj), full.but(keep_from_stop=True).execute(problem, traj)
+    k = ran.stop_index
+    assert cut.stop_index == 0 and cut.t[0] == pytest.approx(traj.t[-1], abs=1e-9)
+    assert np.array_equal(cut.t, ran.t[k:]) and np.array_equal(cut.hands, ran.hands[k:])
+    assert np.array_equal(cut.cloth, ran.cloth[k:])
+    folds = cut.fold(0.03), ran.fold(0.03)
+    assert np.array_equal(folds[0].distance_m, folds[1].distance_m)
+    assert folds[0].grasp_time_s == folds[1].grasp_time_s
+
+
 def test_physics_executor_overrides_and_errors(problem):
     traj = swing()
     stiff = PhysicsExecutor(settings={"bending_stiffness": 1e-3}, runner=Runner.serial())

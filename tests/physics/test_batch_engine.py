@@ -389,7 +389,7 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
     jobs.append(PhysicsJob(N, N, LINK, t, pos, settings, HORIZON, DT, engine="batch"))
     jobs.append(replace(jobs[0], keep_from_s=T_MOVE, keep_every=3))
     calls = []
-    real = batch_jobs.simulate_batch
+    real = batch_jobs.each_batch_run
 
     def counted(rows, cols, link_m, batch, *args, **kwargs):
         calls.append(len(batch))
@@ -397,11 +397,11 @@ def test_the_executor_runs_a_batch_in_one_call_and_dask_gives_the_same(members, 
         return real(rows, cols, link_m, batch, *args, **kwargs)
 
     kept: list = []
-    monkeypatch.setattr(batch_jobs, "simulate_batch", counted)
+    monkeypatch.setattr(batch_jobs, "each_batch_run", counted)
     serial = Runner.serial().run(jobs, progress=False)
     assert calls == [len(jobs)]
     assert kept[0][-1] == (T_MOVE, 3) and kept[0][0] == (0.0, 1)  # the engine keeps them
-    monkeypatch.setattr(batch_jobs, "simulate_batch", real)
+    monkeypatch.setattr(batch_jobs, "each_batch_run", real)
     with local_cluster(2) as client:
         parallel = Runner(client=client).run(jobs, progress=False)
     for job, a, b in zip(jobs, serial, parallel, strict=True):

@@ -4,10 +4,12 @@ The loops that learn from what a trajectory actually did (refine, the fold searc
 interface, :class:`Executor`, so that a real robot's data can stand where the simulator is:
 
 - ``execute(problem, trajectory) -> Execution``: the cloth over the motion and the fold horizon;
-- ``execute_many(problem, trajectories, on_done=None) -> list[Execution | FoldoptError]``: many
-  at once, in input order; a trajectory that fails is its entry's error, the others complete;
-  ``problem`` may be one per trajectory (perturbed cloths), and ``on_done(n, entry)`` hears of
-  each trajectory as soon as it is done (a search saves it then).
+- ``execute_many(problem, trajectories, on_done=None, keep=True) -> list[Execution |
+  FoldoptError]``: many at once, in input order; a trajectory that fails is its entry's error,
+  the others complete; ``problem`` may be one per trajectory (perturbed cloths), and
+  ``on_done(n, entry)`` hears of each trajectory as soon as it is done (a search saves it
+  then); ``keep=False`` hands each entry to ``on_done`` only and holds none (a loop that keeps
+  each run's figures, not the runs, never holds a batch's runs).
 
 Implementations:
 
@@ -120,13 +122,16 @@ class Executor(Protocol):
         problem: Problem | Sequence[Problem],
         trajectories: Sequence[Trajectory],
         on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
+        keep: bool = True,
     ) -> list[Execution | FoldoptError]:
         """One entry per trajectory, in order: its execution, or the error that ended it.
 
         ``problem`` is one problem for all, or one per trajectory (e.g. perturbed cloths);
-        ``on_done(n, entry)`` is called as soon as trajectory ``n`` is done.
+        ``on_done(n, entry)`` is called as soon as trajectory ``n`` is done; ``keep=False``:
+        the entries go to ``on_done`` only, none is held, and the list is empty (a loop that
+        keeps each run's figures, not the runs).
         """
-        return execute_each(self, problem, trajectories, on_done)
+        return execute_each(self, problem, trajectories, on_done, keep)
 
 
 def problems_for(
@@ -237,19 +242,34 @@ def execute_each(
     problem: Problem | Sequence[Problem],
     trajectories: Sequence[Trajectory],
     on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
+    keep: bool = True,
 ) -> list[Execution | FoldoptError]:
-    """``executor.execute`` on each trajectory in turn; a FoldoptError in its entry's place."""
+    """``executor.execute`` on each trajectory in turn; a FoldoptError in its entry's place
+    (``keep=False``: each to ``on_done`` only, the list empty).
+
+    Raises:
+        ProblemError: ``keep=False`` without ``on_done``.
+    """
+    _check_keep(keep, on_done)
     out: list[Execution | FoldoptError] = []
     for n, (prob, traj) in enumerate(
         zip(problems_for(problem, trajectories), trajectories, strict=True)
     ):
+        entry: Execution | FoldoptError
         try:
-            out.append(executor.execute(prob, traj))
+            entry = executor.execute(prob, traj)
         except FoldoptError as exc:
-            out.append(exc)
+            entry = exc
+        if keep:
+            out.append(entry)
         if on_done is not None:
-            on_done(n, out[-1])
+            on_done(n, entry)
     return out
+
+
+def _check_keep(keep: bool, on_done) -> None:
+    if not keep and on_done is None:
+        raise ProblemError("execute_many: keep=False needs on_done (nothing would remain)")
 
 
 class PhysicsExecutor:
@@ -385,11 +405,18 @@ class PhysicsExecutor:
         problem: Problem | Sequence[Problem],
         trajectories: Sequence[Trajectory],
         on_done: Callable[[int, Execution | FoldoptError], None] | None = None,
+        keep: bool = True,
     ) -> list[Execution | FoldoptError]:
         """Every trajectory in physics, as one batch; entries in input order (``on_done`` as
-        each trajectory's runs are all done). A trajectory any of whose members failed is the
-        first failure's error."""
-        result: list[Execution | FoldoptError | None] = [None] * len(trajectories)
+        each trajectory's runs are all done; ``keep=False``: to ``on_done`` only, none held
+        here or by the runner, the list empty). A trajectory any of whose members failed is
+        the first failure's error.
+
+        Raises:
+            ProblemError: ``keep=False`` without ``on_done``.
+        """
+        _check_keep(keep, on_done)
+        result: list[Execution | FoldoptError | None] = [None] * len(trajectories) if keep else []
 
         def collect(n: int, group: list | FoldoptError) -> None:
             entry: Execution | FoldoptError
@@ -400,16 +427,21 @@ class PhysicsExecutor:
             else:
                 first = group[0]
                 entry = replace(first, members=tuple(group)) if len(group) > 1 else first
-            result[n] = entry
+            if keep:
+                result[n] = entry
             if on_done is not None:
                 on_done(n, entry)
 
-        self._run(problems_for(problem, trajectories), trajectories, collect)
+        self._run(problems_for(problem, trajectories), trajectories, collect, keep)
         return result  # type: ignore[return-value]
 
-    def _run(self, problems: list, trajectories: Sequence, on_group: Callable) -> None:
+    def _run(
+        self, problems: list, trajectories: Sequence, on_group: Callable, keep: bool = True
+    ) -> None:
         """Run every trajectory's jobs as one batch; ``on_group(n, members)`` as trajectory
-        ``n``'s runs are all done (``on_group(n, error)`` when its jobs could not be made)."""
+        ``n``'s runs are all done (``on_group(n, error)`` when its jobs could not be made);
+        each trajectory's runs are dropped here once handed on (the runner keeps its outcomes
+        only with ``keep``)."""
         owner: list[int] = []  # trajectory of each job
         jobs: list[PhysicsJob] = []
         for n, (prob, traj) in enumerate(zip(problems, trajectories, strict=True)):
@@ -427,7 +459,7 @@ class PhysicsExecutor:
             n = owner[outcome.index]
             done[n][outcome.index] = outcome
             if len(done[n]) == pending[n]:
-                traj = trajectories[n]
-                on_group(n, [self._member(done[n][k], traj) for k in sorted(done[n])])
+                traj, outcomes = trajectories[n], done.pop(n)
+                on_group(n, [self._member(outcomes[k], traj) for k in sorted(outcomes)])
 
-        self.runner.run(jobs, progress=self.progress, on_outcome=collect)
+        self.runner.run(jobs, progress=self.progress, on_outcome=collect, keep=keep)

@@ -11,8 +11,10 @@ An engine may also advance many runs at once: its function then carries a ``batc
 attribute, a function of a list of members (each a dict of the engine function's keyword
 arguments: ``rows``, ``cols``, ``link_m``, ``hand_t``, ``hand_pos``, ``settings``,
 ``horizon_s``, ``sample_dt_s``, ``perturb_m``, ``seed``) that returns one entry per member, its
-:class:`~foldopt.physics.settings.PhysicsRun` or the exception that ended that member alone.
-:func:`run_jobs` gives such an engine all of its jobs in one call.
+:class:`~foldopt.physics.settings.PhysicsRun` or the exception that ended that member alone
+(and, optionally, an ``each`` attribute: the same entries one by one as ``(n, entry)``, as
+they are made). :func:`run_jobs` gives such an engine all of its jobs in one call;
+:func:`each_outcome` hands the outcomes on as they come.
 
 What crosses the wire back: a run's cloth, ``K x rows x cols x 3`` doubles (13 MB for 1401
 samples of a 20 x 20 cloth; half that in float32 from the batch engine at that precision). A job
@@ -25,7 +27,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -42,6 +44,7 @@ __all__ = [
     "RunOutcome",
     "batched_form",
     "batched_groups",
+    "each_outcome",
     "one_line",
     "run_job",
     "run_jobs",
@@ -311,33 +314,71 @@ def _failed(job, index, worker, exc: BaseException, wall: float, cpu: float) -> 
     )
 
 
-def _run_together(batched, jobs, indices, worker: str) -> list[RunOutcome]:
-    """Jobs of one batched engine in one call; each member's time its share of the call's.
-    An engine whose batched form says ``keeps_samples`` is given each job's samples to keep
-    and makes each run with only those (a batch then never holds its full runs); the others'
-    runs are reduced here."""
+def _run_together(batched, jobs, indices, worker: str) -> Iterator[RunOutcome]:
+    """Jobs of one batched engine in one call, each outcome as it comes. An engine whose
+    batched form says ``keeps_samples`` is given each job's samples to keep and makes each run
+    with only those (a batch then never holds its full runs); the others' runs are reduced
+    here. A form with ``each`` (entries one by one, as made) is read as it goes, so that a
+    caller that keeps less than the runs never holds the batch's; a member's time is then the
+    call's since the member before it came, else its share of the call (either way the
+    members' times add up to the call's)."""
     start, cpu = time.perf_counter(), time.process_time()
     keeps = bool(getattr(batched, "keeps_samples", False))
+    members = [_member(job, keeps) for job in jobs]
+    each = getattr(batched, "each", None)
+    entries: Iterator[tuple[int, object]]
+    shared = each is None
     try:
-        entries = list(batched([_member(job, keeps) for job in jobs]))
-        if len(entries) != len(jobs):
-            raise PhysicsError(f"batched engine returned {len(entries)} runs for {len(jobs)}")
+        if each is None:
+            listed = list(batched(members))
+            if len(listed) != len(jobs):
+                raise PhysicsError(f"batched engine returned {len(listed)} runs for {len(jobs)}")
+            entries = iter(enumerate(listed))
+        else:
+            entries = _guarded(each(members), len(jobs))  # read as they come
     except Exception as exc:  # the call's error is every member's; the batch goes on
-        entries = [exc] * len(jobs)
-    wall = (time.perf_counter() - start) / len(jobs)
-    cpu = (time.process_time() - cpu) / len(jobs)
-    out = []
-    for job, index, entry in zip(jobs, indices, entries, strict=True):
-        try:
-            if isinstance(entry, BaseException):
-                raise entry
-            if not isinstance(entry, PhysicsRun):
-                raise PhysicsError(f"physics engine {job.engine!r} returned {type(entry).__name__}")
-            run = entry if keeps else _reduce(entry, job)  # a keeping engine kept its samples
-            out.append(RunOutcome(index, job, run, None, None, True, wall, worker, cpu))
-        except Exception as exc:  # this member's error
-            out.append(_failed(job, index, worker, exc, wall, cpu))
-    return out
+        entries = iter([(n, exc) for n in range(len(jobs))])
+    wall_share = (time.perf_counter() - start) / len(jobs)
+    cpu_share = (time.process_time() - cpu) / len(jobs)
+    last, last_cpu = time.perf_counter(), time.process_time()
+    for n, entry in entries:
+        if shared:
+            wall, cpu_time = wall_share, cpu_share
+        else:
+            now, now_cpu = time.perf_counter(), time.process_time()
+            wall, cpu_time, last, last_cpu = now - last, now_cpu - last_cpu, now, now_cpu
+        yield _outcome(jobs[n], indices[n], entry, keeps, worker, wall, cpu_time)
+
+
+def _outcome(job, index, entry, keeps: bool, worker: str, wall: float, cpu: float) -> RunOutcome:
+    """A batched engine's entry for ``job`` as its outcome (a function of its own, so that
+    no run outlives its outcome in the caller's frame)."""
+    try:
+        if isinstance(entry, BaseException):
+            raise entry
+        if not isinstance(entry, PhysicsRun):
+            raise PhysicsError(f"physics engine {job.engine!r} returned {type(entry).__name__}")
+        run = entry if keeps else _reduce(entry, job)  # a keeping engine kept its samples
+        return RunOutcome(index, job, run, None, None, True, wall, worker, cpu)
+    except Exception as exc:  # this member's error
+        return _failed(job, index, worker, exc, wall, cpu)
+
+
+def _guarded(entries, count: int) -> Iterator[tuple[int, object]]:
+    """A batched form's entries one by one; an error while they come is the entry of each
+    member not yet given (as a whole call's error is every member's); each member once."""
+    left = set(range(count))
+    try:
+        for n, entry in entries:
+            if n in left:
+                left.discard(n)
+                yield n, entry
+    except Exception as exc:
+        for n in sorted(left):
+            yield n, exc
+        return
+    for n in sorted(left):
+        yield n, PhysicsError(f"batched engine returned no run for member {n}")
 
 
 def batched_groups(jobs: Sequence[PhysicsJob]) -> tuple[list[int], dict[str, tuple]]:
@@ -363,11 +404,20 @@ def run_jobs(
 ) -> list[RunOutcome]:
     """Run jobs here and now, in input order: those of a batched engine together, one call per
     engine, the others one by one (:func:`run_job`); every exception becomes its run's error."""
+    out = {outcome.index: outcome for outcome in each_outcome(jobs, indices, worker)}
+    return [out[k] for k in indices]
+
+
+def each_outcome(
+    jobs: Sequence[PhysicsJob], indices: Sequence[int], worker: str = "local"
+) -> Iterator[RunOutcome]:
+    """:func:`run_jobs`' outcomes one by one, as each run ends (those run alone first, then
+    each batched engine's as its call makes them), ``outcome.index`` from ``indices``: the
+    form of a caller that keeps less than the runs."""
     alone, groups = batched_groups(jobs)
-    out = {n: run_job(jobs[n], indices[n], worker) for n in alone}
+    for n in alone:
+        yield run_job(jobs[n], indices[n], worker)
     for batched, members in groups.values():
-        together = _run_together(
+        yield from _run_together(
             batched, [jobs[n] for n in members], [indices[n] for n in members], worker
         )
-        out.update(zip(members, together, strict=True))
-    return [out[n] for n in range(len(jobs))]

@@ -4,7 +4,8 @@ cluster.
 Every physics run of foldopt (verify, ensembles, refine, the fold search, fit-physics) is a
 :class:`~foldopt.execution.jobs.PhysicsJob` that a :class:`Runner` runs: :meth:`Runner.run`
 takes a list of jobs and returns one :class:`~foldopt.execution.jobs.RunOutcome` per job, in
-input order; a diverging run does not stop the others.
+input order (or, with ``keep=False``, hands each to a callback as it comes and holds none); a
+diverging run does not stop the others.
 
 Where the jobs run:
 
@@ -39,7 +40,15 @@ import numpy as np
 
 from ..errors import FoldoptWarning, PhysicsError
 from ..util import is_count, progress_bar
-from .jobs import PhysicsJob, RunOutcome, batched_groups, one_line, run_job, run_jobs
+from .jobs import (
+    PhysicsJob,
+    RunOutcome,
+    batched_groups,
+    each_outcome,
+    one_line,
+    run_job,
+    run_jobs,
+)
 
 __all__ = ["CONNECT_TIMEOUT_S", "Runner", "local_cluster"]
 
@@ -112,6 +121,7 @@ class Runner:
         jobs: Sequence[PhysicsJob],
         progress: bool = True,
         on_outcome: Callable[[RunOutcome], None] | None = None,
+        keep: bool = True,
     ) -> list[RunOutcome]:
         """Run physics jobs; outcomes in input order.
 
@@ -121,27 +131,34 @@ class Runner:
                 bar over simulated time).
             on_outcome: Called with each outcome as soon as its run ends (in completion order),
                 e.g. to save results as they come; an exception it raises ends the batch.
+            keep: False: the outcomes go to ``on_outcome`` only and none is held here (in this
+                process a batched engine's runs then come one by one as they are made), so
+                that a caller that keeps less than the runs (their figures) never holds the
+                batch's; the return is then empty.
 
         Returns:
             One :class:`RunOutcome` per job, ``outcomes[k]`` for ``jobs[k]``; a run that failed
-            holds its error, and the others are complete.
+            holds its error, and the others are complete. Empty with ``keep=False``.
 
         Raises:
-            PhysicsError: Not a sequence of jobs, or no connection to the scheduler.
+            PhysicsError: Not a sequence of jobs, no connection to the scheduler, or
+                ``keep=False`` without ``on_outcome``.
         """
+        if not keep and on_outcome is None:
+            raise PhysicsError("Runner.run: keep=False needs on_outcome (nothing would remain)")
         jobs = _checked(jobs)
         if not jobs:
             return []
         if self.client is not None:
-            return _run_on(self.client, jobs, progress, on_outcome)
+            return _run_on(self.client, jobs, progress, on_outcome, keep)
         if self.scheduler is not None:
             with _connected(self.scheduler) as remote:
-                return _run_on(remote, jobs, progress, on_outcome)
+                return _run_on(remote, jobs, progress, on_outcome, keep)
         n = self.workers if self.workers is not None else min(len(jobs), os.cpu_count() or 1)
         if n == 0 or (self.workers is None and n == 1):
-            return _run_serial(jobs, progress, on_outcome)
+            return _run_serial(jobs, progress, on_outcome, keep)
         with local_cluster(n) as local:
-            return _run_on(local, jobs, progress, on_outcome)
+            return _run_on(local, jobs, progress, on_outcome, keep)
 
 
 def _checked(jobs) -> list[PhysicsJob]:
@@ -262,25 +279,31 @@ def _connected(scheduler: str) -> Iterator:
         client.close()
 
 
-def _run_serial(jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list[RunOutcome]:
+def _run_serial(
+    jobs: list[PhysicsJob], progress: bool, on_outcome=None, keep: bool = True
+) -> list[RunOutcome]:
     if len(jobs) == 1:  # one run: the engine's bar over simulated time says more
         out = [run_job(jobs[0], 0, progress=progress)]
         if on_outcome is not None:
             on_outcome(out[0])
-        return out
-    done: list[RunOutcome | None] = [None] * len(jobs)
+        return out if keep else []
+    done: list[RunOutcome | None] = [None] * len(jobs) if keep else []
     with progress_bar(len(jobs), "physics runs", progress) as bar:
         for task in tasks(jobs, 1):
-            for outcome in run_jobs([jobs[k] for k in task], task):
-                done[outcome.index] = outcome
+            for outcome in each_outcome([jobs[k] for k in task], task):
+                if keep:
+                    done[outcome.index] = outcome
                 if on_outcome is not None:
                     on_outcome(outcome)
+                del outcome  # not held while the next run comes
                 if bar is not None:
                     bar.update(1)
     return done  # type: ignore[return-value]
 
 
-def _run_on(client, jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> list[RunOutcome]:
+def _run_on(
+    client, jobs: list[PhysicsJob], progress: bool, on_outcome=None, keep: bool = True
+) -> list[RunOutcome]:
     """Submit every job to ``client``'s cluster and collect the outcomes as they complete."""
     from distributed import as_completed
 
@@ -299,12 +322,13 @@ def _run_on(client, jobs: list[PhysicsJob], progress: bool, on_outcome=None) -> 
         for part in parts
     ]
     where = {f.key: part for f, part in zip(futures, parts, strict=True)}
-    out: list[RunOutcome | None] = [None] * len(jobs)
+    out: list[RunOutcome | None] = [None] * len(jobs) if keep else []
     try:
         with progress_bar(len(jobs), "physics runs", progress) as bar:
             for fut in as_completed(futures):
                 for outcome in _task_outcomes(fut, where[fut.key], jobs):
-                    out[outcome.index] = outcome
+                    if keep:
+                        out[outcome.index] = outcome
                     if on_outcome is not None:
                         on_outcome(outcome)
                     if bar is not None:

@@ -82,7 +82,6 @@ def confirm_and_try(
     ):
         chosen.append(given)
     runner = CandidateRunner(problem, executor, history, outcome.goal, perturbations, None)
-    runner.keep = True
     runners.append(runner)
     todo = _to_confirm(history, chosen, family, same)
     with progress_bar(len(todo) * (1 + len(perturbations)), "confirm", progress) as bar:
@@ -95,7 +94,6 @@ def confirm_and_try(
     best = min(confirmed, key=rank_key)
     outcome.best = best
     outcome.best_params = family.from_unit(np.array(best.unit))
-    outcome.best_execution = runner.kept.get(best.index)
     outcome.robustness = {**success_rate(0, 0), "failed_runs": 0}
     if not s.trials:
         return
@@ -200,13 +198,16 @@ def trials_of(
     limits = problem.robot.limits
     problems = [p.problem(problem) for p in perturbations]
     trajs = [p.trajectory(trajectory, limits) for p in perturbations]
-    out: list[Capture | FoldoptError] = []
-    for entry in executor.execute_many(problems, trajs):
+    out: list[Capture | FoldoptError | None] = [None] * len(trajs)
+
+    def capture(n: int, entry) -> None:  # each run dropped once measured
         if isinstance(entry, FoldoptError):
-            out.append(entry)
-            continue
+            out[n] = entry
+            return
         try:
-            out.append(capture_of_execution(entry, goal))
+            out[n] = capture_of_execution(entry, goal)
         except DataError as exc:
-            out.append(exc)
-    return out
+            out[n] = exc
+
+    executor.execute_many(problems, trajs, on_done=capture, keep=False)
+    return out  # type: ignore[return-value]

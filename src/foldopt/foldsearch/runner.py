@@ -100,8 +100,6 @@ class CandidateRunner:
         self.stage = stage
         self.goal, self.perturbations, self.bar = goal, perturbations, bar
         self.screen = screen  # robust mode: perturbed runs only at a nominal score <= this
-        self.kept: dict[int, Execution] = {}  # index -> its nominal execution, if keep
-        self.keep = False
         self.runs = 0  # runs made by this runner
         # robust stage on fresh draws: fresh(generation) -> (that generation's perturbations,
         # the tag its evaluations carry in extra); set by the stage, called by cma_stage
@@ -166,10 +164,11 @@ class CandidateRunner:
             done[n][k] = entry
             self._ran()
             if len(done[n]) == count[n]:
-                complete(n, [done[n][j] for j in sorted(done[n])])
+                entries = done.pop(n)  # the runs are dropped once scored
+                complete(n, [entries[j] for j in sorted(entries)])
 
-        if trajs:
-            self.executor.execute_many(problems, trajs, on_done=on_done)
+        if trajs:  # a candidate's runs held until it is scored, never the batch's
+            self.executor.execute_many(problems, trajs, on_done=on_done, keep=False)
 
     def run(
         self,
@@ -184,8 +183,6 @@ class CandidateRunner:
             return
 
         def complete(n: int, entries: list) -> None:
-            if self.keep and isinstance(entries[0], Execution):
-                self.kept[items[n][0]] = entries[0]
             self._append(self._evaluation(items[n], entries, stage), stage)
 
         self._execute(self._variants_of(items, stage), complete)
@@ -319,4 +316,4 @@ class TrialRunner(CandidateRunner):
             )
 
         if trajs:
-            self.executor.execute_many(problems, trajs, on_done=on_done)
+            self.executor.execute_many(problems, trajs, on_done=on_done, keep=False)

@@ -62,7 +62,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ProblemError
-from ..execution.executor import Execution
 from ..util import progress_bar
 from .capture import CaptureGoal, goal_of
 from .cmaes import INFEASIBLE_SCORE, cma_stage, new_cma
@@ -124,8 +123,6 @@ class SearchOutcome:
         cross_check: Their success rate and interval, with their engine.
         wall_time_s: Wall time (s) of this call (a resumed search counts only its own part).
         stop_reason: Why the search stage ended.
-        best_execution: The best's confirmation run, if this call made it (not on a resume
-            that found it recorded).
         budget: The search stage's budget (runs) of this call.
         runs_this_call: Physics runs this call made (a resumed search made the rest before).
     """
@@ -141,7 +138,6 @@ class SearchOutcome:
     cross_check: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
     stop_reason: str = ""
-    best_execution: Execution | None = None
     budget: int = 0
     runs_this_call: int = 0
 
@@ -246,10 +242,10 @@ def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress
     from ..execution import PhysicsExecutor
 
     with runner.open() as opened:
-        full = PhysicsExecutor(runner=opened)
+        full = PhysicsExecutor(runner=opened, keep_from_stop=True)  # a search measures the fold
         searcher = search_cloth(problem)
         coarse = (  # the same object when the search runs on the judge: no re-runs to confirm
-            full if not searcher else PhysicsExecutor(searcher, runner=opened)
+            full if not searcher else full.but(settings=searcher)
         )
         cross = cross_check_cloth(problem)
         outcome = fold_search(
@@ -260,14 +256,12 @@ def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress
             budget=budget,
             x0=x0,
             progress=progress,
-            cross_executor=None if cross is None else PhysicsExecutor(cross, runner=opened),
+            cross_executor=None if cross is None else full.but(settings=cross),
         )
         if outcome.best is None:
             return outcome, None, None
         traj = outcome.family.trajectory(outcome.best_params).with_grasp(problem.robot)
-        shown = outcome.best_execution
-        if shown is None:  # confirmed in an earlier, resumed call: run it again
-            shown = full.execute(problem, traj)
+        shown = full.but(keep_from_stop=False).execute(problem, traj)  # the motion too
     return outcome, traj, shown
 
 

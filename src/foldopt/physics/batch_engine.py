@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
 from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -89,6 +90,7 @@ from .settings import PhysicsRun, PhysicsSettings, check_non_negative, check_per
 
 __all__ = [
     "Member",
+    "each_batch_run",
     "material_free",
     "run_states",
     "settle_material",
@@ -248,6 +250,45 @@ def simulate_batch(
     Raises:
         PhysicsError: On invalid input (for the whole batch).
     """
+    start = time.perf_counter()
+    runs = each_batch_run(
+        rows,
+        cols,
+        link_m,
+        members,
+        settings,
+        horizon_s,
+        sample_dt_s,
+        cache=cache,
+        cache_dir=cache_dir,
+    )
+    out: list = [None] * len(members)  # checked by now
+    for m, run in runs:
+        out[m] = run
+    wall = time.perf_counter() - start
+    return [run if isinstance(run, PhysicsError) else replace(run, wall_time_s=wall) for run in out]
+
+
+def each_batch_run(
+    rows: int,
+    cols: int,
+    link_m: float,
+    members: list[Member],
+    settings: PhysicsSettings | None = None,
+    horizon_s: float = 0.0,
+    sample_dt_s: float = 0.001,
+    *,
+    cache: bool = True,
+    cache_dir: str | os.PathLike | None = None,
+) -> Iterator[tuple[int, PhysicsRun | PhysicsError]]:
+    """:func:`simulate_batch`'s runs one by one, ``(m, member m's run or error)``, each as it
+    is made (as its chunk ends, in no fixed order): a caller that keeps less than the runs
+    (a fold search keeps each one's figures) never holds the batch's. A run's
+    ``wall_time_s`` is the batch's time up to its end. Closing the iterator stops the batch.
+
+    Raises:
+        PhysicsError: On invalid input (for the whole batch), here, before any run.
+    """
     import jax.numpy as jnp
 
     from .mujoco_engine import _Cloth
@@ -281,18 +322,22 @@ def simulate_batch(
         return hands_at(when, checked[m][0], checked[m][1])
 
     substeps = stable_substeps(modes, forces.law.damping_s, ratios, settings.self_collision)
-    out: list = [None] * len(checked)
     states = run_states(
         forces, p, x0, v0, times, corners, settings.timestep_s, settings.precision, substeps
     )
     size_m = (rows + cols) * float(link_m)
-    with closing(states):  # an error here stops the streams (each ends its chunk) first
-        for m, grid in states:  # each run made as its chunk ends: never all the grids at once
-            out[m] = _member_run(
-                m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m]
-            )
-    wall = time.perf_counter() - start
-    return [run if isinstance(run, PhysicsError) else replace(run, wall_time_s=wall) for run in out]
+
+    def made():
+        with closing(states):  # an error, or the caller's close, stops the streams first
+            for m, grid in states:  # each run made as its chunk ends
+                run = _member_run(
+                    m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m]
+                )
+                if isinstance(run, PhysicsRun):
+                    run = replace(run, wall_time_s=time.perf_counter() - start)
+                yield m, run
+
+    return made()
 
 
 def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):

@@ -6,20 +6,23 @@ attribute, :func:`simulate_members`, is what :func:`foldopt.execution.jobs.run_j
 all of a batch's jobs. That form ``keeps_samples``: each member's run is made with only the
 samples its job sends back (``keep_from_s``, ``keep_every``, as
 :func:`foldopt.physics.run.kept_samples` picks them), as its chunk of the batch ends, so that a
-batch of fold runs that keep only the fold phase never holds the members' full runs.
+batch of fold runs that keep only the fold phase never holds the members' full runs; and its
+``each`` attribute, :func:`each_member`, gives the entries one by one as they are made, so that
+a caller that keeps less than the runs never holds the batch's (``Runner.run(keep=False)``).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
 import numpy as np
 
-from .batch_engine import Member, simulate_batch
+from .batch_engine import Member, each_batch_run, simulate_batch
 from .batch_material import material_free
 from .settings import PhysicsRun, PhysicsSettings
 
-__all__ = ["simulate_batch_cloth", "simulate_members"]
+__all__ = ["each_member", "simulate_batch_cloth", "simulate_members"]
 
 
 def simulate_batch_cloth(
@@ -97,21 +100,35 @@ def simulate_members(members: list[dict]) -> list[PhysicsRun | Exception]:
     :func:`~foldopt.physics.batch_engine.simulate_batch` call (of any durations). One entry per
     member, in order: its run (its kept samples only), or the error that ended it (a whole
     call's error for each member of that call)."""
-    groups: dict[tuple, list[int]] = {}
-    for n, m in enumerate(members):
-        groups.setdefault(_group_key(m), []).append(n)
     out: list[PhysicsRun | Exception | None] = [None] * len(members)
+    for n, run in each_member(members):
+        out[n] = run
+    return out  # type: ignore[return-value]
+
+
+def each_member(members: list[dict]) -> Iterator[tuple[int, PhysicsRun | Exception]]:
+    """:func:`simulate_members`' entries one by one, ``(n, member n's run or error)``, each as
+    it is made (:func:`~foldopt.physics.batch_engine.each_batch_run`): the form of a caller
+    that keeps less than the runs. A call's error is the entry of each of its members not
+    yet made."""
+    groups: dict[tuple, list[int]] = {}
+    for n, member in enumerate(members):
+        groups.setdefault(_group_key(member), []).append(n)
     for key, indices in groups.items():
         rows, cols, link_m, settings, horizon_s, sample_dt_s = key
         batch = [_member(members[n]) for n in indices]
+        left = set(indices)
         try:
-            runs: list = simulate_batch(rows, cols, link_m, batch, settings, horizon_s, sample_dt_s)
-        except Exception as exc:  # the call's error is each of its members'
-            runs = [exc] * len(indices)
-        for n, run in zip(indices, runs, strict=True):
-            out[n] = run
-    return out  # type: ignore[return-value]
+            for m, run in each_batch_run(
+                rows, cols, link_m, batch, settings, horizon_s, sample_dt_s
+            ):
+                left.discard(indices[m])
+                yield indices[m], run
+        except Exception as exc:  # the call's error is each of its members' not yet made
+            for n in sorted(left):
+                yield n, exc
 
 
 simulate_batch_cloth.batched = simulate_members  # type: ignore[attr-defined]
 simulate_members.keeps_samples = True  # type: ignore[attr-defined]
+simulate_members.each = each_member  # type: ignore[attr-defined]
