@@ -202,17 +202,26 @@ def streamed_batch(members):
     return frozen_batch(members)
 
 
+MADE: list = []  # weak references to the runs streamed_each made
+
+
 def streamed_each(members):
     """frozen_batch's entries one by one, each made as it is asked for (as the batch engine's
     are, chunk by chunk); a member whose hand path leaves [-10, 10] ends the call there."""
+    import weakref
+
     CALLS.append(len(members))
     for n, m in enumerate(members):
         if np.abs(m["hand_pos"]).max() > 10.0:
             raise RuntimeError("stand-in: the call broke")
         try:
-            yield n, frozen_cloth(**m)
+            run = frozen_cloth(**m)
         except PhysicsError as exc:
             yield n, exc
+            continue
+        MADE.append(weakref.ref(run))
+        yield n, run
+        del run
 
 
 def streamed_cloth(*args, **kwargs):
@@ -234,15 +243,17 @@ def test_a_streamed_batch_holds_no_run_once_handed_on():
     refs: list = []
     alive_at: list[int] = []
 
-    def heard(outcome) -> None:
+    def heard(outcome) -> None:  # what is alive of the runs made and handed on before this
         gc.collect()
-        alive_at.append(sum(r() is not None for r in refs))
+        earlier = refs + MADE[: len(refs)]  # the outcomes' runs, and the engine's own
+        alive_at.append(sum(r() is not None for r in earlier))
         if outcome.ok:
             refs.append(weakref.ref(outcome.run.cloth))
 
     CALLS.clear()
+    MADE.clear()
     assert Runner.serial().run(batch, progress=False, on_outcome=heard, keep=False) == []
-    assert CALLS == [6] and alive_at == [0] * 6 and len(refs) == 5
+    assert CALLS == [6] and alive_at == [0] * 6 and len(refs) == len(MADE) == 5
     kept = Runner.serial().run(batch, progress=False)
     assert not kept[2].ok and "stand-in diverged" in kept[2].error
     assert [o.run.t.size for o in kept if o.ok] == [31] * 5

@@ -262,8 +262,8 @@ class StandIn:
         cloth, hands = edge_cloth(np.column_stack([0 * t, 0 * t, z]))
         return Execution(t, cloth, hands, traj.t.size - 1, "stand-in", "model", 0.0)
 
-    def execute_many(self, problem, trajectories, on_done=None, keep=True):
-        return execute_each(self, problem, trajectories, on_done, keep)
+    def execute_many(self, problem, trajectories, on_done=None):  # the interface before keep
+        return execute_each(self, problem, trajectories, on_done)
 
 
 SEARCH = (

@@ -101,7 +101,7 @@ def test_two_layers_meeting_head_on_bounce_elastically_instead_of_passing():
     t = np.linspace(0.0, 0.012, 13)
     for contact in (True, False):
         q = p if contact else {key: a for key, a in p.items() if not key.startswith("contact")}
-        ((_, out),) = run_states(
+        ((_, out, _),) = run_states(
             forces,
             q,
             x0[None],

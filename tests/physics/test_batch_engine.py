@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -225,13 +226,50 @@ def test_streams_give_each_member_what_one_stream_gives(monkeypatch):
 MIN_CHUNK = 4
 
 
+def test_a_streamed_batch_gives_the_kept_runs_and_stops_on_a_callers_error(monkeypatch):
+    """Through the runner with ``keep=False``: the same runs, bit for bit, as the batch held
+    whole, each with its share of its chunk's time; a callback's error ends the batch, its
+    streams stopped before the error leaves."""
+    from foldopt.execution import PhysicsJob, Runner
+    from foldopt.physics import batch_integrate
+
+    monkeypatch.setattr(batch_integrate, "streams_for", lambda members: 2)
+    monkeypatch.setattr(batch_integrate, "chunk_size", lambda *args: MIN_CHUNK)
+    long_t, long_pos = swing()
+    short_t, short_pos = min_jerk_hands(N, LINK, 0.05, MOVE, start=START)
+    settings = PhysicsSettings(settle_s=0.05)
+    jobs = [
+        PhysicsJob(N, N, LINK, t, pos, settings, HORIZON, DT, perturb_m=1e-6, seed=k)
+        for k, (t, pos) in enumerate([(long_t, long_pos)] * 6 + [(short_t, short_pos)] * 10)
+    ]
+    jobs = [replace(job, engine="batch") for job in jobs]
+    kept = Runner.serial().run(jobs, progress=False)
+    heard = []
+    start = time.perf_counter()
+    assert Runner.serial().run(jobs, progress=False, on_outcome=heard.append, keep=False) == []
+    elapsed = time.perf_counter() - start
+    assert sorted(o.index for o in heard) == list(range(len(jobs)))
+    for o in heard:
+        assert np.array_equal(o.run.cloth, kept[o.index].run.cloth)
+    walls = [o.wall_time_s for o in heard]
+    assert all(w > 0 for w in walls) and sum(walls) <= 2 * elapsed  # two streams at once
+
+    def stop(outcome):
+        raise RuntimeError("the caller stops")
+
+    before = set(threading.enumerate())
+    with pytest.raises(RuntimeError, match="the caller stops"):
+        Runner.serial().run(jobs, progress=False, on_outcome=stop, keep=False)
+    assert set(threading.enumerate()) <= before  # the streams finished their chunks and left
+
+
 def _recording(states, first: list):
     """``run_states`` that notes the first member it yields."""
 
     def wrapped(*args, **kwargs):
-        for m, grid in states(*args, **kwargs):
+        for m, grid, seconds in states(*args, **kwargs):
             first.append(m) if not first else None
-            yield m, grid
+            yield m, grid, seconds
 
     return wrapped
 
@@ -314,7 +352,7 @@ def test_flat_cloth_falling_face_on_reaches_the_drag_terminal_velocity():
     p["gravity"] = p["gravity"][np.array([2, 1, 0])]  # -g along x
     t = np.array([0.0, 0.4, 0.79, 0.8])
     x0 = cloth.vert_base[None]
-    ((_, grid),) = run_states(
+    ((_, grid, _),) = run_states(
         forces, p, x0, np.zeros_like(x0), [t], lambda m, when: np.zeros((when.size, 0, 3)), 5e-4
     )
     v = (grid[3] - grid[2]).mean(axis=0) / 0.01

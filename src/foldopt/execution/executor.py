@@ -28,6 +28,7 @@ stop (the trajectory's last sample), the fold phase after it.
 
 from __future__ import annotations
 
+import inspect
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -51,6 +52,7 @@ __all__ = [
     "Executor",
     "PhysicsExecutor",
     "execute_each",
+    "execute_streamed",
     "grasp_path",
     "physics_job",
     "physics_sample_step",
@@ -248,7 +250,7 @@ def execute_each(
     (``keep=False``: each to ``on_done`` only, the list empty).
 
     Raises:
-        ProblemError: ``keep=False`` without ``on_done``.
+        PhysicsError: ``keep=False`` without ``on_done``.
     """
     _check_keep(keep, on_done)
     out: list[Execution | FoldoptError] = []
@@ -267,9 +269,32 @@ def execute_each(
     return out
 
 
+def execute_streamed(
+    executor,
+    problem: Problem | Sequence[Problem],
+    trajectories: Sequence[Trajectory],
+    on_done: Callable[[int, Execution | FoldoptError], None],
+) -> None:
+    """``executor.execute_many(problem, trajectories, on_done, keep=False)``: each entry to
+    ``on_done`` only, none held (a loop that keeps each run's figures). An executor whose
+    ``execute_many`` takes no ``keep`` (written before it) is called without: its entries
+    are then held until it returns, as it always held them."""
+    try:
+        takes_keep = any(
+            p.name == "keep" or p.kind is inspect.Parameter.VAR_KEYWORD
+            for p in inspect.signature(executor.execute_many).parameters.values()
+        )
+    except (TypeError, ValueError):  # no signature to read: the interface as it was
+        takes_keep = False
+    if takes_keep:
+        executor.execute_many(problem, trajectories, on_done=on_done, keep=False)
+    else:
+        executor.execute_many(problem, trajectories, on_done=on_done)
+
+
 def _check_keep(keep: bool, on_done) -> None:
     if not keep and on_done is None:
-        raise ProblemError("execute_many: keep=False needs on_done (nothing would remain)")
+        raise PhysicsError("execute_many: keep=False needs on_done (nothing would remain)")
 
 
 class PhysicsExecutor:
@@ -413,7 +438,7 @@ class PhysicsExecutor:
         the first failure's error.
 
         Raises:
-            ProblemError: ``keep=False`` without ``on_done``.
+            PhysicsError: ``keep=False`` without ``on_done``.
         """
         _check_keep(keep, on_done)
         result: list[Execution | FoldoptError | None] = [None] * len(trajectories) if keep else []

@@ -13,8 +13,9 @@ arguments: ``rows``, ``cols``, ``link_m``, ``hand_t``, ``hand_pos``, ``settings`
 ``horizon_s``, ``sample_dt_s``, ``perturb_m``, ``seed``) that returns one entry per member, its
 :class:`~foldopt.physics.settings.PhysicsRun` or the exception that ended that member alone
 (and, optionally, an ``each`` attribute: the same entries one by one as ``(n, entry)``, as
-they are made). :func:`run_jobs` gives such an engine all of its jobs in one call;
-:func:`each_outcome` hands the outcomes on as they come.
+they are made, each run's ``wall_time_s`` its share of the engine's time). :func:`run_jobs`
+gives such an engine all of its jobs in one call; :func:`each_outcome` hands the outcomes on
+as they come.
 
 What crosses the wire back: a run's cloth, ``K x rows x cols x 3`` doubles (13 MB for 1401
 samples of a 20 x 20 cloth; half that in float32 from the batch engine at that precision). A job
@@ -27,12 +28,14 @@ from __future__ import annotations
 import inspect
 import math
 import time
-from collections.abc import Iterator, Sequence
+import warnings
+from collections.abc import Generator, Iterator, Sequence
+from contextlib import closing
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..errors import FoldoptError, PhysicsError
+from ..errors import FoldoptError, FoldoptWarning, PhysicsError
 from ..physics.engines import ENGINE_NAMES, is_engine_name, resolve_engine
 from ..physics.run import kept_samples
 from ..physics.settings import PhysicsRun, PhysicsSettings
@@ -319,9 +322,9 @@ def _run_together(batched, jobs, indices, worker: str) -> Iterator[RunOutcome]:
     batched form says ``keeps_samples`` is given each job's samples to keep and makes each run
     with only those (a batch then never holds its full runs); the others' runs are reduced
     here. A form with ``each`` (entries one by one, as made) is read as it goes, so that a
-    caller that keeps less than the runs never holds the batch's; a member's time is then the
-    call's since the member before it came, else its share of the call (either way the
-    members' times add up to the call's)."""
+    caller that keeps less than the runs never holds the batch's; a member's time is then its
+    run's own ``wall_time_s`` (the engine's share of its time) and its CPU time the process's
+    while it was awaited (not while the caller had it); else its share of the call."""
     start, cpu = time.perf_counter(), time.process_time()
     keeps = bool(getattr(batched, "keeps_samples", False))
     members = [_member(job, keeps) for job in jobs]
@@ -340,19 +343,26 @@ def _run_together(batched, jobs, indices, worker: str) -> Iterator[RunOutcome]:
         entries = iter([(n, exc) for n in range(len(jobs))])
     wall_share = (time.perf_counter() - start) / len(jobs)
     cpu_share = (time.process_time() - cpu) / len(jobs)
-    last, last_cpu = time.perf_counter(), time.process_time()
-    for n, entry in entries:
-        if shared:
-            wall, cpu_time = wall_share, cpu_share
-        else:
-            now, now_cpu = time.perf_counter(), time.process_time()
-            wall, cpu_time, last, last_cpu = now - last, now_cpu - last_cpu, now, now_cpu
-        yield _outcome(jobs[n], indices[n], entry, keeps, worker, wall, cpu_time)
+    resumed, resumed_cpu = time.perf_counter(), time.process_time()
+    try:
+        for n, entry in entries:
+            if shared:
+                wall, cpu_time = wall_share, cpu_share
+            else:  # the engine's share of its own time; the waiting here, not the caller's
+                waited = time.perf_counter() - resumed
+                wall = entry.wall_time_s if isinstance(entry, PhysicsRun) else waited
+                cpu_time = time.process_time() - resumed_cpu
+            yield _outcome(jobs[n], indices[n], entry, keeps, worker, wall, cpu_time)
+            resumed, resumed_cpu = time.perf_counter(), time.process_time()
+    finally:  # closed by the caller (or an error): the engine's streams stop now
+        close = getattr(entries, "close", None)
+        if close is not None:
+            close()
 
 
 def _outcome(job, index, entry, keeps: bool, worker: str, wall: float, cpu: float) -> RunOutcome:
-    """A batched engine's entry for ``job`` as its outcome (a function of its own, so that
-    no run outlives its outcome in the caller's frame)."""
+    """A batched engine's entry for ``job`` as its outcome (a function of its own, so that the
+    caller's frame holds no reduced copy's source beyond the entry it is on)."""
     try:
         if isinstance(entry, BaseException):
             raise entry
@@ -369,11 +379,18 @@ def _guarded(entries, count: int) -> Iterator[tuple[int, object]]:
     member not yet given (as a whole call's error is every member's); each member once."""
     left = set(range(count))
     try:
-        for n, entry in entries:
-            if n in left:
-                left.discard(n)
-                yield n, entry
+        with closing(entries):  # a caller's close stops the engine at once
+            for n, entry in entries:
+                if n in left:
+                    left.discard(n)
+                    yield n, entry
     except Exception as exc:
+        if not left:
+            warnings.warn(
+                f"batched engine: an error after every run was made: {one_line(exc)}",
+                FoldoptWarning,
+                stacklevel=2,
+            )
         for n in sorted(left):
             yield n, exc
         return
@@ -410,7 +427,7 @@ def run_jobs(
 
 def each_outcome(
     jobs: Sequence[PhysicsJob], indices: Sequence[int], worker: str = "local"
-) -> Iterator[RunOutcome]:
+) -> Generator[RunOutcome, None, None]:
     """:func:`run_jobs`' outcomes one by one, as each run ends (those run alone first, then
     each batched engine's as its call makes them), ``outcome.index`` from ``indices``: the
     form of a caller that keeps less than the runs."""

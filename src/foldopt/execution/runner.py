@@ -290,14 +290,16 @@ def _run_serial(
     done: list[RunOutcome | None] = [None] * len(jobs) if keep else []
     with progress_bar(len(jobs), "physics runs", progress) as bar:
         for task in tasks(jobs, 1):
-            for outcome in each_outcome([jobs[k] for k in task], task):
-                if keep:
-                    done[outcome.index] = outcome
-                if on_outcome is not None:
-                    on_outcome(outcome)
-                del outcome  # not held while the next run comes
-                if bar is not None:
-                    bar.update(1)
+            outcomes = each_outcome([jobs[k] for k in task], task)
+            with contextlib.closing(outcomes):  # an error here stops the engine at once
+                for outcome in outcomes:
+                    if keep:
+                        done[outcome.index] = outcome
+                    if on_outcome is not None:
+                        on_outcome(outcome)
+                    del outcome  # not held while the next run comes
+                    if bar is not None:
+                        bar.update(1)
     return done  # type: ignore[return-value]
 
 

@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import DataError, FoldoptError
+from ..execution.executor import execute_streamed
 from ..util import progress_bar
 from .capture import Capture, capture_of_execution, goal_of
 from .history import Evaluation, History
@@ -209,5 +210,5 @@ def trials_of(
         except DataError as exc:
             out[n] = exc
 
-    executor.execute_many(problems, trajs, on_done=capture, keep=False)
+    execute_streamed(executor, problems, trajs, capture)
     return out  # type: ignore[return-value]

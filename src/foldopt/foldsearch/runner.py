@@ -14,22 +14,24 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import DataError, FoldoptError
-from ..execution.executor import Execution
-from .capture import Capture, capture_of_execution
+from ..execution.executor import Execution, execute_streamed
+from .capture import Capture, CaptureGoal, capture_of_execution
 from .history import Evaluation
 
 __all__ = [
     "FAILED_SCORE",
     "ROBUST_FLOOR",
     "CandidateRunner",
+    "Measured",
     "TrialRunner",
     "evaluation_of",
     "failed",
+    "measured",
     "rank_key",
     "robust_score",
     "same_unit",
@@ -40,6 +42,34 @@ __all__ = [
 FAILED_SCORE = 1e3
 #: Robust mode: a run whose score is below this counts as this (caught with a margin).
 ROBUST_FLOOR = 0.5
+
+
+@dataclass(frozen=True)
+class Measured:
+    """One run as a candidate's evaluation needs it, made as the run arrives (the run itself
+    is then dropped: a batch's runs are never held, only these).
+
+    Attributes:
+        capture: The fold's capture (None if the run failed or its capture cannot be read).
+        error: The run's error, or the error reading its capture (None if neither).
+        ran: The run completed (its error, if any, is the capture's).
+        wall_time_s: The run's time (s).
+    """
+
+    capture: Capture | None
+    error: FoldoptError | None
+    ran: bool
+    wall_time_s: float
+
+
+def measured(entry, goal: CaptureGoal) -> Measured:
+    """An executor's entry (an :class:`Execution` or the error that ended it), measured."""
+    if not isinstance(entry, Execution):
+        return Measured(None, entry, False, 0.0)
+    try:
+        return Measured(capture_of_execution(entry, goal), None, True, entry.wall_time_s)
+    except DataError as exc:
+        return Measured(None, exc, True, entry.wall_time_s)
 
 
 def robust_score(scores, cap: float | None = None) -> float:
@@ -161,14 +191,14 @@ class CandidateRunner:
 
         def on_done(k: int, entry) -> None:
             n = owner[k]
-            done[n][k] = entry
+            done[n][k] = measured(entry, self.goal)  # the run dropped: its figures kept
             self._ran()
             if len(done[n]) == count[n]:
-                entries = done.pop(n)  # the runs are dropped once scored
+                entries = done.pop(n)
                 complete(n, [entries[j] for j in sorted(entries)])
 
-        if trajs:  # a candidate's runs held until it is scored, never the batch's
-            self.executor.execute_many(problems, trajs, on_done=on_done, keep=False)
+        if trajs:
+            execute_streamed(self.executor, problems, trajs, on_done)
 
     def run(
         self,
@@ -196,7 +226,7 @@ class CandidateRunner:
         on every cloth by its robust score capped at ``screen`` (the mean in ``robust_mean``),
         so that a candidate near a fold ranks above every one far from it."""
         variants = self._variants_of(items, stage)
-        nominal: dict[int, object] = {}
+        nominal: dict[int, Measured] = {}
 
         def first(n: int, entries: list) -> None:
             nominal[n] = entries[0]
@@ -257,19 +287,14 @@ class CandidateRunner:
             )
         return passing
 
-    def _evaluation(self, item, entries, stage) -> Evaluation:
-        wall = float(
-            sum(getattr(e, "wall_time_s", 0.0) for e in entries if isinstance(e, Execution))
-        )
-        errors = [e for e in entries if isinstance(e, FoldoptError)]
-        captures: list[Capture] = []
-        if not errors:
-            try:
-                captures = [capture_of_execution(e, self.goal) for e in entries]
-            except DataError as exc:
-                errors = [exc]
+    def _evaluation(self, item, entries: list[Measured], stage) -> Evaluation:
+        """A candidate's evaluation from its runs, measured (:func:`measured`): failed with
+        the first run's error, else the first capture that cannot be read."""
+        wall = float(sum(e.wall_time_s for e in entries))
+        errors = [e.error for e in entries if not e.ran] or [e.error for e in entries if e.error]
         if errors:
             return failed(item, stage, len(entries), str(errors[0]), wall)
+        captures = [e.capture for e in entries if e.capture is not None]
         scores = [c.score for c in captures]
         robust = len(scores) > 1
         return evaluation_of(
@@ -311,9 +336,10 @@ class TrialRunner(CandidateRunner):
         def on_done(n: int, entry) -> None:
             index, gen, unit, params, _ = kept[n]
             self._ran()
+            ran = measured(entry, self.goal)
             self.history.append(
-                self._evaluation((index, gen, unit, params, None), [entry], self.stage)
+                self._evaluation((index, gen, unit, params, None), [ran], self.stage)
             )
 
         if trajs:
-            self.executor.execute_many(problems, trajs, on_done=on_done, keep=False)
+            execute_streamed(self.executor, problems, trajs, on_done)

@@ -235,9 +235,10 @@ def fold_search_on(problem, runner, history=None, budget=None, x0=None, progress
     problem's ``[physics]`` cloth.
 
     Returns:
-        The outcome, the best motion's trajectory (with its grasp) and a run of it on the
-        problem's cloth (its confirmation, or run again where an earlier, resumed call
-        confirmed it); those two None if no candidate could be confirmed.
+        The outcome, the best motion's trajectory (with its grasp) and a whole run of it on
+        the problem's cloth (the motion and the fold phase, for the figures: the search's own
+        runs keep the fold phase only; this run is not one of the search's ``runs_this_call``);
+        those two None if no candidate could be confirmed.
     """
     from ..execution import PhysicsExecutor
 

@@ -70,7 +70,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Generator
 from contextlib import closing
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -280,11 +280,13 @@ def each_batch_run(
     *,
     cache: bool = True,
     cache_dir: str | os.PathLike | None = None,
-) -> Iterator[tuple[int, PhysicsRun | PhysicsError]]:
+) -> Generator[tuple[int, PhysicsRun | PhysicsError], None, None]:
     """:func:`simulate_batch`'s runs one by one, ``(m, member m's run or error)``, each as it
     is made (as its chunk ends, in no fixed order): a caller that keeps less than the runs
     (a fold search keeps each one's figures) never holds the batch's. A run's
-    ``wall_time_s`` is the batch's time up to its end. Closing the iterator stops the batch.
+    ``wall_time_s`` is its share of its chunk's time (the chunk's over its members; the chunks
+    of two streams run at once, so the shares add up to the streams' time). Closing the
+    iterator stops the batch.
 
     Raises:
         PhysicsError: On invalid input (for the whole batch), here, before any run.
@@ -293,7 +295,6 @@ def each_batch_run(
 
     from .mujoco_engine import _Cloth
 
-    start = time.perf_counter()
     settings = checked_settings(settings)
     checked = _checked_members(rows, cols, link_m, members, settings, horizon_s, sample_dt_s)
     bf.enable_float64()
@@ -329,15 +330,23 @@ def each_batch_run(
 
     def made():
         with closing(states):  # an error, or the caller's close, stops the streams first
-            for m, grid in states:  # each run made as its chunk ends
-                run = _member_run(
-                    m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m]
+            for m, grid, seconds in states:  # each run made as its chunk ends
+                yield (
+                    m,
+                    _timed(
+                        _member_run(
+                            m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m]
+                        ),
+                        seconds,
+                    ),
                 )
-                if isinstance(run, PhysicsRun):
-                    run = replace(run, wall_time_s=time.perf_counter() - start)
-                yield m, run
 
     return made()
+
+
+def _timed(run, seconds: float):
+    """A member's run with its share of its chunk's time (s); an error as it is."""
+    return replace(run, wall_time_s=seconds) if isinstance(run, PhysicsRun) else run
 
 
 def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):

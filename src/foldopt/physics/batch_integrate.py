@@ -29,6 +29,7 @@ import math
 import os
 import queue
 import threading
+import time
 
 import numpy as np
 
@@ -295,9 +296,10 @@ def streams_for(members: int) -> int:
 
 def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", substeps_s=None):
     """Integrate from states x0, v0 (M, V, 3), member m over its sample times ``times[m]``
-    (K_m,) with its held corners on ``corners(m, t)`` -> (len(t), C, 3). Yields ``(m, grid)``,
-    member m's grid joints (K_m, G, 3) in ``dtype``, chunk by chunk: a caller that keeps less
-    than the grids holds a chunk's per stream at a time, never the whole batch's. ``dt_max``:
+    (K_m,) with its held corners on ``corners(m, t)`` -> (len(t), C, 3). Yields ``(m, grid,
+    seconds)``, member m's grid joints (K_m, G, 3) in ``dtype`` and its share of its chunk's
+    wall time (s), chunk by chunk: a caller that keeps less than the grids holds a chunk's per
+    stream at a time, never the whole batch's. ``dt_max``:
     the MuJoCo engine's step (s), for the membrane damping; ``dtype``: the arithmetic's
     ("float64" or "float32"); ``substeps_s``: each member's largest substep (s), default
     :func:`stable_substeps` of the constants' cloth.
@@ -329,10 +331,12 @@ def run_states(forces, p, x0, v0, times, corners, dt_max, dtype="float64", subst
         mine = order[stream::streams]
         for lo in range(0, len(mine), size):
             chunk = sorted(mine[lo : lo + size])
+            began = time.perf_counter()
             grids = _run_chunk(forces, p, x0, v0, times, corners, dt_max, dtype, chunk, substeps)
+            share = (time.perf_counter() - began) / len(chunk)
             for m, grid in zip(chunk, grids, strict=True):
                 first = np.asarray(x0[m], grid.dtype)[forces.grid][None]
-                yield m, np.concatenate([first, grid[: gaps[m].size]])
+                yield m, np.concatenate([first, grid[: gaps[m].size]]), share
             del grids, grid  # not held while the next chunk runs
 
     if streams == 1:

@@ -14,10 +14,13 @@ a caller that keeps less than the runs never holds the batch's (``Runner.run(kee
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterator
+from contextlib import closing
 
 import numpy as np
 
+from ..errors import FoldoptWarning
 from .batch_engine import Member, each_batch_run, simulate_batch
 from .batch_material import material_free
 from .settings import PhysicsRun, PhysicsSettings
@@ -115,16 +118,22 @@ def each_member(members: list[dict]) -> Iterator[tuple[int, PhysicsRun | Excepti
     for n, member in enumerate(members):
         groups.setdefault(_group_key(member), []).append(n)
     for key, indices in groups.items():
-        rows, cols, link_m, settings, horizon_s, sample_dt_s = key
-        batch = [_member(members[n]) for n in indices]
         left = set(indices)
         try:
-            for m, run in each_batch_run(
-                rows, cols, link_m, batch, settings, horizon_s, sample_dt_s
-            ):
-                left.discard(indices[m])
-                yield indices[m], run
+            rows, cols, link_m, settings, horizon_s, sample_dt_s = key
+            batch = [_member(members[n]) for n in indices]
+            runs = each_batch_run(rows, cols, link_m, batch, settings, horizon_s, sample_dt_s)
+            with closing(runs):  # a caller's close stops this call's streams at once
+                for m, run in runs:
+                    left.discard(indices[m])
+                    yield indices[m], run
         except Exception as exc:  # the call's error is each of its members' not yet made
+            if not left:
+                warnings.warn(
+                    f"batch engine: an error after every run was made: {exc}",
+                    FoldoptWarning,
+                    stacklevel=2,
+                )
             for n in sorted(left):
                 yield n, exc
 
