@@ -52,3 +52,9 @@ class RunFailedError(PhysicsError):
 
 class FoldoptWarning(UserWarning):
     """Something works but not as asked (a profile cut or extended, a target reached in part)."""
+
+
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its type's name if it has none)."""
+    text = str(exc).strip()
+    return (text.splitlines() or [type(exc).__name__])[0]

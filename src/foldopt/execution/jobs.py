@@ -28,16 +28,14 @@ from __future__ import annotations
 import inspect
 import math
 import time
-import warnings
 from collections.abc import Generator, Iterator, Sequence
-from contextlib import closing
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..errors import FoldoptError, FoldoptWarning, PhysicsError
+from ..errors import FoldoptError, PhysicsError, one_line
 from ..physics.engines import ENGINE_NAMES, is_engine_name, resolve_engine
-from ..physics.run import kept_samples
+from ..physics.run import each_once, kept_samples
 from ..physics.settings import PhysicsRun, PhysicsSettings
 from ..util import is_count
 
@@ -209,12 +207,6 @@ class RunOutcome:
         return "ok" if self.run is not None else f"{self.error_type}: {self.error}"
 
 
-def one_line(exc: BaseException) -> str:
-    """The first line of an exception's message (its type's name if it has none)."""
-    text = str(exc).strip()
-    return (text.splitlines() or [type(exc).__name__])[0]
-
-
 def _reduce(run: PhysicsRun, job: PhysicsJob) -> PhysicsRun:
     """The samples of ``run`` the job asked for (all of them by default)."""
     if job.keep_from_s == 0.0 and job.keep_every == 1:
@@ -330,7 +322,6 @@ def _run_together(batched, jobs, indices, worker: str) -> Iterator[RunOutcome]:
     members = [_member(job, keeps) for job in jobs]
     each = getattr(batched, "each", None)
     entries: Iterator[tuple[int, object]]
-    shared = each is None
     try:
         if each is None:
             listed = list(batched(members))
@@ -338,7 +329,7 @@ def _run_together(batched, jobs, indices, worker: str) -> Iterator[RunOutcome]:
                 raise PhysicsError(f"batched engine returned {len(listed)} runs for {len(jobs)}")
             entries = iter(enumerate(listed))
         else:
-            entries = _guarded(each(members), len(jobs))  # read as they come
+            entries = each_once(each(members), range(len(jobs)), "batched engine")
     except Exception as exc:  # the call's error is every member's; the batch goes on
         entries = iter([(n, exc) for n in range(len(jobs))])
     wall_share = (time.perf_counter() - start) / len(jobs)
@@ -346,7 +337,7 @@ def _run_together(batched, jobs, indices, worker: str) -> Iterator[RunOutcome]:
     resumed, resumed_cpu = time.perf_counter(), time.process_time()
     try:
         for n, entry in entries:
-            if shared:
+            if each is None:
                 wall, cpu_time = wall_share, cpu_share
             else:  # the engine's share of its own time; the waiting here, not the caller's
                 waited = time.perf_counter() - resumed
@@ -372,30 +363,6 @@ def _outcome(job, index, entry, keeps: bool, worker: str, wall: float, cpu: floa
         return RunOutcome(index, job, run, None, None, True, wall, worker, cpu)
     except Exception as exc:  # this member's error
         return _failed(job, index, worker, exc, wall, cpu)
-
-
-def _guarded(entries, count: int) -> Iterator[tuple[int, object]]:
-    """A batched form's entries one by one; an error while they come is the entry of each
-    member not yet given (as a whole call's error is every member's); each member once."""
-    left = set(range(count))
-    try:
-        with closing(entries):  # a caller's close stops the engine at once
-            for n, entry in entries:
-                if n in left:
-                    left.discard(n)
-                    yield n, entry
-    except Exception as exc:
-        if not left:
-            warnings.warn(
-                f"batched engine: an error after every run was made: {one_line(exc)}",
-                FoldoptWarning,
-                stacklevel=2,
-            )
-        for n in sorted(left):
-            yield n, exc
-        return
-    for n in sorted(left):
-        yield n, PhysicsError(f"batched engine returned no run for member {n}")
 
 
 def batched_groups(jobs: Sequence[PhysicsJob]) -> tuple[list[int], dict[str, tuple]]:

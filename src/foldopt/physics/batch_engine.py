@@ -202,10 +202,12 @@ def _diverged(x, hands, reach) -> int | None:
     return int(np.argmax(bad)) if bad.any() else None
 
 
-def _member_run(m, grid, t, checked, shape, sim, size_m, reused) -> PhysicsRun | PhysicsError:
-    """Member m's run from its grid joints (K, G, 3) at its times t (K,): its kept samples on
-    the model's grid ``shape``, or its error if it diverged (a joint more than
-    :data:`~foldopt.physics.run.DIVERGE_M` plus ``size_m`` from the hands)."""
+def _member_run(
+    m, grid, t, checked, shape, sim, size_m, reused, seconds
+) -> PhysicsRun | PhysicsError:
+    """Member m's run from its grid joints (K, G, 3) at its times t (K,), taking ``seconds``:
+    its kept samples on the model's grid ``shape``, or its error if it diverged (a joint more
+    than :data:`~foldopt.physics.run.DIVERGE_M` plus ``size_m`` from the hands)."""
     import jax
     import mujoco
 
@@ -220,7 +222,7 @@ def _member_run(m, grid, t, checked, shape, sim, size_m, reused) -> PhysicsRun |
         return PhysicsError(f"{exc} (member {m})")
     cloth = to_model_grid(grid[k].reshape(k.size, sim[0], sim[1], 3), *shape)
     version = f"jax {jax.__version__} (MuJoCo {mujoco.__version__} cloth)"
-    return PhysicsRun(t[k], cloth, hands[k], 0.0, "batch", version, own, reused)
+    return PhysicsRun(t[k], cloth, hands[k], seconds, "batch", version, own, reused)
 
 
 def simulate_batch(
@@ -331,22 +333,10 @@ def each_batch_run(
     def made():
         with closing(states):  # an error, or the caller's close, stops the streams first
             for m, grid, seconds in states:  # each run made as its chunk ends
-                yield (
-                    m,
-                    _timed(
-                        _member_run(
-                            m, grid, times[m], checked[m], (rows, cols), sim, size_m, reused[m]
-                        ),
-                        seconds,
-                    ),
-                )
+                member = (times[m], checked[m], (rows, cols), sim, size_m, reused[m], seconds)
+                yield m, _member_run(m, grid, *member)
 
     return made()
-
-
-def _timed(run, seconds: float):
-    """A member's run with its share of its chunk's time (s); an error as it is."""
-    return replace(run, wall_time_s=seconds) if isinstance(run, PhysicsRun) else run
 
 
 def _constants(sim: tuple[int, int, float], settings: PhysicsSettings):

@@ -14,15 +14,14 @@ a caller that keeps less than the runs never holds the batch's (``Runner.run(kee
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Iterator
 from contextlib import closing
 
 import numpy as np
 
-from ..errors import FoldoptWarning
 from .batch_engine import Member, each_batch_run, simulate_batch
 from .batch_material import material_free
+from .run import each_once
 from .settings import PhysicsRun, PhysicsSettings
 
 __all__ = ["each_member", "simulate_batch_cloth", "simulate_members"]
@@ -103,13 +102,13 @@ def simulate_members(members: list[dict]) -> list[PhysicsRun | Exception]:
     :func:`~foldopt.physics.batch_engine.simulate_batch` call (of any durations). One entry per
     member, in order: its run (its kept samples only), or the error that ended it (a whole
     call's error for each member of that call)."""
-    out: list[PhysicsRun | Exception | None] = [None] * len(members)
+    out: list = [None] * len(members)
     for n, run in each_member(members):
         out[n] = run
-    return out  # type: ignore[return-value]
+    return out
 
 
-def each_member(members: list[dict]) -> Iterator[tuple[int, PhysicsRun | Exception]]:
+def each_member(members: list[dict]) -> Iterator[tuple[int, object]]:
     """:func:`simulate_members`' entries one by one, ``(n, member n's run or error)``, each as
     it is made (:func:`~foldopt.physics.batch_engine.each_batch_run`): the form of a caller
     that keeps less than the runs. A call's error is the entry of each of its members not
@@ -118,24 +117,17 @@ def each_member(members: list[dict]) -> Iterator[tuple[int, PhysicsRun | Excepti
     for n, member in enumerate(members):
         groups.setdefault(_group_key(member), []).append(n)
     for key, indices in groups.items():
-        left = set(indices)
-        try:
-            rows, cols, link_m, settings, horizon_s, sample_dt_s = key
-            batch = [_member(members[n]) for n in indices]
-            runs = each_batch_run(rows, cols, link_m, batch, settings, horizon_s, sample_dt_s)
-            with closing(runs):  # a caller's close stops this call's streams at once
-                for m, run in runs:
-                    left.discard(indices[m])
-                    yield indices[m], run
-        except Exception as exc:  # the call's error is each of its members' not yet made
-            if not left:
-                warnings.warn(
-                    f"batch engine: an error after every run was made: {exc}",
-                    FoldoptWarning,
-                    stacklevel=2,
-                )
-            for n in sorted(left):
-                yield n, exc
+        yield from each_once(_group(members, key, indices), indices, "batch engine")
+
+
+def _group(members: list[dict], key: tuple, indices: list[int]):
+    """One ``each_batch_run`` call's runs, ``(n, run)`` by the members' own positions."""
+    rows, cols, link_m, settings, horizon_s, sample_dt_s = key
+    batch = [_member(members[n]) for n in indices]
+    runs = each_batch_run(rows, cols, link_m, batch, settings, horizon_s, sample_dt_s)
+    with closing(runs):  # a caller's close stops this call's streams at once
+        for m, run in runs:
+            yield indices[m], run
 
 
 simulate_batch_cloth.batched = simulate_members  # type: ignore[attr-defined]

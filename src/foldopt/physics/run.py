@@ -5,10 +5,12 @@ step)."""
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Generator, Iterable, Iterator
 
 import numpy as np
 
-from ..errors import PhysicsError
+from ..errors import FoldoptWarning, PhysicsError, one_line
 from .settings import PhysicsSettings
 
 #: A joint farther than this (m), plus the cloth's own size, from the hands means divergence.
@@ -134,3 +136,35 @@ class Progress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def each_once(
+    entries: Iterator[tuple[int, object]], members: Iterable[int], engine: str
+) -> Generator[tuple[int, object], None, None]:
+    """A batched engine's entries ``(n, run or error)`` as they come, each of ``members``
+    once: an error while they come is the entry of each member not yet given (as a whole
+    call's error is every member's; one after every member was given, a
+    :class:`~foldopt.errors.FoldoptWarning` naming ``engine``), and a member never given gets
+    an error of its own. Closing it closes ``entries`` (the engine stops at once)."""
+    left = set(members)
+    try:
+        for n, entry in entries:
+            if n in left:
+                left.discard(n)
+                yield n, entry
+    except Exception as exc:
+        if not left:
+            warnings.warn(
+                f"{engine}: an error after every run was made: {one_line(exc)}",
+                FoldoptWarning,
+                stacklevel=2,
+            )
+        for n in sorted(left):
+            yield n, exc
+        return
+    finally:  # closed by the caller, or done: the engine stops (if it can be stopped)
+        close = getattr(entries, "close", None)
+        if close is not None:
+            close()
+    for n in sorted(left):
+        yield n, PhysicsError(f"{engine} returned no run for member {n}")
