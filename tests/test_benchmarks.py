@@ -60,6 +60,36 @@ def test_fold_seeds_sets_the_seed_in_search_and_only_there():
     assert seeds.rate(record) == "3/4 = 75 % (30-95 %)" and seeds.rate(None) == "n/a"
 
 
+def test_fold_seeds_draws_only_the_factors_named():
+    from foldopt import problem_from_string
+    from foldopt.foldsearch.perturb import FACTORS, Perturbation, sample_perturbations
+
+    seeds = _load("fold_seeds")
+    text = (BENCHMARKS.parent / "problems" / "fold_batch.toml").read_text()
+    text = seeds.with_keys(text, "search", {"robust": "32", "population": "12"})
+    problem = problem_from_string(seeds.with_factors(text, ["swing"]))
+    assert (problem.search.robust, problem.search.population) == (32, 12)
+    draws = sample_perturbations(50, 7, ranges=problem.perturb.ranges)
+    nominal = Perturbation()
+    for d in draws:  # everything but the swing as the nominal cloth and motion
+        assert d.swing_m != 0 and abs(d.swing_m) <= 0.01
+        assert (d.mass, d.membrane, d.bending, d.drag, d.late_s) == (
+            nominal.mass,
+            nominal.membrane,
+            nominal.bending,
+            nominal.drag,
+            nominal.late_s,
+        )
+    rest = [f for f in FACTORS if f != "swing"]
+    problem = problem_from_string(seeds.with_factors(text, rest))
+    assert problem.perturb.ranges["swing"] == (0.0, 0.0)
+    assert all(problem.perturb.ranges[f] == (0.8, 1.2) for f in ["mass"])
+    # a [perturb] section of the file keeps its other lines, the named factors' ranges stay
+    own = seeds.with_keys(text, "perturb", {"mass": "[0.9, 1.1]"})
+    ranges = problem_from_string(seeds.with_factors(own, ["mass"])).perturb.ranges
+    assert ranges["mass"] == (0.9, 1.1) and ranges["membrane"] == (1.0, 1.0)
+
+
 def test_python_m_foldopt_is_the_command():
     import subprocess
     import sys
