@@ -29,6 +29,7 @@ FIGURES = {
         "06_sim_to_real_fit.png",
         "06_sim_to_real_fold.png",
         "06_sim_to_real_learn.png",
+        "06_sim_to_real_learn_hidden.png",
     },
 }
 
