@@ -9,15 +9,19 @@ material than the judge's and outside the perturbation set:
 - ``light``: half the mass, a fifth of the bending stiffness;
 
 each with a left-right difference the loop does not model (``mass_skew`` :data:`SKEW`: the
-hand-2 half about 5 % heavier; ``--skew 0`` for none).
+hand-2 half about 5 % heavier; ``--skew 0`` for none). ``--engine-only``: the stand-in on the
+judge's own mesh and grid, so that only its engine (MuJoCo at 0.25 ms against the batch
+engine) and its material differ from the loop's judge.
 
 From a copy of a ``foldopt fold`` folder (default ``out/fold``; its ``[physics] mass`` set to
 the stand-in's, as a user who weighs the cloth would), each trial runs the folder's
 current motion on the stand-in (from a settled state perturbed by 1 um, its own seed), records
 it as a marker file (the free edge whole, every third joint elsewhere, 1 ms samples), and makes
 one update (:func:`foldopt.api.learn_fold_folder`). After each update the stand-in's success
-with the folder's motion: ``--success`` runs of it on the stand-in under draws of the
-perturbation set (centred on the stand-in's material). Not a test:
+with the folder's motion, twice: ``--success`` repeat trials (draws of a late hand and a
+swinging start, :data:`RUN_FACTORS`: what differs between two trials of one cloth on a robot;
+the material is the stand-in's own), and ``--success`` draws of the whole perturbation set
+(the material drawn too, centred on the stand-in's). Not a test:
 
     python benchmarks/learn_standin.py --standin towel --trials 8 --work /tmp/learn
 """
@@ -49,19 +53,14 @@ STANDINS = {
 SKEW = 0.05
 
 
-def standin_problem(problem, name: str, skew: float = SKEW):
-    """The problem with the stand-in's cloth as its ``[physics]``."""
+def standin_problem(problem, name: str, skew: float = SKEW, engine_only: bool = False):
+    """The problem with the stand-in's cloth as its ``[physics]``: MuJoCo at 0.25 ms on the
+    model's full grid with the other mesh, or with ``engine_only`` on the judge's own mesh and
+    grid (then only the engine differs from the loop's judge)."""
     p = problem.physics
     changed = {KEYS[k][0]: getattr(p, KEYS[k][0]) * f for k, f in STANDINS[name].items()}
-    physics = replace(
-        p,
-        **changed,
-        mass_skew=skew,
-        engine="mujoco",
-        mesh="grid",
-        grid=None,
-        timestep_s=2.5e-4,
-    )
+    mesh = {} if engine_only else {"mesh": "grid", "grid": None}
+    physics = replace(p, **changed, **mesh, mass_skew=skew, engine="mujoco", timestep_s=2.5e-4)
     return replace(problem, physics=physics)
 
 
@@ -79,11 +78,26 @@ def record_trial(standin, traj, path: Path, seed: int) -> None:
     write_markers(path, run.t, run.cloth, joints)
 
 
-def success(standin, traj, n: int, client) -> tuple[int, int]:
-    draws = sample_perturbations(n, 4242, ranges=standin.perturb.ranges)
+#: The factors that differ between two trials of one cloth on a robot (its timing, how it
+#: hangs when the motion starts); the material factors are the cloth's own, fixed.
+RUN_FACTORS = ("late", "swing")
+
+
+def success(standin, traj, n: int, client, factors=None) -> tuple[int, int]:
+    """Graspable runs of ``traj`` on the stand-in in ``n`` draws (seed 4242) of ``factors``
+    of its perturbation set (default all: its material drawn too)."""
+    draws = sample_perturbations(
+        n, 4242, ranges=standin.perturb.ranges, **({} if factors is None else {"factors": factors})
+    )
     ex = PhysicsExecutor(runner=Runner(client=client))
     caps = trials_of(standin, ex, traj, draws, goal_of(standin))
     return sum(bool(getattr(c, "graspable", False)) for c in caps), n
+
+
+def successes(standin, traj, n: int, client) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The stand-in's success over its repeat trials (:data:`RUN_FACTORS` only, the stand-in's
+    own material) and over its whole perturbation set."""
+    return success(standin, traj, n, client, RUN_FACTORS), success(standin, traj, n, client)
 
 
 def main(argv=None) -> None:
@@ -95,12 +109,17 @@ def main(argv=None) -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/learn"))
     ap.add_argument("--skew", type=float, default=SKEW, help="the stand-in's mass_skew")
     ap.add_argument("--start-only", action="store_true", help="the start's success only")
+    ap.add_argument(
+        "--engine-only",
+        action="store_true",
+        help="the stand-in on the judge's mesh and grid: only its engine differs",
+    )
     args = ap.parse_args(argv)
     work = args.work / args.standin
     shutil.rmtree(work, ignore_errors=True)
     shutil.copytree(args.fold, work)
     problem = load_problem(work / "problem.toml")
-    standin = standin_problem(problem, args.standin, args.skew)
+    standin = standin_problem(problem, args.standin, args.skew, args.engine_only)
     # the user weighs the cloth: the folder's problem states the stand-in's mass
     mass = problem.physics.mass_kg * STANDINS[args.standin].get("mass", 1.0)
     text = (work / "problem.toml").read_text()
@@ -110,8 +129,8 @@ def main(argv=None) -> None:
     rows = []
     with local_cluster(2) as client:
         traj = read_trajectory(work / "trajectory.csv")
-        rows.append(("start", None, success(standin, traj, args.success, client), 0.0))
-        print(f"start: {rows[-1][2][0]}/{args.success}", flush=True)
+        rows.append(("start", None, successes(standin, traj, args.success, client), 0.0))
+        print(f"start: {_rates(rows[-1][2])}", flush=True)
         for k in range(1, 0 if args.start_only else args.trials + 1):
             path = args.work / f"{args.standin}-trial-{k}.csv"
             record_trial(standin, traj, path, seed=k)
@@ -119,37 +138,47 @@ def main(argv=None) -> None:
             update = api.learn_fold_folder(work, path, progress=False)
             wall = time.perf_counter() - t0
             traj = read_trajectory(work / "trajectory.csv")
-            rate = success(standin, traj, args.success, client)
+            rate = successes(standin, traj, args.success, client)
             rows.append((f"trial {k}", update, rate, wall))
             e = update.entry
             print(
                 f"trial {k}: {'graspable' if e['graspable'] else 'missed'} "
                 f"({1e3 * e['closest_m']:.1f} mm, {e['speed_mps']:.2f} m/s); "
-                f"{'kept' if update.kept else 'new motion'}; stand-in {rate[0]}/{rate[1]}; "
+                f"{'kept' if update.kept else 'new motion'}; stand-in {_rates(rate)}; "
                 f"update {wall:.0f} s",
                 flush=True,
             )
     print(
-        f"\n{args.standin} stand-in ({STANDINS[args.standin]}, mass_skew {args.skew}), "
-        f"from {args.fold}\n"
+        f"\n{args.standin} stand-in ({STANDINS[args.standin]}, mass_skew {args.skew}"
+        f"{', the judge mesh and grid' if args.engine_only else ''}), from {args.fold}\n"
     )
     print(
         "| after | trial: closest (mm), speed (m/s), graspable | calibrated | motion | "
-        "stand-in success | update (s) |"
+        "stand-in: repeat trials | its perturbation set | update (s) |"
     )
-    print("|---|---|---|---|---|---|")
-    for label, update, (wins, n), wall in rows:
+    print("|---|---|---|---|---|---|---|")
+    for label, update, rate, wall in rows:
         if update is None:
-            print(f"| {label} | | | | {wins}/{n} | |")
+            print(f"| {label} | | | | {_rates(rate, ' | ')} | |")
             continue
         e = update.entry
         cal = ", ".join(f"{k} {v:.3g}" for k, v in e["physics"].items())
         print(
             f"| {label} | {1e3 * e['closest_m']:.1f}, {e['speed_mps']:.2f}, "
             f"{'yes' if e['graspable'] else 'no'} | {cal} | "
-            f"{'kept' if update.kept else 'new'} | {wins}/{n} | {wall:.0f} |"
+            f"{'kept' if update.kept else 'new'} | {_rates(rate, ' | ')} | {wall:.0f} |"
         )
-    print(f"\nStand-in success: {args.success} draws of the perturbation set (seed 4242).")
+    print(
+        f"\nStand-in success: {args.success} draws (seed 4242) of its repeat trials (a late "
+        "hand and a swinging start, its own material) and of its whole perturbation set "
+        "(the material drawn too, centred on the stand-in's)."
+    )
+
+
+def _rates(rate, sep: str = ", ") -> str:
+    """``k/n`` of the repeat trials and of the whole set."""
+    (a, n), (b, m) = rate
+    return f"{a}/{n}{sep}{b}/{m}" if sep != ", " else f"repeat trials {a}/{n}, whole set {b}/{m}"
 
 
 if __name__ == "__main__":
