@@ -27,7 +27,7 @@ def main() -> None:
     import cma
 
     from foldopt.errors import FoldoptError
-    from foldopt.execution import PhysicsExecutor, Runner, local_cluster
+    from foldopt.execution import PhysicsExecutor, Runner
     from foldopt.plan import read_plan
     from foldopt.problem import load_problem
     from foldopt.refine.law import measure
@@ -66,8 +66,7 @@ def main() -> None:
             check_limits(t, limits)
         return out
 
-    with local_cluster(args.workers) as client:
-        runner = Runner(client=client) if args.workers > 0 else Runner.serial()
+    with Runner(workers=args.workers).open() as runner:  # one cluster, or in this process
         ex = PhysicsExecutor(overrides, runner=runner, ensemble=args.ensemble, horizon_s=0.0)
         fresh = ex.but(seed=1000, ensemble=8)
 

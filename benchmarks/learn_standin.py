@@ -38,7 +38,7 @@ from foldopt import api
 from foldopt.execution import PhysicsExecutor, Runner, local_cluster
 from foldopt.foldsearch import goal_of
 from foldopt.foldsearch.confirm import trials_of
-from foldopt.foldsearch.perturb import sample_perturbations
+from foldopt.foldsearch.perturb import FACTORS, sample_perturbations
 from foldopt.identify import write_markers
 from foldopt.identify.physics.parameters import KEYS
 from foldopt.problem import load_problem
@@ -83,12 +83,10 @@ def record_trial(standin, traj, path: Path, seed: int) -> None:
 RUN_FACTORS = ("late", "swing")
 
 
-def success(standin, traj, n: int, client, factors=None) -> tuple[int, int]:
+def success(standin, traj, n: int, client, factors=FACTORS) -> tuple[int, int]:
     """Graspable runs of ``traj`` on the stand-in in ``n`` draws (seed 4242) of ``factors``
     of its perturbation set (default all: its material drawn too)."""
-    draws = sample_perturbations(
-        n, 4242, ranges=standin.perturb.ranges, **({} if factors is None else {"factors": factors})
-    )
+    draws = sample_perturbations(n, 4242, factors, standin.perturb.ranges)
     ex = PhysicsExecutor(runner=Runner(client=client))
     caps = trials_of(standin, ex, traj, draws, goal_of(standin))
     return sum(bool(getattr(c, "graspable", False)) for c in caps), n
@@ -159,14 +157,14 @@ def main(argv=None) -> None:
     print("|---|---|---|---|---|---|---|")
     for label, update, rate, wall in rows:
         if update is None:
-            print(f"| {label} | | | | {_rates(rate, ' | ')} | |")
+            print(f"| {label} | | | | {_cells(rate)} | |")
             continue
         e = update.entry
         cal = ", ".join(f"{k} {v:.3g}" for k, v in e["physics"].items())
         print(
             f"| {label} | {1e3 * e['closest_m']:.1f}, {e['speed_mps']:.2f}, "
             f"{'yes' if e['graspable'] else 'no'} | {cal} | "
-            f"{'kept' if update.kept else 'new'} | {_rates(rate, ' | ')} | {wall:.0f} |"
+            f"{'kept' if update.kept else 'new'} | {_cells(rate)} | {wall:.0f} |"
         )
     print(
         f"\nStand-in success: {args.success} draws (seed 4242) of its repeat trials (a late "
@@ -175,10 +173,16 @@ def main(argv=None) -> None:
     )
 
 
-def _rates(rate, sep: str = ", ") -> str:
-    """``k/n`` of the repeat trials and of the whole set."""
+def _rates(rate) -> str:
+    """The repeat trials' and the whole set's ``k/n``, in words."""
     (a, n), (b, m) = rate
-    return f"{a}/{n}{sep}{b}/{m}" if sep != ", " else f"repeat trials {a}/{n}, whole set {b}/{m}"
+    return f"repeat trials {a}/{n}, whole set {b}/{m}"
+
+
+def _cells(rate) -> str:
+    """The same as two table cells."""
+    (a, n), (b, m) = rate
+    return f"{a}/{n} | {b}/{m}"
 
 
 if __name__ == "__main__":
